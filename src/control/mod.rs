@@ -1,0 +1,15 @@
+//! The controllers of chapter §4–6. Each is a value with explicit state and a pure
+//! `step(&mut self, &Input) -> Output` (DESIGN.md §4): nothing it reads comes from elsewhere,
+//! so replay can rebuild it from recorded inputs.
+
+pub mod network;
+pub mod pid;
+pub mod platform;
+pub mod precompensator;
+
+pub use network::{Network, NetworkConfig, NetworkInput, NetworkOutput, NetworkUpdate};
+pub use pid::{AntiWindup, Pid, PidConfig, PidGains, PidInput, PidOutput};
+pub use platform::{
+    PlatformControlInput, PlatformControlOutput, PlatformController, PlatformControllerConfig,
+};
+pub use precompensator::{Precompensator, PrecompensatorConfig, PrecompensatorInput, PrecompensatorOutput};

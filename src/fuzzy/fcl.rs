@@ -1,0 +1,920 @@
+//! Reading and writing IEC 61131-7 Fuzzy Control Language.
+//!
+//! Written files are plain IEC FCL (point-form terms, `ACCU` inside the `RULEBLOCK`), which
+//! jFuzzyLogic and fuzzylite both import. Read files may also be in fuzzylite's dialect:
+//! `ACCU` inside `DEFUZZIFY`, terms as `Triangle a b c` / `Trapezoid a b c d`, `DEFAULT := nan`.
+
+use std::path::Path;
+
+use super::model::*;
+use crate::error::{Error, Result};
+
+/// Parses FCL text; `path` only names the source in errors.
+pub fn parse(text: &str, path: &Path) -> Result<FunctionBlock> {
+    let tokens = lex(text, path)?;
+    let mut p = Parser {
+        tokens,
+        pos: 0,
+        path,
+        end: end_position(text),
+    };
+    p.function_block()
+}
+
+/// Reads and parses an FCL file.
+pub fn read(path: &Path) -> Result<FunctionBlock> {
+    parse(&crate::error::read_text(path)?, path)
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Tok {
+    Ident(String),
+    Number(f64),
+    Punct(&'static str),
+}
+
+#[derive(Debug, Clone)]
+struct Token {
+    tok: Tok,
+    line: usize,
+    column: usize,
+}
+
+fn end_position(text: &str) -> (usize, usize) {
+    crate::error::line_column(text, text.len())
+}
+
+fn lex(text: &str, path: &Path) -> Result<Vec<Token>> {
+    let bytes = text.as_bytes();
+    let mut tokens = Vec::new();
+    let mut i = 0;
+    let err = |i: usize, message: String| {
+        let (line, column) = crate::error::line_column(text, i);
+        Error::Parse {
+            path: path.to_path_buf(),
+            line,
+            column,
+            message,
+        }
+    };
+    while i < bytes.len() {
+        let c = bytes[i];
+        if c.is_ascii_whitespace() {
+            i += 1;
+            continue;
+        }
+        // Comments: (* ... *), /* ... */, // ... and # ... to end of line.
+        if text[i..].starts_with("(*") || text[i..].starts_with("/*") {
+            let close = if c == b'(' { "*)" } else { "*/" };
+            match text[i + 2..].find(close) {
+                Some(k) => i = i + 2 + k + 2,
+                None => return Err(err(i, "comment is never closed".into())),
+            }
+            continue;
+        }
+        if text[i..].starts_with("//") || c == b'#' {
+            i = text[i..].find('\n').map_or(bytes.len(), |k| i + k);
+            continue;
+        }
+        let (line, column) = crate::error::line_column(text, i);
+        let start = i;
+        let tok = if c.is_ascii_alphabetic() || c == b'_' {
+            while i < bytes.len() && (bytes[i].is_ascii_alphanumeric() || bytes[i] == b'_') {
+                i += 1;
+            }
+            Tok::Ident(text[start..i].to_string())
+        } else if c.is_ascii_digit()
+            || ((c == b'-' || c == b'+' || c == b'.')
+                && bytes.get(i + 1).is_some_and(|b| b.is_ascii_digit() || *b == b'.')
+                && !text[i..].starts_with(".."))
+        {
+            i += 1;
+            while i < bytes.len() {
+                let b = bytes[i];
+                let exponent_sign = (b == b'-' || b == b'+') && matches!(bytes[i - 1], b'e' | b'E');
+                let decimal_point = b == b'.' && !text[i..].starts_with("..");
+                if b.is_ascii_digit() || b == b'e' || b == b'E' || exponent_sign || decimal_point {
+                    i += 1;
+                } else {
+                    break;
+                }
+            }
+            let s = &text[start..i];
+            match s.parse::<f64>() {
+                Ok(v) if v.is_finite() => Tok::Number(v),
+                _ => return Err(err(start, format!("`{s}` is not a number"))),
+            }
+        } else {
+            let punct: &'static str = if text[i..].starts_with(":=") {
+                ":="
+            } else if text[i..].starts_with("..") {
+                ".."
+            } else {
+                match c {
+                    b':' => ":",
+                    b';' => ";",
+                    b'(' => "(",
+                    b')' => ")",
+                    b',' => ",",
+                    b'|' => "|",
+                    _ => {
+                        let ch = text[i..].chars().next().unwrap_or('?');
+                        return Err(err(i, format!("unexpected character `{ch}`")));
+                    }
+                }
+            };
+            i += punct.len();
+            Tok::Punct(punct)
+        };
+        tokens.push(Token { tok, line, column });
+    }
+    Ok(tokens)
+}
+
+struct Parser<'a> {
+    tokens: Vec<Token>,
+    pos: usize,
+    path: &'a Path,
+    end: (usize, usize),
+}
+
+/// Where each piece of a function block was declared, so that semantic errors point at it.
+#[derive(Default)]
+struct Places {
+    fuzzify: Vec<(usize, usize)>,
+    defuzzify: Vec<(usize, usize)>,
+}
+
+struct PendingOutput {
+    var: OutputVariable,
+    accu_seen: bool,
+}
+
+impl<'a> Parser<'a> {
+    fn error_at(&self, line: usize, column: usize, message: impl Into<String>) -> Error {
+        Error::Parse {
+            path: self.path.to_path_buf(),
+            line,
+            column,
+            message: message.into(),
+        }
+    }
+
+    fn here(&self) -> (usize, usize) {
+        self.tokens.get(self.pos).map_or(self.end, |t| (t.line, t.column))
+    }
+
+    fn error(&self, message: impl Into<String>) -> Error {
+        let (line, column) = self.here();
+        self.error_at(line, column, message)
+    }
+
+    fn describe_current(&self) -> String {
+        match self.tokens.get(self.pos).map(|t| &t.tok) {
+            None => "end of file".into(),
+            Some(Tok::Ident(s)) => format!("`{s}`"),
+            Some(Tok::Number(v)) => format!("`{v}`"),
+            Some(Tok::Punct(p)) => format!("`{p}`"),
+        }
+    }
+
+    fn peek_keyword(&self, kw: &str) -> bool {
+        matches!(self.tokens.get(self.pos), Some(Token { tok: Tok::Ident(s), .. }) if s.eq_ignore_ascii_case(kw))
+    }
+
+    fn eat_keyword(&mut self, kw: &str) -> bool {
+        if self.peek_keyword(kw) {
+            self.pos += 1;
+            true
+        } else {
+            false
+        }
+    }
+
+    fn expect_keyword(&mut self, kw: &str) -> Result<()> {
+        if self.eat_keyword(kw) {
+            Ok(())
+        } else {
+            Err(self.error(format!("expected `{kw}`, found {}", self.describe_current())))
+        }
+    }
+
+    fn peek_punct(&self, p: &str) -> bool {
+        matches!(self.tokens.get(self.pos), Some(Token { tok: Tok::Punct(q), .. }) if *q == p)
+    }
+
+    fn eat_punct(&mut self, p: &str) -> bool {
+        if self.peek_punct(p) {
+            self.pos += 1;
+            true
+        } else {
+            false
+        }
+    }
+
+    fn expect_punct(&mut self, p: &str) -> Result<()> {
+        if self.eat_punct(p) {
+            Ok(())
+        } else {
+            Err(self.error(format!("expected `{p}`, found {}", self.describe_current())))
+        }
+    }
+
+    fn ident(&mut self, what: &str) -> Result<String> {
+        match self.tokens.get(self.pos) {
+            Some(Token {
+                tok: Tok::Ident(s), ..
+            }) => {
+                let s = s.clone();
+                self.pos += 1;
+                Ok(s)
+            }
+            _ => Err(self.error(format!("expected {what}, found {}", self.describe_current()))),
+        }
+    }
+
+    /// A name after a keyword; FCL allows numbers as rule and block labels.
+    fn label(&mut self, what: &str) -> Result<String> {
+        match self.tokens.get(self.pos) {
+            Some(Token {
+                tok: Tok::Number(v), ..
+            }) => {
+                let s = format_number(*v);
+                self.pos += 1;
+                Ok(s)
+            }
+            _ => self.ident(what),
+        }
+    }
+
+    fn number(&mut self) -> Result<f64> {
+        match self.tokens.get(self.pos) {
+            Some(Token {
+                tok: Tok::Number(v), ..
+            }) => {
+                let v = *v;
+                self.pos += 1;
+                Ok(v)
+            }
+            _ => Err(self.error(format!("expected a number, found {}", self.describe_current()))),
+        }
+    }
+
+    fn function_block(&mut self) -> Result<FunctionBlock> {
+        self.expect_keyword("FUNCTION_BLOCK")?;
+        let name = if self.peek_keyword("VAR_INPUT")
+            || self.peek_keyword("VAR_OUTPUT")
+            || self.peek_keyword("FUZZIFY")
+            || self.peek_keyword("END_FUNCTION_BLOCK")
+        {
+            String::new()
+        } else {
+            self.label("a function block name")?
+        };
+        let mut fb = FunctionBlock {
+            name,
+            inputs: Vec::new(),
+            outputs: Vec::new(),
+            rule_blocks: Vec::new(),
+        };
+        let mut places = Places::default();
+        // Declared names in order; terms arrive later in FUZZIFY / DEFUZZIFY blocks.
+        let mut pending_outputs: Vec<PendingOutput> = Vec::new();
+        let mut input_declared: Vec<bool> = Vec::new();
+        let mut output_declared: Vec<bool> = Vec::new();
+        loop {
+            let (line, column) = self.here();
+            if self.eat_keyword("END_FUNCTION_BLOCK") {
+                break;
+            } else if self.eat_keyword("VAR_INPUT") {
+                while !self.eat_keyword("END_VAR") {
+                    let (l, c) = self.here();
+                    let name = self.var_decl()?;
+                    if fb.input_index(&name).is_some() {
+                        return Err(self.error_at(l, c, format!("input `{name}` is declared twice")));
+                    }
+                    fb.inputs.push(InputVariable {
+                        name,
+                        terms: Vec::new(),
+                        range: None,
+                    });
+                    input_declared.push(false);
+                    places.fuzzify.push((l, c));
+                }
+            } else if self.eat_keyword("VAR_OUTPUT") {
+                while !self.eat_keyword("END_VAR") {
+                    let (l, c) = self.here();
+                    let name = self.var_decl()?;
+                    if pending_outputs
+                        .iter()
+                        .any(|o| o.var.name.eq_ignore_ascii_case(&name))
+                    {
+                        return Err(self.error_at(l, c, format!("output `{name}` is declared twice")));
+                    }
+                    pending_outputs.push(PendingOutput {
+                        var: OutputVariable {
+                            name,
+                            terms: Vec::new(),
+                            method: Defuzzification::Cog,
+                            default: Some(0.0),
+                            range: None,
+                        },
+                        accu_seen: false,
+                    });
+                    output_declared.push(false);
+                    places.defuzzify.push((l, c));
+                }
+            } else if self.eat_keyword("FUZZIFY") {
+                let name = self.ident("an input name")?;
+                let Some(i) = fb.input_index(&name) else {
+                    return Err(self.error_at(line, column, format!("FUZZIFY `{name}`: no such VAR_INPUT")));
+                };
+                if input_declared[i] {
+                    return Err(self.error_at(line, column, format!("input `{name}` is fuzzified twice")));
+                }
+                input_declared[i] = true;
+                places.fuzzify[i] = (line, column);
+                while !self.eat_keyword("END_FUZZIFY") {
+                    if self.eat_keyword("TERM") {
+                        let term = self.term()?;
+                        fb.inputs[i].terms.push(term);
+                    } else if self.eat_keyword("RANGE") {
+                        fb.inputs[i].range = Some(self.range()?);
+                    } else if self.eat_keyword("LOCK") || self.eat_keyword("ENABLED") {
+                        self.skip_statement();
+                    } else {
+                        return Err(self.error(format!(
+                            "expected `TERM`, `RANGE` or `END_FUZZIFY`, found {}",
+                            self.describe_current()
+                        )));
+                    }
+                }
+            } else if self.eat_keyword("DEFUZZIFY") {
+                let name = self.ident("an output name")?;
+                let Some(i) = pending_outputs
+                    .iter()
+                    .position(|o| o.var.name.eq_ignore_ascii_case(&name))
+                else {
+                    return Err(self.error_at(
+                        line,
+                        column,
+                        format!("DEFUZZIFY `{name}`: no such VAR_OUTPUT"),
+                    ));
+                };
+                if output_declared[i] {
+                    return Err(self.error_at(line, column, format!("output `{name}` is defuzzified twice")));
+                }
+                output_declared[i] = true;
+                places.defuzzify[i] = (line, column);
+                while !self.eat_keyword("END_DEFUZZIFY") {
+                    let out = &mut pending_outputs[i];
+                    if self.eat_keyword("TERM") {
+                        let term = self.term()?;
+                        pending_outputs[i].var.terms.push(term);
+                    } else if self.eat_keyword("METHOD") {
+                        self.expect_punct(":")?;
+                        let (l, c) = self.here();
+                        let m = self.ident("a defuzzification method")?;
+                        out.var.method = match m.to_ascii_uppercase().as_str() {
+                            "COG" | "CENTROID" => Defuzzification::Cog,
+                            "COGS" | "WEIGHTEDAVERAGE" => Defuzzification::Cogs,
+                            _ => {
+                                return Err(self.error_at(
+                                    l,
+                                    c,
+                                    format!("METHOD `{m}` is not supported (COG and COGS are)"),
+                                ))
+                            }
+                        };
+                        self.expect_punct(";")?;
+                    } else if self.eat_keyword("ACCU") {
+                        out.accu_seen = true;
+                        self.accu()?;
+                    } else if self.eat_keyword("DEFAULT") {
+                        self.expect_punct(":=")?;
+                        let default = if self.eat_keyword("NC") || self.eat_keyword("nan") {
+                            None
+                        } else {
+                            Some(self.number()?)
+                        };
+                        pending_outputs[i].var.default = default;
+                        // fuzzylite writes `DEFAULT := 0.000 | NC;`
+                        if self.eat_punct_pipe() {
+                            self.eat_keyword("NC");
+                        }
+                        self.expect_punct(";")?;
+                    } else if self.eat_keyword("RANGE") {
+                        pending_outputs[i].var.range = Some(self.range()?);
+                    } else if self.eat_keyword("LOCK") || self.eat_keyword("ENABLED") {
+                        self.skip_statement();
+                    } else {
+                        return Err(self.error(format!(
+                            "expected `TERM`, `METHOD`, `ACCU`, `DEFAULT`, `RANGE` or `END_DEFUZZIFY`, found {}",
+                            self.describe_current()
+                        )));
+                    }
+                }
+            } else if self.eat_keyword("RULEBLOCK") {
+                let outputs: Vec<OutputVariable> = pending_outputs.iter().map(|o| o.var.clone()).collect();
+                let block = self.rule_block(&fb, &outputs)?;
+                fb.rule_blocks.push(block);
+            } else {
+                return Err(self.error(format!(
+                    "expected `VAR_INPUT`, `VAR_OUTPUT`, `FUZZIFY`, `DEFUZZIFY`, `RULEBLOCK` or `END_FUNCTION_BLOCK`, found {}",
+                    self.describe_current()
+                )));
+            }
+        }
+        if self.pos < self.tokens.len() {
+            return Err(self.error(format!(
+                "unexpected {} after END_FUNCTION_BLOCK",
+                self.describe_current()
+            )));
+        }
+        fb.outputs = pending_outputs.into_iter().map(|o| o.var).collect();
+        self.validate(&fb, &places)?;
+        Ok(fb)
+    }
+
+    /// `|` only appears in fuzzylite's `DEFAULT := x | NC;`.
+    fn eat_punct_pipe(&mut self) -> bool {
+        self.eat_punct("|")
+    }
+
+    fn skip_statement(&mut self) {
+        while self.pos < self.tokens.len() && !self.eat_punct(";") {
+            self.pos += 1;
+        }
+    }
+
+    fn var_decl(&mut self) -> Result<String> {
+        let name = self.ident("a variable name or `END_VAR`")?;
+        self.expect_punct(":")?;
+        let (l, c) = self.here();
+        let ty = self.ident("a type")?;
+        if !ty.eq_ignore_ascii_case("REAL") {
+            return Err(self.error_at(l, c, format!("type `{ty}` is not supported (REAL is)")));
+        }
+        self.expect_punct(";")?;
+        Ok(name)
+    }
+
+    fn range(&mut self) -> Result<(f64, f64)> {
+        self.expect_punct(":=")?;
+        self.expect_punct("(")?;
+        let (l, c) = self.here();
+        let lo = self.number()?;
+        self.expect_punct("..")?;
+        let hi = self.number()?;
+        self.expect_punct(")")?;
+        self.expect_punct(";")?;
+        if lo >= hi || lo.is_nan() || hi.is_nan() {
+            return Err(self.error_at(l, c, format!("RANGE ({lo} .. {hi}) is empty")));
+        }
+        Ok((lo, hi))
+    }
+
+    fn accu(&mut self) -> Result<()> {
+        self.expect_punct(":")?;
+        let (l, c) = self.here();
+        let m = self.ident("an accumulation method")?;
+        if !(m.eq_ignore_ascii_case("MAX") || m.eq_ignore_ascii_case("Maximum")) {
+            return Err(self.error_at(l, c, format!("ACCU `{m}` is not supported (MAX is)")));
+        }
+        self.expect_punct(";")?;
+        Ok(())
+    }
+
+    fn term(&mut self) -> Result<Term> {
+        let name = self.ident("a term name")?;
+        self.expect_punct(":=")?;
+        let (l, c) = self.here();
+        let membership = if self.peek_punct("(") {
+            let mut points = Vec::new();
+            while self.eat_punct("(") {
+                let x = self.number()?;
+                self.expect_punct(",")?;
+                let (yl, yc) = self.here();
+                let y = self.number()?;
+                if !(0.0..=1.0).contains(&y) {
+                    return Err(self.error_at(yl, yc, format!("membership degree {y} is outside [0, 1]")));
+                }
+                self.expect_punct(")")?;
+                points.push((x, y));
+            }
+            if points.windows(2).any(|w| w[1].0 < w[0].0) {
+                return Err(self.error_at(l, c, format!("term `{name}`: points must be in increasing x")));
+            }
+            Membership::Points(points)
+        } else if let Some(Token {
+            tok: Tok::Number(v), ..
+        }) = self.tokens.get(self.pos)
+        {
+            let v = *v;
+            self.pos += 1;
+            Membership::Singleton(v)
+        } else {
+            let shape = self.ident("a membership function")?;
+            let mut params = Vec::new();
+            while let Some(Token {
+                tok: Tok::Number(v), ..
+            }) = self.tokens.get(self.pos)
+            {
+                params.push(*v);
+                self.pos += 1;
+            }
+            let sorted = params.windows(2).all(|w| w[0] <= w[1]);
+            match (shape.to_ascii_lowercase().as_str(), params.as_slice()) {
+                ("triangle", [a, b, c2]) if sorted => Membership::Points(vec![(*a, 0.0), (*b, 1.0), (*c2, 0.0)]),
+                ("trapezoid", [a, b, c2, d]) if sorted => {
+                    Membership::Points(vec![(*a, 0.0), (*b, 1.0), (*c2, 1.0), (*d, 0.0)])
+                }
+                ("constant" | "singleton", [v]) => Membership::Singleton(*v),
+                ("triangle" | "trapezoid", _) => {
+                    return Err(self.error_at(
+                        l,
+                        c,
+                        format!("term `{name}`: {shape} takes 3 or 4 increasing numbers"),
+                    ))
+                }
+                _ => {
+                    return Err(self.error_at(
+                        l,
+                        c,
+                        format!("term `{name}`: membership function `{shape}` is not supported (points, a singleton, Triangle and Trapezoid are)"),
+                    ))
+                }
+            }
+        };
+        self.expect_punct(";")?;
+        Ok(Term { name, membership })
+    }
+
+    fn rule_block(&mut self, fb: &FunctionBlock, outputs: &[OutputVariable]) -> Result<RuleBlock> {
+        let name =
+            if self.peek_keyword("RULE") || self.peek_keyword("AND") || self.peek_keyword("END_RULEBLOCK") {
+                String::new()
+            } else {
+                self.label("a rule block name")?
+            };
+        let mut block = RuleBlock {
+            name,
+            and: AndMethod::Min,
+            or: OrMethod::Max,
+            activation: Activation::Min,
+            rules: Vec::new(),
+        };
+        while !self.eat_keyword("END_RULEBLOCK") {
+            let (l, c) = self.here();
+            if self.eat_keyword("AND") {
+                self.expect_punct(":")?;
+                let m = self.ident("MIN or PROD")?;
+                block.and = match m.to_ascii_uppercase().as_str() {
+                    "MIN" | "MINIMUM" => AndMethod::Min,
+                    "PROD" | "ALGEBRAICPRODUCT" => AndMethod::Prod,
+                    _ => {
+                        return Err(self.error_at(
+                            l,
+                            c,
+                            format!("AND `{m}` is not supported (MIN and PROD are)"),
+                        ))
+                    }
+                };
+                self.expect_punct(";")?;
+            } else if self.eat_keyword("OR") {
+                self.expect_punct(":")?;
+                let m = self.ident("MAX or ASUM")?;
+                block.or = match m.to_ascii_uppercase().as_str() {
+                    "MAX" | "MAXIMUM" => OrMethod::Max,
+                    "ASUM" | "ALGEBRAICSUM" => OrMethod::Asum,
+                    _ => {
+                        return Err(self.error_at(
+                            l,
+                            c,
+                            format!("OR `{m}` is not supported (MAX and ASUM are)"),
+                        ))
+                    }
+                };
+                self.expect_punct(";")?;
+            } else if self.eat_keyword("ACT") {
+                self.expect_punct(":")?;
+                let m = self.ident("MIN or PROD")?;
+                block.activation = match m.to_ascii_uppercase().as_str() {
+                    "MIN" | "MINIMUM" => Activation::Min,
+                    "PROD" | "ALGEBRAICPRODUCT" => Activation::Prod,
+                    _ => {
+                        return Err(self.error_at(
+                            l,
+                            c,
+                            format!("ACT `{m}` is not supported (MIN and PROD are)"),
+                        ))
+                    }
+                };
+                self.expect_punct(";")?;
+            } else if self.eat_keyword("ACCU") {
+                self.accu()?;
+            } else if self.eat_keyword("RULE") {
+                let rule = self.rule(fb, outputs)?;
+                block.rules.push(rule);
+            } else {
+                return Err(self.error(format!(
+                    "expected `AND`, `OR`, `ACT`, `ACCU`, `RULE` or `END_RULEBLOCK`, found {}",
+                    self.describe_current()
+                )));
+            }
+        }
+        Ok(block)
+    }
+
+    fn rule(&mut self, fb: &FunctionBlock, outputs: &[OutputVariable]) -> Result<Rule> {
+        let label = self.label("a rule number")?;
+        self.expect_punct(":")?;
+        self.expect_keyword("IF")?;
+        let mut antecedents = Vec::new();
+        let mut connective = None;
+        loop {
+            let (l, c) = self.here();
+            let var = self.ident("an input name")?;
+            let Some(input) = fb.input_index(&var) else {
+                return Err(self.error_at(l, c, format!("`{var}` is not an input variable")));
+            };
+            self.expect_keyword("IS")?;
+            let negated = self.eat_keyword("NOT");
+            let (tl, tc) = self.here();
+            let term_name = self.ident("a term name")?;
+            let Some(term) = fb.inputs[input]
+                .terms
+                .iter()
+                .position(|t| t.name.eq_ignore_ascii_case(&term_name))
+            else {
+                return Err(self.error_at(tl, tc, format!("input `{var}` has no term `{term_name}`")));
+            };
+            antecedents.push(Antecedent { input, term, negated });
+            let (cl, cc) = self.here();
+            let next = if self.eat_keyword("AND") {
+                Some(Connective::And)
+            } else if self.eat_keyword("OR") {
+                Some(Connective::Or)
+            } else {
+                None
+            };
+            match (next, connective) {
+                (None, _) => break,
+                (Some(n), None) => connective = Some(n),
+                (Some(n), Some(prev)) if n == prev => {}
+                (Some(_), Some(_)) => {
+                    return Err(self.error_at(cl, cc, "mixing AND and OR in one rule is not supported"));
+                }
+            }
+        }
+        self.expect_keyword("THEN")?;
+        let mut consequents = Vec::new();
+        loop {
+            let (l, c) = self.here();
+            let var = self.ident("an output name")?;
+            let Some(output) = outputs.iter().position(|o| o.name.eq_ignore_ascii_case(&var)) else {
+                return Err(self.error_at(l, c, format!("`{var}` is not an output variable")));
+            };
+            self.expect_keyword("IS")?;
+            let (tl, tc) = self.here();
+            let term_name = self.ident("a term name")?;
+            let Some(term) = outputs[output]
+                .terms
+                .iter()
+                .position(|t| t.name.eq_ignore_ascii_case(&term_name))
+            else {
+                return Err(self.error_at(tl, tc, format!("output `{var}` has no term `{term_name}`")));
+            };
+            consequents.push(Consequent { output, term });
+            if !self.eat_punct(",") {
+                break;
+            }
+        }
+        let mut weight = 1.0;
+        if self.eat_keyword("WITH") {
+            let (l, c) = self.here();
+            weight = self.number()?;
+            if !(0.0..=1.0).contains(&weight) {
+                return Err(self.error_at(l, c, format!("rule weight {weight} is outside [0, 1]")));
+            }
+        }
+        self.expect_punct(";")?;
+        Ok(Rule {
+            label,
+            connective: connective.unwrap_or(Connective::And),
+            antecedents,
+            consequents,
+            weight,
+        })
+    }
+
+    fn validate(&self, fb: &FunctionBlock, places: &Places) -> Result<()> {
+        for (i, input) in fb.inputs.iter().enumerate() {
+            let (l, c) = places.fuzzify[i];
+            if input.terms.is_empty() {
+                return Err(self.error_at(l, c, format!("input `{}` has no terms", input.name)));
+            }
+            check_unique_terms(&input.terms).map_err(|m| self.error_at(l, c, m))?;
+        }
+        for (i, output) in fb.outputs.iter().enumerate() {
+            let (l, c) = places.defuzzify[i];
+            if output.terms.is_empty() {
+                return Err(self.error_at(l, c, format!("output `{}` has no terms", output.name)));
+            }
+            check_unique_terms(&output.terms).map_err(|m| self.error_at(l, c, m))?;
+            if output.method == Defuzzification::Cogs {
+                if let Some(t) = output
+                    .terms
+                    .iter()
+                    .find(|t| !matches!(t.membership, Membership::Singleton(_)))
+                {
+                    return Err(self.error_at(
+                        l,
+                        c,
+                        format!(
+                            "output `{}`: METHOD COGS needs singleton terms, `{}` is not one",
+                            output.name, t.name
+                        ),
+                    ));
+                }
+            } else if output
+                .terms
+                .iter()
+                .any(|t| matches!(t.membership, Membership::Singleton(_)))
+            {
+                return Err(self.error_at(
+                    l,
+                    c,
+                    format!("output `{}`: singleton terms need METHOD COGS", output.name),
+                ));
+            } else if output.range.is_none() {
+                let unbounded = output.terms.iter().any(|t| match &t.membership {
+                    Membership::Points(p) => p[0].1 > 0.0 || p[p.len() - 1].1 > 0.0,
+                    Membership::Singleton(_) => false,
+                });
+                if unbounded {
+                    return Err(self.error_at(
+                        l,
+                        c,
+                        format!(
+                            "output `{}`: a term reaches the edge of the universe, so COG needs a RANGE",
+                            output.name
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn check_unique_terms(terms: &[Term]) -> std::result::Result<(), String> {
+    for (i, t) in terms.iter().enumerate() {
+        if terms[..i].iter().any(|u| u.name.eq_ignore_ascii_case(&t.name)) {
+            return Err(format!("term `{}` is defined twice", t.name));
+        }
+    }
+    Ok(())
+}
+
+/// Shortest text that parses back to the same f64 (Rust's `Display` guarantees round-trip).
+fn format_number(v: f64) -> String {
+    if v == v.trunc() && v.abs() < 1e15 {
+        format!("{v:.1}")
+    } else {
+        format!("{v}")
+    }
+}
+
+/// Writes a function block as IEC 61131-7 FCL. Numbers are written so that they read back to
+/// the same bits, so `parse(write(fb)) == fb`.
+pub fn write(fb: &FunctionBlock) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "FUNCTION_BLOCK {}",
+        if fb.name.is_empty() { "mm" } else { &fb.name }
+    );
+    s.push('\n');
+    s.push_str("VAR_INPUT\n");
+    for v in &fb.inputs {
+        let _ = writeln!(s, "    {} : REAL;", v.name);
+    }
+    s.push_str("END_VAR\n\nVAR_OUTPUT\n");
+    for v in &fb.outputs {
+        let _ = writeln!(s, "    {} : REAL;", v.name);
+    }
+    s.push_str("END_VAR\n");
+    let write_terms = |s: &mut String, terms: &[Term]| {
+        for t in terms {
+            let _ = write!(s, "    TERM {} :=", t.name);
+            match &t.membership {
+                Membership::Singleton(v) => {
+                    let _ = write!(s, " {}", format_number(*v));
+                }
+                Membership::Points(points) => {
+                    for (x, y) in points {
+                        let _ = write!(s, " ({}, {})", format_number(*x), format_number(*y));
+                    }
+                }
+            }
+            s.push_str(";\n");
+        }
+    };
+    for v in &fb.inputs {
+        let _ = writeln!(s, "\nFUZZIFY {}", v.name);
+        write_terms(&mut s, &v.terms);
+        if let Some((lo, hi)) = v.range {
+            let _ = writeln!(
+                s,
+                "    RANGE := ({} .. {});",
+                format_number(lo),
+                format_number(hi)
+            );
+        }
+        s.push_str("END_FUZZIFY\n");
+    }
+    for v in &fb.outputs {
+        let _ = writeln!(s, "\nDEFUZZIFY {}", v.name);
+        write_terms(&mut s, &v.terms);
+        let method = match v.method {
+            Defuzzification::Cog => "COG",
+            Defuzzification::Cogs => "COGS",
+        };
+        let _ = writeln!(s, "    METHOD : {method};");
+        match v.default {
+            Some(d) => {
+                let _ = writeln!(s, "    DEFAULT := {};", format_number(d));
+            }
+            None => s.push_str("    DEFAULT := NC;\n"),
+        }
+        if let Some((lo, hi)) = v.range {
+            let _ = writeln!(
+                s,
+                "    RANGE := ({} .. {});",
+                format_number(lo),
+                format_number(hi)
+            );
+        }
+        s.push_str("END_DEFUZZIFY\n");
+    }
+    for b in &fb.rule_blocks {
+        let _ = writeln!(
+            s,
+            "\nRULEBLOCK {}",
+            if b.name.is_empty() { "rules" } else { &b.name }
+        );
+        let and = match b.and {
+            AndMethod::Min => "MIN",
+            AndMethod::Prod => "PROD",
+        };
+        let or = match b.or {
+            OrMethod::Max => "MAX",
+            OrMethod::Asum => "ASUM",
+        };
+        let act = match b.activation {
+            Activation::Min => "MIN",
+            Activation::Prod => "PROD",
+        };
+        let _ = writeln!(
+            s,
+            "    AND : {and};\n    OR : {or};\n    ACT : {act};\n    ACCU : MAX;"
+        );
+        for r in &b.rules {
+            let _ = write!(s, "    RULE {} : IF ", r.label);
+            let conn = match r.connective {
+                Connective::And => " AND ",
+                Connective::Or => " OR ",
+            };
+            for (k, a) in r.antecedents.iter().enumerate() {
+                if k > 0 {
+                    s.push_str(conn);
+                }
+                let input = &fb.inputs[a.input];
+                let _ = write!(
+                    s,
+                    "{} IS {}{}",
+                    input.name,
+                    if a.negated { "NOT " } else { "" },
+                    input.terms[a.term].name
+                );
+            }
+            s.push_str(" THEN ");
+            for (k, c) in r.consequents.iter().enumerate() {
+                if k > 0 {
+                    s.push_str(", ");
+                }
+                let output = &fb.outputs[c.output];
+                let _ = write!(s, "{} IS {}", output.name, output.terms[c.term].name);
+            }
+            if r.weight != 1.0 {
+                let _ = write!(s, " WITH {}", format_number(r.weight));
+            }
+            s.push_str(";\n");
+        }
+        s.push_str("END_RULEBLOCK\n");
+    }
+    s.push_str("\nEND_FUNCTION_BLOCK\n");
+    s
+}

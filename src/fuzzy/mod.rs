@@ -1,0 +1,12 @@
+//! Mamdani fuzzy inference with rule bases in IEC 61131-7 FCL.
+//!
+//! [`fcl`] reads and writes the files into a [`FunctionBlock`] (the model: names, terms,
+//! rules); [`Engine`] compiles one into flat arrays and evaluates it without allocating and
+//! with the centroid integrated exactly over the piecewise-linear aggregate.
+
+pub mod engine;
+pub mod fcl;
+mod model;
+
+pub use engine::Engine;
+pub use model::*;

@@ -1,0 +1,13 @@
+//! mm: the soft-computing mobile-manipulator controllers of Abdessemed & Benmahammed's chapter,
+//! simulated deterministically so that every run can be recorded and replayed bit for bit.
+
+pub mod control;
+pub mod error;
+pub mod fuzzy;
+pub mod math;
+pub mod model;
+pub mod report;
+pub mod scenario;
+pub mod sim;
+
+pub use error::{Error, Result};

@@ -1,0 +1,507 @@
+//! Scenarios: one TOML file per experiment, every field optional with a default, unknown keys
+//! rejected. The default is the chapter's §7 run: the end effector from P1 (1, 1, 0.2) to
+//! P2 (5, 5, 0.5) along a straight line at uniform speed.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::{NetworkConfig, PidConfig, PlatformControllerConfig, PrecompensatorConfig};
+use crate::error::{line_column, Error, Result};
+use crate::fuzzy::{fcl, Engine, FunctionBlock};
+use crate::model::{ArmParams, PlatformParams};
+
+/// The shipped hand-designed rule bases, compiled in so that the default scenario needs no
+/// files.
+pub const DEFAULT_PRECOMPENSATOR_FCL: &str = include_str!("../fixtures/rulebases/precompensator.fcl");
+pub const DEFAULT_PLATFORM_FCL: &str = include_str!("../fixtures/rulebases/platform.fcl");
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scenario {
+    pub name: String,
+    pub timing: Timing,
+    pub task: Task,
+    pub initial: Initial,
+    pub coordination: Coordination,
+    pub arm: ArmParams,
+    pub platform: PlatformParams,
+    pub pid: PidConfig,
+    pub precompensator: PrecompensatorConfig,
+    pub platform_controller: PlatformControllerConfig,
+    pub network: NetworkConfig,
+    pub metrics: MetricsConfig,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Scenario {
+            name: "chapter-p1-p2".into(),
+            timing: Timing::default(),
+            task: Task::default(),
+            initial: Initial::default(),
+            coordination: Coordination::default(),
+            arm: ArmParams::default(),
+            platform: PlatformParams::default(),
+            pid: PidConfig::default(),
+            precompensator: PrecompensatorConfig::default(),
+            platform_controller: PlatformControllerConfig::default(),
+            network: NetworkConfig::default(),
+            metrics: MetricsConfig::default(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Timing {
+    /// Simulated time; the run has duration / arm period arm steps.
+    pub duration_s: f64,
+    /// The plant and the joint controllers (precompensator + PID) run at this period.
+    pub arm_period_nanos: u64,
+    /// The network and the platform controller run at this period, a multiple of the arm's.
+    pub coordinator_period_nanos: u64,
+    /// log_time = epoch + simulation time (DESIGN.md §4): a fixed, non-zero instant.
+    pub epoch_nanos: u64,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Timing {
+            duration_s: 20.0,
+            arm_period_nanos: 1_000_000,
+            coordinator_period_nanos: 20_000_000,
+            // 2024-01-01T00:00:00Z.
+            epoch_nanos: 1_704_067_200_000_000_000,
+        }
+    }
+}
+
+/// The task-space reference: a straight line at uniform speed, then holding at the goal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Task {
+    pub start_m: [f64; 3],
+    pub goal_m: [f64; 3],
+    pub move_duration_s: f64,
+}
+
+impl Default for Task {
+    fn default() -> Self {
+        Task {
+            start_m: [1.0, 1.0, 0.2],
+            goal_m: [5.0, 5.0, 0.5],
+            move_duration_s: 20.0,
+        }
+    }
+}
+
+impl Task {
+    /// Desired end-effector position at time t.
+    pub fn desired_m(&self, t_s: f64) -> [f64; 3] {
+        let s = if self.move_duration_s > 0.0 {
+            (t_s / self.move_duration_s).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        std::array::from_fn(|i| self.start_m[i] + (self.goal_m[i] - self.start_m[i]) * s)
+    }
+}
+
+/// Where the run starts: the end effector at `task.start_m` with the arm in this posture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Initial {
+    /// Horizontal distance from B to the tool.
+    pub reach_m: f64,
+    /// θ1: the arm's yaw relative to the platform's axis.
+    pub arm_yaw_rad: f64,
+    /// Platform heading φ; unset: along the task's line.
+    pub heading_rad: Option<f64>,
+    pub elbow_up: bool,
+}
+
+impl Default for Initial {
+    fn default() -> Self {
+        Initial {
+            reach_m: 0.5,
+            arm_yaw_rad: 0.0,
+            heading_rad: None,
+            elbow_up: true,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CoordinationMode {
+    /// The full loop: network → references → precompensator + PID on the arm dynamics, fuzzy
+    /// controller on the platform; the network reads the measured state.
+    ClosedLoop,
+    /// The network's references are applied to the plant directly (no dynamics, no
+    /// controllers): isolates the coordination itself.
+    Kinematic,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Coordination {
+    pub mode: CoordinationMode,
+}
+
+impl Default for Coordination {
+    fn default() -> Self {
+        Coordination {
+            mode: CoordinationMode::ClosedLoop,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsConfig {
+    /// Errors are also reported from this time on, past the start-up transient.
+    pub settle_s: f64,
+}
+
+impl Default for MetricsConfig {
+    fn default() -> Self {
+        MetricsConfig { settle_s: 1.0 }
+    }
+}
+
+/// A rule base as loaded: where it came from, its text (to be stored in recordings), the
+/// parsed block and its compiled engine.
+#[derive(Debug, Clone)]
+pub struct RuleBase {
+    pub origin: PathBuf,
+    pub text: String,
+    pub block: FunctionBlock,
+    pub engine: Engine,
+}
+
+impl RuleBase {
+    pub fn parse(text: String, origin: PathBuf) -> Result<Self> {
+        let block = fcl::parse(&text, &origin)?;
+        let engine = Engine::new(&block, &origin)?;
+        Ok(RuleBase {
+            origin,
+            text,
+            block,
+            engine,
+        })
+    }
+
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = crate::error::read_text(path)?;
+        Self::parse(text, path.to_path_buf())
+    }
+
+    /// Checks the variable names a controller expects, so a wrong file fails at load.
+    fn expect_signature(&self, inputs: &[&str], outputs: &[&str], role: &str) -> Result<()> {
+        let names = |v: Vec<&str>| v.join(", ");
+        let got_in: Vec<&str> = self.block.inputs.iter().map(|v| v.name.as_str()).collect();
+        let got_out: Vec<&str> = self.block.outputs.iter().map(|v| v.name.as_str()).collect();
+        let same = |a: &[&str], b: &[&str]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.eq_ignore_ascii_case(y))
+        };
+        if !same(&got_in, inputs) || !same(&got_out, outputs) {
+            return Err(Error::invalid(
+                &self.origin,
+                "FUNCTION_BLOCK",
+                format!(
+                    "a {role} rule base needs inputs ({}) and outputs ({}), this one has ({}) and ({})",
+                    names(inputs.to_vec()),
+                    names(outputs.to_vec()),
+                    names(got_in),
+                    names(got_out)
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A validated scenario with its rule bases loaded: everything a run needs.
+#[derive(Debug, Clone)]
+pub struct LoadedScenario {
+    /// The file it came from; `<default>` for the built-in scenario.
+    pub origin: PathBuf,
+    pub scenario: Scenario,
+    pub precompensator_rules: RuleBase,
+    pub platform_rules: RuleBase,
+}
+
+/// Which rule bases to use instead of the scenario's (command-line overrides).
+#[derive(Debug, Clone, Default)]
+pub struct RuleOverrides {
+    pub precompensator: Option<PathBuf>,
+    pub platform: Option<PathBuf>,
+}
+
+impl LoadedScenario {
+    /// The built-in default scenario with the shipped rule bases.
+    pub fn default_scenario() -> Result<Self> {
+        Self::from_scenario(
+            Scenario::default(),
+            PathBuf::from("<default>"),
+            None,
+            &RuleOverrides::default(),
+        )
+    }
+
+    /// Reads, parses and validates a scenario file, then loads its rule bases (paths in the
+    /// file are relative to it; overrides relative to the working directory).
+    pub fn load(path: &Path, overrides: &RuleOverrides) -> Result<Self> {
+        let text = crate::error::read_text(path)?;
+        let scenario = parse_scenario(&text, path)?;
+        Self::from_scenario(scenario, path.to_path_buf(), path.parent(), overrides)
+    }
+
+    pub fn from_scenario(
+        scenario: Scenario,
+        origin: PathBuf,
+        base_dir: Option<&Path>,
+        overrides: &RuleOverrides,
+    ) -> Result<Self> {
+        validate(&scenario, &origin)?;
+        let load = |override_path: &Option<PathBuf>,
+                    configured: &Option<PathBuf>,
+                    field: &str,
+                    builtin: &str,
+                    builtin_name: &str|
+         -> Result<RuleBase> {
+            if let Some(p) = override_path {
+                return RuleBase::read(p);
+            }
+            match configured {
+                None => RuleBase::parse(builtin.to_string(), PathBuf::from(builtin_name)),
+                Some(p) => {
+                    let resolved = match base_dir {
+                        Some(dir) if p.is_relative() => dir.join(p),
+                        _ => p.clone(),
+                    };
+                    match crate::error::read_text(&resolved) {
+                        Ok(text) => RuleBase::parse(text, resolved),
+                        Err(Error::Io { source, .. }) => Err(Error::invalid(
+                            &origin,
+                            field,
+                            format!("cannot read rule base {}: {source}", resolved.display()),
+                        )),
+                        Err(e) => Err(e),
+                    }
+                }
+            }
+        };
+        let precompensator_rules = load(
+            &overrides.precompensator,
+            &scenario.precompensator.rules,
+            "precompensator.rules",
+            DEFAULT_PRECOMPENSATOR_FCL,
+            "fixtures/rulebases/precompensator.fcl",
+        )?;
+        precompensator_rules.expect_signature(&["e", "de"], &["m"], "precompensator")?;
+        let platform_rules = load(
+            &overrides.platform,
+            &scenario.platform_controller.rules,
+            "platform_controller.rules",
+            DEFAULT_PLATFORM_FCL,
+            "fixtures/rulebases/platform.fcl",
+        )?;
+        platform_rules.expect_signature(&["rho", "theta"], &["gamma"], "platform")?;
+        Ok(LoadedScenario {
+            origin,
+            scenario,
+            precompensator_rules,
+            platform_rules,
+        })
+    }
+}
+
+/// Parses scenario TOML; syntax errors and unknown keys name the line and column.
+pub fn parse_scenario(text: &str, path: &Path) -> Result<Scenario> {
+    toml::from_str::<Scenario>(text).map_err(|e| {
+        let (line, column) = e.span().map_or((1, 1), |s| line_column(text, s.start));
+        Error::Parse {
+            path: path.to_path_buf(),
+            line,
+            column,
+            message: e.message().trim().to_string(),
+        }
+    })
+}
+
+/// Every scenario, with all defaults written out: what a recording stores.
+pub fn to_toml(scenario: &Scenario) -> String {
+    toml::to_string(scenario).expect("a scenario always serialises")
+}
+
+struct Checker<'a> {
+    origin: &'a Path,
+}
+
+impl Checker<'_> {
+    fn err(&self, field: &str, message: String) -> Error {
+        Error::invalid(self.origin, field, message)
+    }
+
+    fn finite(&self, field: &str, v: f64) -> Result<f64> {
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number, got {v}")))
+        }
+    }
+
+    fn positive(&self, field: &str, v: f64) -> Result<()> {
+        if self.finite(field, v)? > 0.0 {
+            Ok(())
+        } else {
+            Err(self.err(field, format!("must be positive, got {v}")))
+        }
+    }
+
+    fn non_negative(&self, field: &str, v: f64) -> Result<()> {
+        if self.finite(field, v)? >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.err(field, format!("must not be negative, got {v}")))
+        }
+    }
+
+    fn each<const N: usize>(
+        &self,
+        field: &str,
+        v: &[f64; N],
+        f: impl Fn(&Self, &str, f64) -> Result<()>,
+    ) -> Result<()> {
+        for (i, x) in v.iter().enumerate() {
+            f(self, &format!("{field}[{i}]"), *x)?;
+        }
+        Ok(())
+    }
+
+    fn finite_each<const N: usize>(&self, field: &str, v: &[f64; N]) -> Result<()> {
+        self.each(field, v, |c, f, x| c.finite(f, x).map(|_| ()))
+    }
+}
+
+fn validate(s: &Scenario, origin: &Path) -> Result<()> {
+    let c = Checker { origin };
+    let t = &s.timing;
+    c.positive("timing.duration_s", t.duration_s)?;
+    if t.arm_period_nanos == 0 {
+        return Err(c.err("timing.arm_period_nanos", "must be positive".into()));
+    }
+    if t.coordinator_period_nanos == 0 || t.coordinator_period_nanos % t.arm_period_nanos != 0 {
+        return Err(c.err(
+            "timing.coordinator_period_nanos",
+            format!(
+                "must be a positive multiple of timing.arm_period_nanos ({})",
+                t.arm_period_nanos
+            ),
+        ));
+    }
+    if t.epoch_nanos == 0 {
+        return Err(c.err(
+            "timing.epoch_nanos",
+            "must not be 0 (Foxglove treats 0 as no time)".into(),
+        ));
+    }
+    if t.duration_s * 1e9 / t.arm_period_nanos as f64 > 1e10 {
+        return Err(c.err("timing.duration_s", "more than 1e10 arm steps".into()));
+    }
+    c.finite_each("task.start_m", &s.task.start_m)?;
+    c.finite_each("task.goal_m", &s.task.goal_m)?;
+    c.non_negative("task.move_duration_s", s.task.move_duration_s)?;
+    c.positive("initial.reach_m", s.initial.reach_m)?;
+    c.finite("initial.arm_yaw_rad", s.initial.arm_yaw_rad)?;
+    if let Some(h) = s.initial.heading_rad {
+        c.finite("initial.heading_rad", h)?;
+    }
+    let a = &s.arm;
+    c.each("arm.link_lengths_m", &a.link_lengths_m, Checker::positive)?;
+    c.each("arm.link_masses_kg", &a.link_masses_kg, Checker::positive)?;
+    c.positive("arm.link1_radius_m", a.link1_radius_m)?;
+    c.each(
+        "arm.viscous_friction_nms_per_rad",
+        &a.viscous_friction_nms_per_rad,
+        Checker::non_negative,
+    )?;
+    c.each(
+        "arm.coulomb_friction_nm",
+        &a.coulomb_friction_nm,
+        Checker::non_negative,
+    )?;
+    c.positive("arm.coulomb_smoothing_rad_per_s", a.coulomb_smoothing_rad_per_s)?;
+    c.non_negative("arm.gravity_mps2", a.gravity_mps2)?;
+    let p = &s.platform;
+    c.positive("platform.wheel_radius_m", p.wheel_radius_m)?;
+    c.positive("platform.half_track_m", p.half_track_m)?;
+    c.non_negative("platform.control_point_offset_m", p.control_point_offset_m)?;
+    c.positive(
+        "platform.wheel_speed_limit_rad_per_s",
+        p.wheel_speed_limit_rad_per_s,
+    )?;
+    c.positive("pid.beta_rad_per_s", s.pid.beta_rad_per_s)?;
+    if c.finite("pid.pole_ratio", s.pid.pole_ratio)? <= 1.0 {
+        return Err(c.err(
+            "pid.pole_ratio",
+            format!("must be greater than 1 (eq. 27), got {}", s.pid.pole_ratio),
+        ));
+    }
+    c.each("pid.torque_limit_nm", &s.pid.torque_limit_nm, Checker::positive)?;
+    let pc = &s.precompensator;
+    c.each(
+        "precompensator.error_scale_rad",
+        &pc.error_scale_rad,
+        Checker::positive,
+    )?;
+    c.each(
+        "precompensator.delta_error_scale_rad",
+        &pc.delta_error_scale_rad,
+        Checker::positive,
+    )?;
+    c.each(
+        "precompensator.output_scale_rad",
+        &pc.output_scale_rad,
+        Checker::non_negative,
+    )?;
+    let pl = &s.platform_controller;
+    c.positive("platform_controller.reach_time_s", pl.reach_time_s)?;
+    c.positive("platform_controller.steering_time_s", pl.steering_time_s)?;
+    c.positive("platform_controller.max_speed_mps", pl.max_speed_mps)?;
+    let n = &s.network;
+    c.positive("network.learning_rate", n.learning_rate)?;
+    c.positive("network.rate_increase", n.rate_increase)?;
+    c.positive("network.rate_decrease", n.rate_decrease)?;
+    c.positive("network.rate_min", n.rate_min)?;
+    c.positive("network.rate_max", n.rate_max)?;
+    if n.rate_min > n.rate_max {
+        return Err(c.err(
+            "network.rate_min",
+            format!("must not exceed network.rate_max ({})", n.rate_max),
+        ));
+    }
+    c.non_negative("network.tolerance_m", n.tolerance_m)?;
+    c.non_negative("network.lm_damping", n.lm_damping)?;
+    c.non_negative("metrics.settle_s", s.metrics.settle_s)?;
+    let height = s.task.start_m[2];
+    if crate::model::kinematics::arm_pitch_for(
+        &a.link_lengths_m,
+        s.initial.reach_m,
+        height,
+        s.initial.elbow_up,
+    )
+    .is_none()
+    {
+        return Err(c.err(
+            "initial.reach_m",
+            format!(
+                "the arm cannot reach {} m out at height {height} m with links {:?}",
+                s.initial.reach_m, a.link_lengths_m
+            ),
+        ));
+    }
+    Ok(())
+}

@@ -1,0 +1,470 @@
+//! The multi-rate simulation of a scenario: plant and joint controllers at the arm period,
+//! network and platform controller at the coordinator period (DESIGN.md §3).
+//!
+//! Per arm tick n (time t = n·dt):
+//! 1. on coordinator ticks, the network reads the measured state and the desired end-effector
+//!    position one coordinator period ahead and produces the references for then; the platform
+//!    controller turns the B reference into wheel speeds held until the next coordinator tick;
+//! 2. each joint's reference θd moves linearly from the previous coordinator reference to the
+//!    new one (θ̇d is that slope), so the PID sees a continuous ramp, not a staircase;
+//! 3. per joint, the precompensator makes θc and the PID the torque;
+//! 4. the arm is integrated by RK4 and the platform by its odometry over dt.
+//!
+//! Time is integer nanoseconds (DESIGN.md §4); seconds are derived from it, never summed.
+
+use nalgebra::Vector3;
+
+use crate::control::network::CoordinatedReference;
+use crate::control::{
+    Network, NetworkInput, NetworkOutput, Pid, PidGains, PidInput, PidOutput, PlatformControlInput,
+    PlatformControlOutput, PlatformController, Precompensator, PrecompensatorInput, PrecompensatorOutput,
+};
+use crate::model::kinematics::{arm_pitch_for, world_from_tool_m};
+use crate::model::{ArmDynamics, ArmState, PlatformParams, PlatformState, WheelSpeeds};
+use crate::scenario::{CoordinationMode, LoadedScenario, Scenario};
+
+/// Everything about the plant at one instant, as a later recording stores it: per joint q, qd,
+/// qdd (forward dynamics at this state and torque), applied and friction torque, so that the
+/// dynamics can be checked from the record alone.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlantSample {
+    pub time_nanos: u64,
+    pub arm: ArmState,
+    pub qdd_rad_per_s2: Vector3<f64>,
+    pub applied_torque_nm: Vector3<f64>,
+    pub friction_torque_nm: Vector3<f64>,
+    pub platform: PlatformState,
+    pub wheels: WheelSpeeds,
+    pub tool_world_m: Vector3<f64>,
+    pub desired_tool_world_m: Vector3<f64>,
+}
+
+/// One joint's controller step: precompensator then PID.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct JointStep {
+    pub joint: usize,
+    pub desired_rate_rad_per_s: f64,
+    pub precompensator_input: PrecompensatorInput,
+    pub precompensator_output: PrecompensatorOutput,
+    pub pid_input: PidInput,
+    pub pid_output: PidOutput,
+}
+
+/// Hooks called as the run proceeds, in simulation order; the recorder implements them.
+pub trait Observer {
+    fn coordinator(&mut self, _time_nanos: u64, _input: &NetworkInput, _output: &NetworkOutput) {}
+    fn platform_control(
+        &mut self,
+        _time_nanos: u64,
+        _input: &PlatformControlInput,
+        _output: &PlatformControlOutput,
+    ) {
+    }
+    fn joint(&mut self, _time_nanos: u64, _step: &JointStep) {}
+    /// The plant after a tick; also called once for the initial state.
+    fn plant(&mut self, _sample: &PlantSample) {}
+}
+
+/// An observer that keeps nothing.
+pub struct NoObserver;
+impl Observer for NoObserver {}
+
+/// End-effector tracking error statistics over a window of samples.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ErrorStats {
+    pub samples: u64,
+    sum_sq_axis_m2: [f64; 3],
+    pub max_axis_m: [f64; 3],
+    pub max_m: f64,
+}
+
+impl ErrorStats {
+    fn add(&mut self, error_m: &Vector3<f64>) {
+        self.samples += 1;
+        for i in 0..3 {
+            self.sum_sq_axis_m2[i] += error_m[i] * error_m[i];
+            self.max_axis_m[i] = self.max_axis_m[i].max(error_m[i].abs());
+        }
+        self.max_m = self.max_m.max(error_m.norm());
+    }
+
+    pub fn rms_axis_m(&self) -> [f64; 3] {
+        let n = self.samples.max(1) as f64;
+        self.sum_sq_axis_m2.map(|s| (s / n).sqrt())
+    }
+
+    /// RMS of the Euclidean distance.
+    pub fn rms_m(&self) -> f64 {
+        let n = self.samples.max(1) as f64;
+        (self.sum_sq_axis_m2.iter().sum::<f64>() / n).sqrt()
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RunSummary {
+    pub arm_steps: u64,
+    pub coordinator_steps: u64,
+    pub duration_s: f64,
+    pub whole_run: ErrorStats,
+    pub after_settle: ErrorStats,
+    pub settle_s: f64,
+    /// ∫τ²dt per joint.
+    pub control_effort_nm2s: [f64; 3],
+    pub saturated_steps: [u64; 3],
+    pub network_iterations: u64,
+    pub network_max_residual_m: f64,
+    pub platform_path_length_m: f64,
+    pub final_tool_world_m: [f64; 3],
+    pub final_platform_b_m: [f64; 2],
+    pub final_arm_q_rad: [f64; 3],
+    /// Extremes of θ2, θ3 over the run: how far the arm was driven from its start posture.
+    pub arm_q_min_rad: [f64; 3],
+    pub arm_q_max_rad: [f64; 3],
+}
+
+/// The running system: plant, controllers and the references between coordinator ticks.
+#[derive(Debug, Clone)]
+pub struct Simulation {
+    pub scenario: Scenario,
+    dynamics: ArmDynamics,
+    platform_params: PlatformParams,
+    pub arm: ArmState,
+    pub platform: PlatformState,
+    precompensators: [Precompensator; 3],
+    pids: [Pid; 3],
+    platform_controller: PlatformController,
+    network: Network,
+    wheels: WheelSpeeds,
+    /// Joint references at the last coordinator tick and the slope towards the next one;
+    /// element 0 is the arm's heading in the world, θ = θ1 + φ (see [`Simulation::step`]).
+    arm_reference_from_rad: [f64; 3],
+    arm_reference_rate_rad_per_s: [f64; 3],
+    /// B reference (kinematic mode interpolates B like the joints).
+    b_reference_from_m: [f64; 2],
+    b_reference_rate_mps: [f64; 2],
+    last_reference: Option<CoordinatedReference>,
+    tick: u64,
+    ticks_per_coordinator: u64,
+    last_applied_torque_nm: Vector3<f64>,
+}
+
+/// Initial plant state: the tool at the task's start with the arm in the configured posture.
+pub fn initial_state(s: &Scenario) -> (ArmState, PlatformState) {
+    let [x0, y0, z0] = s.task.start_m;
+    let heading_rad = s
+        .initial
+        .heading_rad
+        .unwrap_or_else(|| crate::math::atan2(s.task.goal_m[1] - y0, s.task.goal_m[0] - x0));
+    let (q2, q3) = arm_pitch_for(&s.arm.link_lengths_m, s.initial.reach_m, z0, s.initial.elbow_up)
+        .expect("validated: the start posture is reachable");
+    let q1 = s.initial.arm_yaw_rad;
+    let (sin_t, cos_t) = crate::math::sin_cos(q1 + heading_rad);
+    let b_x = x0 - s.initial.reach_m * cos_t;
+    let b_y = y0 - s.initial.reach_m * sin_t;
+    let arm = ArmState {
+        q_rad: Vector3::new(q1, q2, q3),
+        qd_rad_per_s: Vector3::zeros(),
+    };
+    (arm, s.platform.state_with_control_point(b_x, b_y, heading_rad))
+}
+
+impl Simulation {
+    pub fn new(loaded: &LoadedScenario) -> Self {
+        let s = loaded.scenario.clone();
+        let dynamics = ArmDynamics::new(s.arm.clone());
+        let inertia = dynamics.constant_inertia_kgm2();
+        let (arm, platform) = initial_state(&s);
+        // Bumpless start: each integrator starts with the torque that holds the arm against
+        // gravity, so the run begins in equilibrium instead of with a sag the PID must undo.
+        let holding_nm = dynamics.gravity_nm(&arm.q_rad);
+        let pids = std::array::from_fn(|i| {
+            let gains = PidGains::pole_placement(inertia[i], s.pid.beta_rad_per_s, s.pid.pole_ratio);
+            let mut pid = Pid::new(gains, s.pid.torque_limit_nm[i], s.pid.anti_windup);
+            pid.state.integral_rad_s = holding_nm[i] / gains.ki_nm_per_rad_s;
+            pid
+        });
+        let precompensators = std::array::from_fn(|i| {
+            Precompensator::new(loaded.precompensator_rules.engine.clone(), &s.precompensator, i)
+        });
+        let platform_controller = PlatformController::new(
+            loaded.platform_rules.engine.clone(),
+            s.platform_controller.clone(),
+            s.platform.clone(),
+        );
+        let network = Network::new(s.network.clone(), s.arm.link_lengths_m);
+        let (b_x, b_y) = s.platform.control_point_m(&platform);
+        Simulation {
+            ticks_per_coordinator: s.timing.coordinator_period_nanos / s.timing.arm_period_nanos,
+            platform_params: s.platform.clone(),
+            dynamics,
+            arm,
+            platform,
+            precompensators,
+            pids,
+            platform_controller,
+            network,
+            wheels: WheelSpeeds::default(),
+            arm_reference_from_rad: [arm.q_rad[0] + platform.heading_rad, arm.q_rad[1], arm.q_rad[2]],
+            arm_reference_rate_rad_per_s: [0.0; 3],
+            b_reference_from_m: [b_x, b_y],
+            b_reference_rate_mps: [0.0; 2],
+            last_reference: None,
+            tick: 0,
+            last_applied_torque_nm: holding_nm,
+            scenario: s,
+        }
+    }
+
+    pub fn time_nanos(&self) -> u64 {
+        self.tick * self.scenario.timing.arm_period_nanos
+    }
+
+    pub fn total_ticks(&self) -> u64 {
+        let t = &self.scenario.timing;
+        (t.duration_s * 1e9 / t.arm_period_nanos as f64).round() as u64
+    }
+
+    fn seconds(nanos: u64) -> f64 {
+        nanos as f64 * 1e-9
+    }
+
+    pub fn tool_world_m(&self) -> Vector3<f64> {
+        let (b_x, b_y) = self.platform_params.control_point_m(&self.platform);
+        world_from_tool_m(
+            &self.scenario.arm.link_lengths_m,
+            b_x,
+            b_y,
+            self.platform.heading_rad,
+            &self.arm.q_rad,
+        )
+    }
+
+    /// The plant as it is now, with qdd evaluated for the torque last applied.
+    pub fn sample(&self) -> PlantSample {
+        let t_nanos = self.time_nanos();
+        let desired = self.scenario.task.desired_m(Self::seconds(t_nanos));
+        PlantSample {
+            time_nanos: t_nanos,
+            arm: self.arm,
+            qdd_rad_per_s2: self
+                .dynamics
+                .forward_dynamics(&self.arm, &self.last_applied_torque_nm),
+            applied_torque_nm: self.last_applied_torque_nm,
+            friction_torque_nm: self.dynamics.friction_nm(&self.arm.qd_rad_per_s),
+            platform: self.platform,
+            wheels: self.wheels,
+            tool_world_m: self.tool_world_m(),
+            desired_tool_world_m: Vector3::from(desired),
+        }
+    }
+
+    fn coordinate(&mut self, observer: &mut dyn Observer) {
+        let t_nanos = self.time_nanos();
+        let period_nanos = self.scenario.timing.coordinator_period_nanos;
+        let period_s = Self::seconds(period_nanos);
+        let (b_x, b_y) = self.platform_params.control_point_m(&self.platform);
+        let heading = self.platform.heading_rad;
+        let q = &self.arm.q_rad;
+        let input = NetworkInput {
+            q: [q[0] + heading, q[1], q[2], b_x, b_y],
+            heading_rad: heading,
+            target_m: self
+                .scenario
+                .task
+                .desired_m(Self::seconds(t_nanos + period_nanos)),
+        };
+        let output = self.network.step(&input);
+        observer.coordinator(t_nanos, &input, &output);
+        let r = output.reference;
+        // The ramp starts where the previous one was heading: continuous references.
+        let world_reference =
+            |r: &CoordinatedReference| [r.arm_heading_world_rad, r.arm_q_rad[1], r.arm_q_rad[2]];
+        if let Some(prev) = self.last_reference {
+            self.arm_reference_from_rad = world_reference(&prev);
+            self.b_reference_from_m = [prev.b_x_m, prev.b_y_m];
+        }
+        let to = world_reference(&r);
+        self.arm_reference_rate_rad_per_s =
+            std::array::from_fn(|i| (to[i] - self.arm_reference_from_rad[i]) / period_s);
+        self.b_reference_rate_mps = [
+            (r.b_x_m - self.b_reference_from_m[0]) / period_s,
+            (r.b_y_m - self.b_reference_from_m[1]) / period_s,
+        ];
+        self.last_reference = Some(r);
+
+        if self.scenario.coordination.mode == CoordinationMode::ClosedLoop {
+            let pin = PlatformControlInput {
+                goal_x_m: r.b_x_m,
+                goal_y_m: r.b_y_m,
+                b_x_m: b_x,
+                b_y_m: b_y,
+                heading_rad: heading,
+            };
+            let pout = self.platform_controller.step(&pin);
+            observer.platform_control(t_nanos, &pin, &pout);
+            self.wheels = pout.wheels;
+        }
+    }
+
+    /// Seconds since the last coordinator tick at arm tick `tick`.
+    fn since_coordinator_s(&self, tick: u64) -> f64 {
+        let phase = tick % self.ticks_per_coordinator;
+        Self::seconds(phase * self.scenario.timing.arm_period_nanos)
+    }
+
+    /// Advances by one arm period.
+    pub fn step(&mut self, observer: &mut dyn Observer) {
+        if self.tick % self.ticks_per_coordinator == 0 {
+            self.coordinate(observer);
+        }
+        let t_nanos = self.time_nanos();
+        let dt_s = Self::seconds(self.scenario.timing.arm_period_nanos);
+        match self.scenario.coordination.mode {
+            CoordinationMode::ClosedLoop => {
+                let since_s = self.since_coordinator_s(self.tick);
+                // θ1 = θ − φ (eq. 56) with the heading and yaw rate of this instant.
+                let heading_rate_rad_per_s = self.platform_params.yaw_rate_rad_per_s(&self.wheels);
+                let mut torque = Vector3::zeros();
+                for i in 0..3 {
+                    let (mut rate, mut desired) = (
+                        self.arm_reference_rate_rad_per_s[i],
+                        self.arm_reference_from_rad[i] + self.arm_reference_rate_rad_per_s[i] * since_s,
+                    );
+                    if i == 0 {
+                        rate -= heading_rate_rad_per_s;
+                        desired -= self.platform.heading_rad;
+                    }
+                    let pre_in = PrecompensatorInput {
+                        desired_rad: desired,
+                        measured_rad: self.arm.q_rad[i],
+                    };
+                    let pre_out = self.precompensators[i].step(&pre_in);
+                    let pid_in = PidInput {
+                        error_rad: pre_out.corrected_rad - self.arm.q_rad[i],
+                        error_rate_rad_per_s: rate - self.arm.qd_rad_per_s[i],
+                        dt_s,
+                    };
+                    let pid_out = self.pids[i].step(&pid_in);
+                    torque[i] = pid_out.torque_nm;
+                    observer.joint(
+                        t_nanos,
+                        &JointStep {
+                            joint: i,
+                            desired_rate_rad_per_s: rate,
+                            precompensator_input: pre_in,
+                            precompensator_output: pre_out,
+                            pid_input: pid_in,
+                            pid_output: pid_out,
+                        },
+                    );
+                }
+                self.arm = self.dynamics.rk4_step(&self.arm, &torque, dt_s);
+                self.platform = self.platform_params.step(&self.platform, &self.wheels, dt_s);
+                self.last_applied_torque_nm = torque;
+            }
+            CoordinationMode::Kinematic => {
+                // References are the state: no dynamics, no controllers.
+                let since_s = self.since_coordinator_s(self.tick) + dt_s;
+                let mut q = std::array::from_fn::<f64, 3, _>(|i| {
+                    self.arm_reference_from_rad[i] + self.arm_reference_rate_rad_per_s[i] * since_s
+                });
+                q[0] -= self.platform.heading_rad;
+                self.arm = ArmState {
+                    q_rad: Vector3::from(q),
+                    qd_rad_per_s: Vector3::from(self.arm_reference_rate_rad_per_s),
+                };
+                let b_x = self.b_reference_from_m[0] + self.b_reference_rate_mps[0] * since_s;
+                let b_y = self.b_reference_from_m[1] + self.b_reference_rate_mps[1] * since_s;
+                self.platform =
+                    self.platform_params
+                        .state_with_control_point(b_x, b_y, self.platform.heading_rad);
+            }
+        }
+        self.tick += 1;
+    }
+
+    /// Runs the scenario to its end.
+    pub fn run(&mut self, observer: &mut dyn Observer) -> RunSummary {
+        let total = self.total_ticks();
+        let settle_s = self.scenario.metrics.settle_s;
+        let mut summary = RunSummary {
+            arm_steps: total,
+            settle_s,
+            arm_q_min_rad: self.arm.q_rad.into(),
+            arm_q_max_rad: self.arm.q_rad.into(),
+            ..RunSummary::default()
+        };
+        observer.plant(&self.sample());
+        let dt_s = Self::seconds(self.scenario.timing.arm_period_nanos);
+        let mut previous_b = self.platform_params.control_point_m(&self.platform);
+        while self.tick < total {
+            if self.tick % self.ticks_per_coordinator == 0 {
+                summary.coordinator_steps += 1;
+            }
+            self.step(observer);
+            let sample = self.sample();
+            observer.plant(&sample);
+            let error = sample.tool_world_m - sample.desired_tool_world_m;
+            summary.whole_run.add(&error);
+            if Self::seconds(sample.time_nanos) >= settle_s {
+                summary.after_settle.add(&error);
+            }
+            for i in 0..3 {
+                let tau = sample.applied_torque_nm[i];
+                summary.control_effort_nm2s[i] += tau * tau * dt_s;
+                if tau.abs() >= self.scenario.pid.torque_limit_nm[i] {
+                    summary.saturated_steps[i] += 1;
+                }
+                summary.arm_q_min_rad[i] = summary.arm_q_min_rad[i].min(sample.arm.q_rad[i]);
+                summary.arm_q_max_rad[i] = summary.arm_q_max_rad[i].max(sample.arm.q_rad[i]);
+            }
+            let b = self.platform_params.control_point_m(&self.platform);
+            summary.platform_path_length_m += crate::math::hypot(b.0 - previous_b.0, b.1 - previous_b.1);
+            previous_b = b;
+        }
+        summary.duration_s = Self::seconds(self.time_nanos());
+        let tool = self.tool_world_m();
+        summary.final_tool_world_m = tool.into();
+        summary.final_platform_b_m = [previous_b.0, previous_b.1];
+        summary.final_arm_q_rad = self.arm.q_rad.into();
+        summary
+    }
+}
+
+/// Tracks the network's work across a run (iterations, worst residual) for the summary.
+pub struct NetworkStats<'a, O: Observer + ?Sized> {
+    pub inner: &'a mut O,
+    pub iterations: u64,
+    pub max_residual_m: f64,
+}
+
+impl<O: Observer + ?Sized> Observer for NetworkStats<'_, O> {
+    fn coordinator(&mut self, t: u64, input: &NetworkInput, output: &NetworkOutput) {
+        self.iterations += output.iterations as u64;
+        self.max_residual_m = self.max_residual_m.max(output.final_error_m);
+        self.inner.coordinator(t, input, output);
+    }
+    fn platform_control(&mut self, t: u64, input: &PlatformControlInput, output: &PlatformControlOutput) {
+        self.inner.platform_control(t, input, output);
+    }
+    fn joint(&mut self, t: u64, step: &JointStep) {
+        self.inner.joint(t, step);
+    }
+    fn plant(&mut self, sample: &PlantSample) {
+        self.inner.plant(sample);
+    }
+}
+
+/// Runs a loaded scenario from its initial state and summarises it.
+pub fn run(loaded: &LoadedScenario, observer: &mut dyn Observer) -> RunSummary {
+    let mut sim = Simulation::new(loaded);
+    let mut stats = NetworkStats {
+        inner: observer,
+        iterations: 0,
+        max_residual_m: 0.0,
+    };
+    let mut summary = sim.run(&mut stats);
+    summary.network_iterations = stats.iterations;
+    summary.network_max_residual_m = stats.max_residual_m;
+    summary
+}
