@@ -6,6 +6,7 @@
 
 pub mod engine;
 pub mod fcl;
+pub mod fld;
 mod model;
 
 pub use engine::Engine;
