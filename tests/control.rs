@@ -1,3 +1,5 @@
+#![allow(clippy::needless_range_loop)] // index loops read like the equations they check
+
 //! The controllers: every derivative the network uses against finite differences, its update
 //! rules against the printed equations, PID gains against the poles they place.
 

@@ -130,7 +130,7 @@ fn assert_matches_naive(text: &str, lo: [f64; 2], hi: [f64; 2], tolerance: f64) 
     let mut worst = 0.0f64;
     for p in points(60, lo, hi, 7) {
         e.eval(&p, &mut out);
-        let naive = naive_eval(&fb, &p, 2_000_000)[0];
+        let naive = naive_eval(&fb, &p, 200_000)[0];
         worst = worst.max((out[0] - naive).abs());
         assert!(
             (out[0] - naive).abs() < tolerance,

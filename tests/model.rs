@@ -166,8 +166,10 @@ fn coriolis_and_gravity_follow_from_lagrange_by_finite_differences() {
 
 #[test]
 fn inverse_and_forward_dynamics_agree() {
-    let mut p = ArmParams::default();
-    p.coulomb_friction_nm = [0.5, 0.3, 0.1];
+    let p = ArmParams {
+        coulomb_friction_nm: [0.5, 0.3, 0.1],
+        ..Default::default()
+    };
     let dynamics = ArmDynamics::new(p);
     for (k, q) in grid().into_iter().enumerate() {
         let state = ArmState {
@@ -195,8 +197,10 @@ fn inverse_and_forward_dynamics_agree() {
 
 #[test]
 fn unactuated_frictionless_arm_conserves_energy_for_ten_seconds() {
-    let mut p = ArmParams::default();
-    p.viscous_friction_nms_per_rad = [0.0; 3];
+    let p = ArmParams {
+        viscous_friction_nms_per_rad: [0.0; 3],
+        ..Default::default()
+    };
     let dynamics = ArmDynamics::new(p);
     let mut state = ArmState {
         q_rad: Vector3::new(0.0, 0.3, -0.6),

@@ -15,7 +15,8 @@ use crate::error::{Error, Result};
 /// Most terms one input or output may have, and most output pieces that may overlap in one
 /// interval; bounds the stack buffers that keep evaluation free of allocation.
 pub const MAX_TERMS_TOTAL: usize = 256;
-const MAX_OVERLAP: usize = 16;
+const MAX_OVERLAP: usize = 8;
+const NO_TERM: u32 = u32::MAX;
 const MAX_CANDIDATES: usize = 2 + MAX_OVERLAP + 3 * MAX_OVERLAP * (MAX_OVERLAP - 1) / 2;
 
 #[derive(Debug, Clone, Copy)]
@@ -73,6 +74,16 @@ pub struct Engine {
     input_terms: Vec<InputTerm>,
     points: Vec<(f64, f64)>,
     rules: Vec<CompiledRule>,
+    /// Rules indexed by their first antecedent's flat input term, for AND rules whose first
+    /// antecedent is not negated: such a rule cannot fire unless that term has a non-zero
+    /// degree, so evaluation visits only the rules of the (few) active terms.
+    /// `by_first_term[by_first_offset[t]..by_first_offset[t + 1]]` are term t's rules.
+    by_first_offset: Vec<u32>,
+    /// (rule, its second antecedent's flat term or `NO_TERM`): the second term is checked
+    /// before the rule is evaluated, which skips most rules of a grid for a few loads.
+    by_first_term: Vec<(u32, u32)>,
+    /// The rules that must always be evaluated (OR, or a negated first antecedent).
+    always: Vec<u32>,
     /// (flat input term index, negated)
     antecedents: Vec<(u32, bool)>,
     /// flat output term index
@@ -191,7 +202,31 @@ impl Engine {
             outputs.push(out);
         }
 
+        let mut by_first: Vec<Vec<(u32, u32)>> = vec![Vec::new(); input_terms.len()];
+        let mut always = Vec::new();
+        for (k, r) in rules.iter().enumerate() {
+            let ants =
+                &antecedents[r.antecedent_start as usize..(r.antecedent_start + r.antecedent_len) as usize];
+            let second = match ants.get(1) {
+                Some(&(t, false)) => t,
+                _ => NO_TERM,
+            };
+            match (r.connective, ants.first()) {
+                (Connective::And, Some(&(t, false))) => by_first[t as usize].push((k as u32, second)),
+                _ => always.push(k as u32),
+            }
+        }
+        let mut by_first_offset = vec![0u32];
+        let mut by_first_term = Vec::new();
+        for list in &by_first {
+            by_first_term.extend_from_slice(list);
+            by_first_offset.push(by_first_term.len() as u32);
+        }
+
         Ok(Engine {
+            by_first_offset,
+            by_first_term,
+            always,
             input_count: fb.inputs.len(),
             input_term_offset,
             input_terms,
@@ -229,8 +264,27 @@ impl Engine {
         self.eval_inner(inputs, outputs, Some(firing));
     }
 
+    /// Dispatches to a copy of the evaluator whose stack buffers fit this rule base, so that
+    /// small rule bases do not pay for clearing buffers sized for the largest.
     #[inline]
-    fn eval_inner(&self, inputs: &[f64], outputs: &mut [f64], mut firing: Option<&mut [f64]>) {
+    fn eval_inner(&self, inputs: &[f64], outputs: &mut [f64], firing: Option<&mut [f64]>) {
+        let needed = self.input_terms.len().max(self.output_term_total);
+        if needed <= 16 {
+            self.eval_sized::<16>(inputs, outputs, firing)
+        } else if needed <= 64 {
+            self.eval_sized::<64>(inputs, outputs, firing)
+        } else {
+            self.eval_sized::<MAX_TERMS_TOTAL>(inputs, outputs, firing)
+        }
+    }
+
+    #[inline]
+    fn eval_sized<const N: usize>(
+        &self,
+        inputs: &[f64],
+        outputs: &mut [f64],
+        mut firing: Option<&mut [f64]>,
+    ) {
         assert_eq!(inputs.len(), self.input_count, "wrong number of inputs");
         assert_eq!(outputs.len(), self.outputs.len(), "wrong number of outputs");
         if inputs.iter().any(|x| x.is_nan()) {
@@ -240,7 +294,7 @@ impl Engine {
             }
             return;
         }
-        let mut degree = [0.0f64; MAX_TERMS_TOTAL];
+        let mut degree = [0.0f64; N];
         for (i, &x) in inputs.iter().enumerate() {
             let (start, end) = (self.input_term_offset[i], self.input_term_offset[i + 1]);
             for (d, term) in degree[start..end].iter_mut().zip(&self.input_terms[start..end]) {
@@ -252,47 +306,77 @@ impl Engine {
                 };
             }
         }
-        let mut alpha = [0.0f64; MAX_TERMS_TOTAL];
-        for (k, r) in self.rules.iter().enumerate() {
-            let ants = &self.antecedents
-                [r.antecedent_start as usize..(r.antecedent_start + r.antecedent_len) as usize];
-            let mut strength: f64 = match r.connective {
-                Connective::And => 1.0,
-                Connective::Or => 0.0,
-            };
-            for &(t, negated) in ants {
-                let d = if negated {
-                    1.0 - degree[t as usize]
-                } else {
-                    degree[t as usize]
-                };
-                strength = match (r.connective, r.and, r.or) {
-                    (Connective::And, AndMethod::Min, _) => strength.min(d),
-                    (Connective::And, AndMethod::Prod, _) => strength * d,
-                    (Connective::Or, _, OrMethod::Max) => strength.max(d),
-                    (Connective::Or, _, OrMethod::Asum) => strength + d - strength * d,
-                };
-            }
-            strength *= r.weight;
-            if let Some(f) = firing.as_deref_mut() {
-                f[k] = strength;
-            }
-            if strength > 0.0 {
-                for &c in &self.consequents
-                    [r.consequent_start as usize..(r.consequent_start + r.consequent_len) as usize]
-                {
-                    let a = &mut alpha[c as usize];
-                    *a = a.max(strength);
+        let mut alpha = [0.0f64; N];
+        if let Some(f) = firing.as_deref_mut() {
+            f.fill(0.0);
+        }
+        // Max accumulation is exact and order-free, so visiting rules by active term gives
+        // the same bits as visiting them in file order.
+        let input_term_count = self.input_terms.len();
+        for (t, &d) in degree[..input_term_count].iter().enumerate() {
+            if d > 0.0 {
+                let range = self.by_first_offset[t] as usize..self.by_first_offset[t + 1] as usize;
+                for &(k, second) in &self.by_first_term[range] {
+                    if second == NO_TERM || degree[second as usize] > 0.0 {
+                        self.fire(k as usize, &degree, &mut alpha, firing.as_deref_mut());
+                    }
                 }
             }
         }
-        debug_assert!(self.output_term_total <= MAX_TERMS_TOTAL);
+        for &k in &self.always {
+            self.fire(k as usize, &degree, &mut alpha, firing.as_deref_mut());
+        }
         for (out, value) in self.outputs.iter().zip(outputs.iter_mut()) {
             let alpha = &alpha[out.term_offset..out.term_offset + out.term_count];
             *value = match out.method {
                 Defuzzification::Cogs => cogs(alpha, &out.singletons, out.default),
                 Defuzzification::Cog => cog(out, alpha),
             };
+        }
+    }
+}
+
+impl Engine {
+    #[inline]
+    fn fire(&self, k: usize, degree: &[f64], alpha: &mut [f64], firing: Option<&mut [f64]>) {
+        let r = &self.rules[k];
+        let ants =
+            &self.antecedents[r.antecedent_start as usize..(r.antecedent_start + r.antecedent_len) as usize];
+        let degree_of = |&(t, negated): &(u32, bool)| {
+            let d = degree[t as usize];
+            if negated {
+                1.0 - d
+            } else {
+                d
+            }
+        };
+        // Plain comparisons: inputs are known not to be NaN here.
+        let strength: f64 = match (r.connective, r.and, r.or) {
+            (Connective::And, AndMethod::Min, _) => {
+                ants.iter()
+                    .map(degree_of)
+                    .fold(1.0, |a, d| if d < a { d } else { a })
+            }
+            (Connective::And, AndMethod::Prod, _) => ants.iter().map(degree_of).product(),
+            (Connective::Or, _, OrMethod::Max) => {
+                ants.iter()
+                    .map(degree_of)
+                    .fold(0.0, |a, d| if d > a { d } else { a })
+            }
+            (Connective::Or, _, OrMethod::Asum) => ants.iter().map(degree_of).fold(0.0, |a, d| a + d - a * d),
+        } * r.weight;
+        if let Some(f) = firing {
+            f[k] = strength;
+        }
+        if strength > 0.0 {
+            for &c in &self.consequents
+                [r.consequent_start as usize..(r.consequent_start + r.consequent_len) as usize]
+            {
+                let a = &mut alpha[c as usize];
+                if strength > *a {
+                    *a = strength;
+                }
+            }
         }
     }
 }
@@ -390,8 +474,8 @@ fn line_ends(p: &[(f64, f64)], a: f64, b: f64, mid: f64) -> (f64, f64) {
 
 #[inline]
 fn cog(out: &CompiledOutput, alpha: &[f64]) -> f64 {
-    let mut area = 0.0;
-    let mut moment = 0.0;
+    let mut area2 = 0.0;
+    let mut moment6 = 0.0;
     // Active pieces of the current interval: (level, slope, intercept).
     let mut act = [(0.0f64, 0.0f64, 0.0f64); MAX_OVERLAP];
     let prod = out.activation == Activation::Prod;
@@ -412,56 +496,106 @@ fn cog(out: &CompiledOutput, alpha: &[f64]) -> f64 {
         if k == 0 {
             continue;
         }
-        let act = &act[..k];
-        let f = |x: f64| {
-            let mut y = 0.0f64;
-            for &(level, m, c) in act {
-                y = y.max(level.min(m * x + c));
-            }
-            y
-        };
-        let mut xs = [0.0f64; MAX_CANDIDATES];
-        let mut n = 0;
-        let mut push = |x: f64, xs: &mut [f64; MAX_CANDIDATES]| {
-            if x > iv.lo && x < iv.hi {
-                xs[n] = x;
-                n += 1;
-            }
-        };
-        // Where a line meets its clipping level, and where two clipped lines can cross.
-        for (i, &(li, mi, ci)) in act.iter().enumerate() {
-            if mi != 0.0 && li.is_finite() {
-                push((li - ci) / mi, &mut xs);
-            }
-            for &(lj, mj, cj) in &act[..i] {
-                if mi != mj {
-                    push((cj - ci) / (mi - mj), &mut xs);
-                }
-                if mi != 0.0 && lj.is_finite() {
-                    push((lj - ci) / mi, &mut xs);
-                }
-                if mj != 0.0 && li.is_finite() {
-                    push((li - cj) / mj, &mut xs);
-                }
-            }
-        }
-        let inner = &mut xs[..n];
-        insertion_sort(inner);
-        let mut x0 = iv.lo;
-        let mut f0 = f(x0);
-        for &x1 in inner.iter().chain(std::iter::once(&iv.hi)) {
-            let f1 = f(x1);
+        // Accumulate 2·area and 6·moment; the constant factors are applied once at the end.
+        let mut piece = |x0: f64, f0: f64, x1: f64, f1: f64| {
             let h = x1 - x0;
-            area += 0.5 * h * (f0 + f1);
-            moment += h * (x0 * (2.0 * f0 + f1) + x1 * (f0 + 2.0 * f1)) / 6.0;
-            x0 = x1;
-            f0 = f1;
+            area2 += h * (f0 + f1);
+            moment6 += h * (x0 * (2.0 * f0 + f1) + x1 * (f0 + 2.0 * f1));
+        };
+        if k == 1 {
+            // One clipped line: at most one corner, where it meets its level.
+            let (level, m, c) = act[0];
+            let at = |x: f64| {
+                let y = m * x + c;
+                if y < level {
+                    y
+                } else {
+                    level
+                }
+            };
+            let corner = if m != 0.0 && level.is_finite() {
+                (level - c) / m
+            } else {
+                f64::NAN
+            };
+            if corner > iv.lo && corner < iv.hi {
+                piece(iv.lo, at(iv.lo), corner, level);
+                piece(corner, level, iv.hi, at(iv.hi));
+            } else {
+                piece(iv.lo, at(iv.lo), iv.hi, at(iv.hi));
+            }
+            continue;
+        }
+        if k == 2 {
+            envelope::<5>(&act[..k], iv.lo, iv.hi, &mut piece);
+        } else if k == 3 {
+            envelope::<12>(&act[..k], iv.lo, iv.hi, &mut piece);
+        } else {
+            envelope::<MAX_CANDIDATES>(&act[..k], iv.lo, iv.hi, &mut piece);
         }
     }
-    if area > 0.0 {
-        moment / area
+    if area2 > 0.0 {
+        // moment / area = (moment6 / 6) / (area2 / 2).
+        moment6 / (3.0 * area2)
     } else {
         out.default
+    }
+}
+
+/// Integrates the upper envelope of clipped lines `(level, slope, intercept)` over (lo, hi)
+/// by cutting it wherever a line meets a level or two pieces cross; C bounds the cuts,
+/// k + 3k(k−1)/2 for k lines.
+#[inline]
+fn envelope<const C: usize>(
+    act: &[(f64, f64, f64)],
+    lo: f64,
+    hi: f64,
+    piece: &mut impl FnMut(f64, f64, f64, f64),
+) {
+    let f = |x: f64| {
+        let mut y = 0.0f64;
+        for &(level, m, c) in act {
+            let line = m * x + c;
+            let clipped = if line < level { line } else { level };
+            if clipped > y {
+                y = clipped;
+            }
+        }
+        y
+    };
+    let mut xs = [0.0f64; C];
+    let mut n = 0;
+    let mut push = |x: f64| {
+        if x > lo && x < hi {
+            xs[n] = x;
+            n += 1;
+        }
+    };
+    for (i, &(li, mi, ci)) in act.iter().enumerate() {
+        if mi != 0.0 && li.is_finite() {
+            push((li - ci) / mi);
+        }
+        for &(lj, mj, cj) in &act[..i] {
+            if mi != mj {
+                push((cj - ci) / (mi - mj));
+            }
+            if mi != 0.0 && lj.is_finite() {
+                push((lj - ci) / mi);
+            }
+            if mj != 0.0 && li.is_finite() {
+                push((li - cj) / mj);
+            }
+        }
+    }
+    let inner = &mut xs[..n];
+    insertion_sort(inner);
+    let mut x0 = lo;
+    let mut f0 = f(x0);
+    for &x1 in inner.iter().chain(std::iter::once(&hi)) {
+        let f1 = f(x1);
+        piece(x0, f0, x1, f1);
+        x0 = x1;
+        f0 = f1;
     }
 }
 

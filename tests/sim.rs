@@ -1,0 +1,201 @@
+//! Whole runs: the chapter's targets, determinism, and the plant sample's self-consistency.
+
+use std::path::Path;
+
+use mm::control::NetworkUpdate;
+use mm::scenario::{CoordinationMode, LoadedScenario, RuleOverrides, Scenario};
+use mm::sim::{Observer, PlantSample, RunSummary};
+
+fn run(scenario: Scenario) -> RunSummary {
+    let loaded =
+        LoadedScenario::from_scenario(scenario, "<test>".into(), None, &RuleOverrides::default()).unwrap();
+    mm::sim::run(&loaded, &mut mm::sim::NoObserver)
+}
+
+/// Folds every plant sample's bits into one FNV-1a hash: two runs agree iff (with
+/// overwhelming probability) every recorded number is the same bit pattern.
+struct BitHash(u64, u64);
+impl Observer for BitHash {
+    fn plant(&mut self, s: &PlantSample) {
+        let values = [
+            s.arm.q_rad.as_slice(),
+            s.arm.qd_rad_per_s.as_slice(),
+            s.qdd_rad_per_s2.as_slice(),
+            s.applied_torque_nm.as_slice(),
+            &[s.platform.x_o_m, s.platform.y_o_m, s.platform.heading_rad],
+            s.tool_world_m.as_slice(),
+        ];
+        for v in values.iter().flat_map(|v| v.iter()) {
+            for b in v.to_bits().to_le_bytes() {
+                self.0 = (self.0 ^ b as u64).wrapping_mul(0x100000001b3);
+            }
+        }
+        self.1 += 1;
+    }
+}
+
+#[test]
+fn kinematic_coordination_tracks_the_line_to_a_tenth_of_a_millimetre() {
+    let mut s = Scenario::default();
+    s.coordination.mode = CoordinationMode::Kinematic;
+    let r = run(s);
+    assert!(r.whole_run.max_m <= 1e-4, "max error {} m", r.whole_run.max_m);
+    assert!(r.whole_run.samples == 20_000);
+}
+
+#[test]
+fn closed_loop_meets_the_chapter_bounds_with_every_network_update() {
+    for update in [
+        NetworkUpdate::LevenbergMarquardt,
+        NetworkUpdate::DiagonalLevenbergMarquardt,
+        NetworkUpdate::SteepestDescent,
+    ] {
+        let mut s = Scenario::default();
+        s.network.update = update;
+        let r = run(s);
+        let e = &r.after_settle;
+        assert!(
+            e.rms_m() <= 0.01 && e.max_m <= 0.03,
+            "{update:?}: RMS {} m, max {} m",
+            e.rms_m(),
+            e.max_m
+        );
+        // The tool ends at P2.
+        let miss: f64 = (0..3)
+            .map(|i| (r.final_tool_world_m[i] - [5.0, 5.0, 0.5][i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(miss < 0.01, "{update:?}: ends {miss} m from P2");
+    }
+}
+
+#[test]
+fn default_closed_loop_is_sub_millimetre() {
+    // DESIGN.md §3: aim for sub-millimetre, not merely the bound. Guard the margin.
+    let r = run(Scenario::default());
+    assert!(r.after_settle.rms_m() < 1e-4, "RMS {} m", r.after_settle.rms_m());
+    assert!(r.after_settle.max_m < 5e-4, "max {} m", r.after_settle.max_m);
+    assert_eq!(r.saturated_steps, [0, 0, 0]);
+    assert!(
+        r.platform_path_length_m > 5.0,
+        "the platform carries the arm: {} m",
+        r.platform_path_length_m
+    );
+}
+
+#[test]
+fn precompensator_with_a_zero_rule_base_equals_the_pid_alone() {
+    // A rule base whose every consequent is ZE makes m ≡ 0: the run must be exactly the
+    // precompensator-disabled run, bit for bit.
+    let text = mm::scenario::DEFAULT_PRECOMPENSATOR_FCL;
+    let zero: String = text
+        .lines()
+        .map(|l| match l.find("THEN m IS") {
+            Some(k) => format!("{}THEN m IS ZE;", &l[..k]),
+            None => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let dir = std::env::temp_dir().join(format!("mm-zero-rules-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("zero.fcl");
+    std::fs::write(&path, zero).unwrap();
+    let mut s = Scenario::default();
+    s.timing.duration_s = 2.0;
+    let overrides = RuleOverrides {
+        precompensator: Some(path),
+        platform: None,
+    };
+    let with_zero = LoadedScenario::from_scenario(s.clone(), "<test>".into(), None, &overrides).unwrap();
+    let mut a = BitHash(0xcbf29ce484222325, 0);
+    mm::sim::run(&with_zero, &mut a);
+    s.precompensator.enabled = false;
+    let disabled =
+        LoadedScenario::from_scenario(s.clone(), "<test>".into(), None, &RuleOverrides::default()).unwrap();
+    let mut b = BitHash(0xcbf29ce484222325, 0);
+    mm::sim::run(&disabled, &mut b);
+    assert_eq!(a.0, b.0);
+    // And the real rule base does change the run.
+    s.precompensator.enabled = true;
+    let real = LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap();
+    let mut c = BitHash(0xcbf29ce484222325, 0);
+    mm::sim::run(&real, &mut c);
+    assert_ne!(a.0, c.0);
+}
+
+#[test]
+fn two_runs_are_identical_bit_for_bit() {
+    let loaded = LoadedScenario::default_scenario().unwrap();
+    let mut a = BitHash(0xcbf29ce484222325, 0);
+    let mut b = BitHash(0xcbf29ce484222325, 0);
+    let ra = mm::sim::run(&loaded, &mut a);
+    // The second run on another thread: nothing may depend on thread-local state.
+    let loaded2 = loaded.clone();
+    let (rb, b) = std::thread::spawn(move || {
+        let r = mm::sim::run(&loaded2, &mut b);
+        (r, b)
+    })
+    .join()
+    .unwrap();
+    assert_eq!(a.1, 20_001);
+    assert_eq!(a.0, b.0);
+    assert_eq!(ra, rb);
+}
+
+#[test]
+fn the_shipped_chapter_scenario_file_is_the_default() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/scenarios/chapter.toml");
+    let from_file = LoadedScenario::load(&path, &RuleOverrides::default()).unwrap();
+    let mut expected = Scenario::default();
+    expected.precompensator.rules = Some("../rulebases/precompensator.fcl".into());
+    expected.platform_controller.rules = Some("../rulebases/platform.fcl".into());
+    assert_eq!(from_file.scenario, expected);
+    // Same rule-base text as the built-in one, so the same run.
+    let builtin = LoadedScenario::default_scenario().unwrap();
+    assert_eq!(
+        from_file.precompensator_rules.text,
+        builtin.precompensator_rules.text
+    );
+    assert_eq!(from_file.platform_rules.text, builtin.platform_rules.text);
+    // Everything serialises and reads back to the same scenario.
+    let text = mm::scenario::to_toml(&from_file.scenario);
+    assert_eq!(
+        mm::scenario::parse_scenario(&text, Path::new("x")).unwrap(),
+        from_file.scenario
+    );
+}
+
+/// A recorded sample is enough to check the dynamics: τ = M·qdd + B·qd + F + G.
+struct DynamicsCheck {
+    dynamics: mm::model::ArmDynamics,
+    worst_nm: f64,
+    worst_friction_nm: f64,
+}
+impl Observer for DynamicsCheck {
+    fn plant(&mut self, s: &PlantSample) {
+        let tau = self.dynamics.inverse_dynamics_nm(&s.arm, &s.qdd_rad_per_s2);
+        self.worst_nm = self.worst_nm.max((tau - s.applied_torque_nm).abs().max());
+        let friction = s
+            .arm
+            .qd_rad_per_s
+            .component_mul(&nalgebra::Vector3::new(0.1, 0.1, 0.05));
+        self.worst_friction_nm = self
+            .worst_friction_nm
+            .max((friction - s.friction_torque_nm).abs().max());
+    }
+}
+
+#[test]
+fn plant_samples_are_consistent_with_the_dynamics() {
+    let mut s = Scenario::default();
+    s.timing.duration_s = 2.0;
+    let loaded = LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap();
+    let mut check = DynamicsCheck {
+        dynamics: mm::model::ArmDynamics::new(loaded.scenario.arm.clone()),
+        worst_nm: 0.0,
+        worst_friction_nm: 0.0,
+    };
+    mm::sim::run(&loaded, &mut check);
+    assert!(check.worst_nm < 1e-10, "τ mismatch {}", check.worst_nm);
+    assert!(check.worst_friction_nm < 1e-15);
+}
