@@ -9,7 +9,7 @@ fn stats_line(s: &mut String, label: &str, e: &ErrorStats) {
     let [mx, my, mz] = e.max_axis_m;
     let _ = writeln!(
         s,
-        "  {label:<22} RMS {:>9.3} mm (x {:.3}, y {:.3}, z {:.3})   max {:>9.3} mm (x {:.3}, y {:.3}, z {:.3})",
+        "  {label:<22} RMS {:>8.4} mm (x {:.4}, y {:.4}, z {:.4})   max {:>8.4} mm (x {:.4}, y {:.4}, z {:.4})",
         e.rms_m() * 1e3,
         rx * 1e3,
         ry * 1e3,
