@@ -22,6 +22,16 @@ fn scratch(test: &str) -> PathBuf {
     dir
 }
 
+fn fuzzy_eval(rules: &Path, points: &Path) -> Output {
+    bin("mm-fuzzy")
+        .arg("eval")
+        .arg(rules)
+        .arg("--points")
+        .arg(points)
+        .output()
+        .unwrap()
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -183,13 +193,7 @@ fn fuzzy_eval_reads_points_from_a_file_or_stdin() {
     // Columns in the other order than the rule base declares them.
     std::fs::write(&points, "theta rho\n# a comment\n40 1.0\n70 1\n\n0 0\n").unwrap();
     let rules = fixtures().join("rulebases/platform.fcl");
-    let out = bin("mm-fuzzy")
-        .arg("eval")
-        .arg(&rules)
-        .arg("--points")
-        .arg(&points)
-        .output()
-        .unwrap();
+    let out = fuzzy_eval(&rules, &points);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(
         String::from_utf8(out.stdout).unwrap(),
@@ -227,13 +231,7 @@ fn fuzzy_eval_rejects_bad_points_with_their_place() {
     let points = dir.join("points.fld");
     std::fs::write(&points, "rho theta\n1.0 40\n1.0 forty\n").unwrap();
     let rules = fixtures().join("rulebases/platform.fcl");
-    let out = bin("mm-fuzzy")
-        .arg("eval")
-        .arg(&rules)
-        .arg("--points")
-        .arg(&points)
-        .output()
-        .unwrap();
+    let out = fuzzy_eval(&rules, &points);
     let line = assert_bad_input(&out);
     assert_eq!(
         line,
@@ -241,13 +239,7 @@ fn fuzzy_eval_rejects_bad_points_with_their_place() {
     );
 
     std::fs::write(&points, "rho speed\n1 2\n").unwrap();
-    let out = bin("mm-fuzzy")
-        .arg("eval")
-        .arg(&rules)
-        .arg("--points")
-        .arg(&points)
-        .output()
-        .unwrap();
+    let out = fuzzy_eval(&rules, &points);
     let line = assert_bad_input(&out);
     assert!(
         line.ends_with(":1:1: the header has no column for input `theta`"),

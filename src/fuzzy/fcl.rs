@@ -147,7 +147,6 @@ struct Places {
 
 struct PendingOutput {
     var: OutputVariable,
-    accu_seen: bool,
 }
 
 impl<'a> Parser<'a> {
@@ -319,7 +318,6 @@ impl<'a> Parser<'a> {
                             default: Some(0.0),
                             range: None,
                         },
-                        accu_seen: false,
                     });
                     output_declared.push(false);
                     places.defuzzify.push((l, c));
@@ -372,23 +370,14 @@ impl<'a> Parser<'a> {
                         let term = self.term()?;
                         pending_outputs[i].var.terms.push(term);
                     } else if self.eat_keyword("METHOD") {
-                        self.expect_punct(":")?;
-                        let (l, c) = self.here();
-                        let m = self.ident("a defuzzification method")?;
-                        out.var.method = match m.to_ascii_uppercase().as_str() {
-                            "COG" | "CENTROID" => Defuzzification::Cog,
-                            "COGS" | "WEIGHTEDAVERAGE" => Defuzzification::Cogs,
-                            _ => {
-                                return Err(self.error_at(
-                                    l,
-                                    c,
-                                    format!("METHOD `{m}` is not supported (COG and COGS are)"),
-                                ))
-                            }
-                        };
-                        self.expect_punct(";")?;
+                        out.var.method = self.operator(
+                            "METHOD",
+                            &[
+                                ("COG", "CENTROID", Defuzzification::Cog),
+                                ("COGS", "WEIGHTEDAVERAGE", Defuzzification::Cogs),
+                            ],
+                        )?;
                     } else if self.eat_keyword("ACCU") {
-                        out.accu_seen = true;
                         self.accu()?;
                     } else if self.eat_keyword("DEFAULT") {
                         self.expect_punct(":=")?;
@@ -475,14 +464,29 @@ impl<'a> Parser<'a> {
     }
 
     fn accu(&mut self) -> Result<()> {
+        self.operator("ACCU", &[("MAX", "MAXIMUM", ())])
+    }
+
+    /// `: NAME ;` after an operator keyword; `options` are (IEC name, fuzzylite's name, value),
+    /// matched case-insensitively.
+    fn operator<T: Copy>(&mut self, keyword: &str, options: &[(&str, &str, T)]) -> Result<T> {
         self.expect_punct(":")?;
         let (l, c) = self.here();
-        let m = self.ident("an accumulation method")?;
-        if !(m.eq_ignore_ascii_case("MAX") || m.eq_ignore_ascii_case("Maximum")) {
-            return Err(self.error_at(l, c, format!("ACCU `{m}` is not supported (MAX is)")));
-        }
+        let name = self.ident(&format!("a method for {keyword}"))?;
+        let known = |o: &&(&str, &str, T)| o.0.eq_ignore_ascii_case(&name) || o.1.eq_ignore_ascii_case(&name);
+        let Some(&(_, _, value)) = options.iter().find(known) else {
+            let supported: Vec<&str> = options.iter().map(|o| o.0).collect();
+            return Err(self.error_at(
+                l,
+                c,
+                format!(
+                    "{keyword} `{name}` is not supported ({} are)",
+                    supported.join(" and ")
+                ),
+            ));
+        };
         self.expect_punct(";")?;
-        Ok(())
+        Ok(value)
     }
 
     fn term(&mut self) -> Result<Term> {
@@ -565,52 +569,30 @@ impl<'a> Parser<'a> {
             rules: Vec::new(),
         };
         while !self.eat_keyword("END_RULEBLOCK") {
-            let (l, c) = self.here();
             if self.eat_keyword("AND") {
-                self.expect_punct(":")?;
-                let m = self.ident("MIN or PROD")?;
-                block.and = match m.to_ascii_uppercase().as_str() {
-                    "MIN" | "MINIMUM" => AndMethod::Min,
-                    "PROD" | "ALGEBRAICPRODUCT" => AndMethod::Prod,
-                    _ => {
-                        return Err(self.error_at(
-                            l,
-                            c,
-                            format!("AND `{m}` is not supported (MIN and PROD are)"),
-                        ))
-                    }
-                };
-                self.expect_punct(";")?;
+                block.and = self.operator(
+                    "AND",
+                    &[
+                        ("MIN", "MINIMUM", AndMethod::Min),
+                        ("PROD", "ALGEBRAICPRODUCT", AndMethod::Prod),
+                    ],
+                )?;
             } else if self.eat_keyword("OR") {
-                self.expect_punct(":")?;
-                let m = self.ident("MAX or ASUM")?;
-                block.or = match m.to_ascii_uppercase().as_str() {
-                    "MAX" | "MAXIMUM" => OrMethod::Max,
-                    "ASUM" | "ALGEBRAICSUM" => OrMethod::Asum,
-                    _ => {
-                        return Err(self.error_at(
-                            l,
-                            c,
-                            format!("OR `{m}` is not supported (MAX and ASUM are)"),
-                        ))
-                    }
-                };
-                self.expect_punct(";")?;
+                block.or = self.operator(
+                    "OR",
+                    &[
+                        ("MAX", "MAXIMUM", OrMethod::Max),
+                        ("ASUM", "ALGEBRAICSUM", OrMethod::Asum),
+                    ],
+                )?;
             } else if self.eat_keyword("ACT") {
-                self.expect_punct(":")?;
-                let m = self.ident("MIN or PROD")?;
-                block.activation = match m.to_ascii_uppercase().as_str() {
-                    "MIN" | "MINIMUM" => Activation::Min,
-                    "PROD" | "ALGEBRAICPRODUCT" => Activation::Prod,
-                    _ => {
-                        return Err(self.error_at(
-                            l,
-                            c,
-                            format!("ACT `{m}` is not supported (MIN and PROD are)"),
-                        ))
-                    }
-                };
-                self.expect_punct(";")?;
+                block.activation = self.operator(
+                    "ACT",
+                    &[
+                        ("MIN", "MINIMUM", Activation::Min),
+                        ("PROD", "ALGEBRAICPRODUCT", Activation::Prod),
+                    ],
+                )?;
             } else if self.eat_keyword("ACCU") {
                 self.accu()?;
             } else if self.eat_keyword("RULE") {
