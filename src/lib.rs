@@ -6,8 +6,16 @@ pub mod error;
 pub mod fuzzy;
 pub mod math;
 pub mod model;
+pub mod record;
 pub mod report;
 pub mod scenario;
 pub mod sim;
 
 pub use error::{Error, Result};
+
+/// The `mm.v1` wire types generated from `schemas/` (kept apart from the model types; the
+/// recorder converts between them).
+#[allow(clippy::all)]
+pub mod wire {
+    include!(concat!(env!("OUT_DIR"), "/mm.v1.rs"));
+}

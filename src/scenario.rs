@@ -31,6 +31,7 @@ pub struct Scenario {
     pub platform_controller: PlatformControllerConfig,
     pub network: NetworkConfig,
     pub metrics: MetricsConfig,
+    pub recording: RecordingConfig,
 }
 
 impl Default for Scenario {
@@ -48,6 +49,7 @@ impl Default for Scenario {
             platform_controller: PlatformControllerConfig::default(),
             network: NetworkConfig::default(),
             metrics: MetricsConfig::default(),
+            recording: RecordingConfig::default(),
         }
     }
 }
@@ -167,6 +169,42 @@ pub struct MetricsConfig {
 impl Default for MetricsConfig {
     fn default() -> Self {
         MetricsConfig { settle_s: 1.0 }
+    }
+}
+
+/// How a run is written to MCAP. Part of the scenario because it shapes the file's bytes,
+/// which must be a function of the scenario and the rule bases alone.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordingConfig {
+    /// Arm-rate steps per message on the arm-rate channels (see schemas/mm/v1/recording.proto).
+    pub arm_steps_per_message: u32,
+    /// Foxglove channels (/tf, /viz/*, the target) are written at this period.
+    pub visual_period_nanos: u64,
+    /// The robot model on /scene and the paths on /paths/* are written at this period.
+    pub scene_period_nanos: u64,
+    /// The paths gain a pose at this period (a path message holds all poses so far).
+    pub path_sample_period_nanos: u64,
+    /// A full state snapshot on /snapshot at this period (replay can start at any of them).
+    pub snapshot_period_nanos: u64,
+    /// A chunk is closed at least this often in simulated time, so a crash loses at most this
+    /// much of the run.
+    pub chunk_period_nanos: u64,
+    /// zstd level of the chunks (1 fastest .. 19 smallest).
+    pub zstd_level: u32,
+}
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        RecordingConfig {
+            arm_steps_per_message: 20,
+            visual_period_nanos: 20_000_000,
+            scene_period_nanos: 500_000_000,
+            path_sample_period_nanos: 100_000_000,
+            snapshot_period_nanos: 1_000_000_000,
+            chunk_period_nanos: 1_000_000_000,
+            zstd_level: 1,
+        }
     }
 }
 
@@ -486,6 +524,36 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
     c.non_negative("network.tolerance_m", n.tolerance_m)?;
     c.non_negative("network.lm_damping", n.lm_damping)?;
     c.non_negative("metrics.settle_s", s.metrics.settle_s)?;
+    let r = &s.recording;
+    if r.arm_steps_per_message == 0 || r.arm_steps_per_message > 100_000 {
+        return Err(c.err(
+            "recording.arm_steps_per_message",
+            format!("must be 1 to 100000, got {}", r.arm_steps_per_message),
+        ));
+    }
+    for (field, v) in [
+        ("recording.visual_period_nanos", r.visual_period_nanos),
+        ("recording.scene_period_nanos", r.scene_period_nanos),
+        ("recording.path_sample_period_nanos", r.path_sample_period_nanos),
+        ("recording.snapshot_period_nanos", r.snapshot_period_nanos),
+        ("recording.chunk_period_nanos", r.chunk_period_nanos),
+    ] {
+        if v == 0 || v % t.arm_period_nanos != 0 {
+            return Err(c.err(
+                field,
+                format!(
+                    "must be a positive multiple of timing.arm_period_nanos ({})",
+                    t.arm_period_nanos
+                ),
+            ));
+        }
+    }
+    if !(1..=19).contains(&r.zstd_level) {
+        return Err(c.err(
+            "recording.zstd_level",
+            format!("must be 1 to 19, got {}", r.zstd_level),
+        ));
+    }
     let height = s.task.start_m[2];
     if crate::model::kinematics::arm_pitch_for(
         &a.link_lengths_m,

@@ -63,6 +63,34 @@ pub trait Observer {
     fn joint(&mut self, _time_nanos: u64, _step: &JointStep) {}
     /// The plant after a tick; also called once for the initial state.
     fn plant(&mut self, _sample: &PlantSample) {}
+    /// Asked before each arm tick; a `true` gets [`Observer::snapshot`] of the state then.
+    fn wants_snapshot(&self, _tick: u64) -> bool {
+        false
+    }
+    fn snapshot(&mut self, _snapshot: &Snapshot) {}
+    /// Checked before each arm tick: `true` ends the run there (Ctrl-C, a failed write).
+    fn should_stop(&self) -> bool {
+        false
+    }
+}
+
+/// Every piece of mutable state of a [`Simulation`] before arm tick `tick`: restoring it into
+/// a simulation of the same scenario continues the run bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Snapshot {
+    pub tick: u64,
+    pub arm: ArmState,
+    pub platform: PlatformState,
+    pub wheels: WheelSpeeds,
+    pub pid_integral_rad_s: [f64; 3],
+    pub precompensator_previous_error_rad: [Option<f64>; 3],
+    pub network_learning_rate: f64,
+    pub arm_reference_from_rad: [f64; 3],
+    pub arm_reference_rate_rad_per_s: [f64; 3],
+    pub b_reference_from_m: [f64; 2],
+    pub b_reference_rate_mps: [f64; 2],
+    pub last_reference: Option<CoordinatedReference>,
+    pub last_applied_torque_nm: Vector3<f64>,
 }
 
 /// An observer that keeps nothing.
@@ -103,6 +131,8 @@ impl ErrorStats {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct RunSummary {
     pub arm_steps: u64,
+    /// The run ended before its duration because an observer asked it to.
+    pub stopped_early: bool,
     pub coordinator_steps: u64,
     pub duration_s: f64,
     pub whole_run: ErrorStats,
@@ -146,6 +176,11 @@ pub struct Simulation {
     tick: u64,
     ticks_per_coordinator: u64,
     last_applied_torque_nm: Vector3<f64>,
+}
+
+/// Arm steps in a run of the scenario's duration.
+pub fn total_ticks(t: &crate::scenario::Timing) -> u64 {
+    (t.duration_s * 1e9 / t.arm_period_nanos as f64).round() as u64
 }
 
 /// Initial plant state: the tool at the task's start with the arm in the configured posture.
@@ -215,13 +250,55 @@ impl Simulation {
         }
     }
 
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            tick: self.tick,
+            arm: self.arm,
+            platform: self.platform,
+            wheels: self.wheels,
+            pid_integral_rad_s: std::array::from_fn(|i| self.pids[i].state.integral_rad_s),
+            precompensator_previous_error_rad: std::array::from_fn(|i| {
+                self.precompensators[i].state.previous_error_rad
+            }),
+            network_learning_rate: self.network.state.learning_rate,
+            arm_reference_from_rad: self.arm_reference_from_rad,
+            arm_reference_rate_rad_per_s: self.arm_reference_rate_rad_per_s,
+            b_reference_from_m: self.b_reference_from_m,
+            b_reference_rate_mps: self.b_reference_rate_mps,
+            last_reference: self.last_reference,
+            last_applied_torque_nm: self.last_applied_torque_nm,
+        }
+    }
+
+    /// Puts the simulation in the state a snapshot recorded (of the same scenario).
+    pub fn restore(&mut self, s: &Snapshot) {
+        self.tick = s.tick;
+        self.arm = s.arm;
+        self.platform = s.platform;
+        self.wheels = s.wheels;
+        for i in 0..3 {
+            self.pids[i].state.integral_rad_s = s.pid_integral_rad_s[i];
+            self.precompensators[i].state.previous_error_rad = s.precompensator_previous_error_rad[i];
+        }
+        self.network.state.learning_rate = s.network_learning_rate;
+        self.arm_reference_from_rad = s.arm_reference_from_rad;
+        self.arm_reference_rate_rad_per_s = s.arm_reference_rate_rad_per_s;
+        self.b_reference_from_m = s.b_reference_from_m;
+        self.b_reference_rate_mps = s.b_reference_rate_mps;
+        self.last_reference = s.last_reference;
+        self.last_applied_torque_nm = s.last_applied_torque_nm;
+    }
+
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
     pub fn time_nanos(&self) -> u64 {
         self.tick * self.scenario.timing.arm_period_nanos
     }
 
     pub fn total_ticks(&self) -> u64 {
-        let t = &self.scenario.timing;
-        (t.duration_s * 1e9 / t.arm_period_nanos as f64).round() as u64
+        total_ticks(&self.scenario.timing)
     }
 
     fn seconds(nanos: u64) -> f64 {
@@ -398,6 +475,13 @@ impl Simulation {
         let dt_s = Self::seconds(self.scenario.timing.arm_period_nanos);
         let mut previous_b = self.platform_params.control_point_m(&self.platform);
         while self.tick < total {
+            if observer.should_stop() {
+                summary.stopped_early = true;
+                break;
+            }
+            if observer.wants_snapshot(self.tick) {
+                observer.snapshot(&self.snapshot());
+            }
             if self.tick % self.ticks_per_coordinator == 0 {
                 summary.coordinator_steps += 1;
             }
@@ -422,6 +506,7 @@ impl Simulation {
             summary.platform_path_length_m += crate::math::hypot(b.0 - previous_b.0, b.1 - previous_b.1);
             previous_b = b;
         }
+        summary.arm_steps = self.tick;
         summary.duration_s = Self::seconds(self.time_nanos());
         let tool = self.tool_world_m();
         summary.final_tool_world_m = tool.into();
@@ -452,6 +537,15 @@ impl<O: Observer + ?Sized> Observer for NetworkStats<'_, O> {
     }
     fn plant(&mut self, sample: &PlantSample) {
         self.inner.plant(sample);
+    }
+    fn wants_snapshot(&self, tick: u64) -> bool {
+        self.inner.wants_snapshot(tick)
+    }
+    fn snapshot(&mut self, snapshot: &Snapshot) {
+        self.inner.snapshot(snapshot);
+    }
+    fn should_stop(&self) -> bool {
+        self.inner.should_stop()
     }
 }
 

@@ -48,6 +48,22 @@ fn lex(text: &str, path: &Path) -> Result<Vec<Token>> {
     let bytes = text.as_bytes();
     let mut tokens = Vec::new();
     let mut i = 0;
+    // Line and column of `i`, advanced incrementally (recounting from the start for every
+    // token would make lexing quadratic in the file's length).
+    let mut cursor = (0usize, 1usize, 1usize);
+    let mut position = |i: usize| {
+        let (at, mut line, mut column) = cursor;
+        for ch in text[at..i].chars() {
+            if ch == '\n' {
+                line += 1;
+                column = 1;
+            } else {
+                column += 1;
+            }
+        }
+        cursor = (i, line, column);
+        (line, column)
+    };
     let err = |i: usize, message: String| {
         let (line, column) = crate::error::line_column(text, i);
         Error::Parse {
@@ -76,7 +92,7 @@ fn lex(text: &str, path: &Path) -> Result<Vec<Token>> {
             i = text[i..].find('\n').map_or(bytes.len(), |k| i + k);
             continue;
         }
-        let (line, column) = crate::error::line_column(text, i);
+        let (line, column) = position(i);
         let start = i;
         let tok = if c.is_ascii_alphabetic() || c == b'_' {
             while i < bytes.len() && (bytes[i].is_ascii_alphanumeric() || bytes[i] == b'_') {
