@@ -54,8 +54,9 @@ fn record_with_scenario(test: &str, toml: &str) -> (PathBuf, Output) {
 }
 
 #[test]
-fn default_run_prints_its_summary() {
-    let out = bin("mm-record").output().unwrap();
+fn default_run_records_and_prints_its_summary() {
+    let dir = scratch("default");
+    let out = bin("mm-record").current_dir(&dir).output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(
@@ -63,6 +64,8 @@ fn default_run_prints_its_summary() {
         "{text}"
     );
     assert!(text.contains("after 1.0 s"));
+    assert!(text.contains("wrote chapter-p1-p2.mcap ("), "{text}");
+    assert!(dir.join("chapter-p1-p2.mcap").exists());
 }
 
 #[test]
