@@ -409,3 +409,55 @@ fn ctrl_c_finishes_the_file_cleanly() {
     assert!(stats.message_count > 100);
     assert_eq!(stats.message_count, messages(&bytes).len() as u64);
 }
+
+/// The shipped Foxglove layout only names topics the recorder writes and fields their
+/// schemas have, so it cannot silently rot when a schema changes.
+#[test]
+fn the_foxglove_layout_matches_the_recording() {
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/foxglove-layout.json"))
+            .unwrap();
+    let layout: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let bytes = record(short());
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let schema_of = |topic: &str| {
+        summary
+            .channels
+            .values()
+            .find(|c| c.topic == topic)
+            .and_then(|c| c.schema.clone())
+            .unwrap_or_else(|| panic!("layout names {topic}, which the recording lacks"))
+    };
+    let mut checked = 0;
+    for (panel, config) in layout["configById"].as_object().unwrap() {
+        if let Some(paths) = config["paths"].as_array() {
+            for p in paths {
+                let value = p["value"].as_str().unwrap();
+                let (topic, field) = value.split_once('.').unwrap();
+                let schema = schema_of(topic);
+                let fds = prost_types::FileDescriptorSet::decode(&schema.data[..]).unwrap();
+                let message = schema.name.rsplit('.').next().unwrap();
+                let fields: Vec<&str> = fds
+                    .file
+                    .iter()
+                    .flat_map(|f| &f.message_type)
+                    .filter(|m| m.name() == message)
+                    .flat_map(|m| m.field.iter().map(|f| f.name()))
+                    .collect();
+                assert!(
+                    fields.contains(&field),
+                    "{panel}: {value}: no field `{field}` in {}",
+                    schema.name
+                );
+                checked += 1;
+            }
+        }
+        if let Some(topics) = config["topics"].as_object() {
+            for topic in topics.keys() {
+                schema_of(topic);
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 15, "checked {checked} references");
+}

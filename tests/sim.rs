@@ -199,3 +199,48 @@ fn plant_samples_are_consistent_with_the_dynamics() {
     assert!(check.worst_nm < 1e-10, "τ mismatch {}", check.worst_nm);
     assert!(check.worst_friction_nm < 1e-15);
 }
+
+/// Collects every plant sample from a given tick on.
+struct Tail(u64, Vec<PlantSample>);
+impl Observer for Tail {
+    fn plant(&mut self, s: &PlantSample) {
+        if s.time_nanos >= self.0 {
+            self.1.push(*s);
+        }
+    }
+}
+
+#[test]
+fn a_run_resumed_from_a_snapshot_continues_bit_for_bit() {
+    let loaded = LoadedScenario::default_scenario().unwrap();
+    let mut whole = mm::sim::Simulation::new(&loaded);
+    let mut reference = Tail(7_000_000_000, Vec::new());
+    let mut snapshot = None;
+    struct Grab<'a>(&'a mut Tail, &'a mut Option<mm::sim::Snapshot>);
+    impl Observer for Grab<'_> {
+        fn plant(&mut self, s: &PlantSample) {
+            self.0.plant(s);
+        }
+        fn wants_snapshot(&self, tick: u64) -> bool {
+            tick == 7000
+        }
+        fn snapshot(&mut self, s: &mm::sim::Snapshot) {
+            *self.1 = Some(*s);
+        }
+    }
+    whole.run(&mut Grab(&mut reference, &mut snapshot));
+    let snapshot = snapshot.expect("snapshot at tick 7000");
+    // A fresh simulation, put into the snapshot's state, then run to the end.
+    let mut resumed = mm::sim::Simulation::new(&loaded);
+    resumed.restore(&snapshot);
+    let mut tail = Tail(7_000_000_000, Vec::new());
+    resumed.run(&mut tail);
+    // `run` reports the state it starts from too; the first sample is the snapshot's.
+    assert_eq!(tail.1.len(), reference.1.len());
+    for (a, b) in tail.1.iter().zip(&reference.1) {
+        assert_eq!(a.time_nanos, b.time_nanos);
+        assert_eq!(a.arm, b.arm);
+        assert_eq!(a.platform, b.platform);
+        assert_eq!(a.applied_torque_nm, b.applied_torque_nm);
+    }
+}
