@@ -70,8 +70,8 @@ fn python_mcap_decodes_every_message_and_agrees_with_the_statistics() {
         .collect();
     let loaded = mm::scenario::LoadedScenario::default_scenario().unwrap();
     let summary = mm::sim::run(&loaded, &mut mm::sim::NoObserver);
-    for i in 0..3 {
-        assert_eq!(tool[i].to_bits(), summary.final_tool_world_m[i].to_bits());
+    for (python, rust) in tool.iter().zip(summary.final_tool_world_m) {
+        assert_eq!(python.to_bits(), rust.to_bits());
     }
     assert!(text.lines().count() >= 19, "every channel listed:\n{text}");
 }
