@@ -7,6 +7,7 @@ pub mod fuzzy;
 pub mod math;
 pub mod model;
 pub mod record;
+pub mod replay;
 pub mod report;
 pub mod scenario;
 pub mod sim;

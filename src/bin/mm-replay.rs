@@ -1,0 +1,51 @@
+//! mm-replay: recompute every controller output of a recording from its recorded inputs.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use mm::replay::{verify_file, ReplayOptions};
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Verify a recording: recompute every controller output bit for bit"
+)]
+struct Args {
+    /// The recording (.mcap) to verify.
+    file: PathBuf,
+    /// Go on after the first mismatch and summarise all of them per field.
+    #[arg(long)]
+    keep_going: bool,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let options = ReplayOptions {
+        keep_going: args.keep_going,
+    };
+    match verify_file(&args.file, &options) {
+        Ok(report) => {
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report).expect("the report serialises")
+                );
+            } else {
+                print!("{}", report.text());
+            }
+            if report.diverged() {
+                ExitCode::from(1)
+            } else {
+                ExitCode::SUCCESS
+            }
+        }
+        Err(e) => {
+            eprintln!("mm-replay: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,673 @@
+//! Verifying a recording: every controller is rebuilt from the scenario and rule bases stored
+//! in the file, started from the file's first state snapshot, fed the recorded inputs in
+//! log_time order, and each recomputed output is compared with the recorded one bit for bit.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use prost::Message;
+use serde::Serialize;
+
+use crate::control::network::CoordinatedReference;
+use crate::control::{
+    Network, NetworkInput, Pid, PidGains, PidInput, PlatformControlInput, PlatformController, Precompensator,
+    PrecompensatorInput,
+};
+use crate::error::{Error, Result};
+use crate::record::{names, FORMAT_VERSION};
+use crate::scenario::{LoadedScenario, RuleBase, RuleOverrides};
+use crate::wire;
+
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOptions {
+    /// Go on after the first mismatch and summarise all of them per field.
+    pub keep_going: bool,
+}
+
+/// One recorded output that the recomputation does not reproduce.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Mismatch {
+    pub controller: String,
+    pub channel: String,
+    pub step: u64,
+    pub time_s: f64,
+    pub field: String,
+    pub recorded: f64,
+    pub recomputed: f64,
+    /// Distance in units in the last place (0 only for identical bits).
+    pub ulps: u64,
+}
+
+/// All mismatches of one field (`--keep-going`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FieldSummary {
+    pub count: u64,
+    pub max_abs_difference: f64,
+    pub first_step: u64,
+    pub last_step: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct ReplayReport {
+    pub file: PathBuf,
+    pub scenario: String,
+    /// Steps verified per controller (joint steps count once per joint).
+    pub verified_steps: BTreeMap<String, u64>,
+    pub first_mismatch: Option<Mismatch>,
+    pub mismatch_count: u64,
+    pub mismatches_by_field: BTreeMap<String, FieldSummary>,
+    /// Where a damaged file ends, when it does not end properly.
+    pub truncated: Option<String>,
+}
+
+impl ReplayReport {
+    pub fn diverged(&self) -> bool {
+        self.mismatch_count > 0
+    }
+
+    pub fn text(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(s, "{}: scenario {}", self.file.display(), self.scenario);
+        for (controller, steps) in &self.verified_steps {
+            let _ = writeln!(s, "  {controller:<16} {steps:>8} steps verified");
+        }
+        if let Some(t) = &self.truncated {
+            let _ = writeln!(s, "  file cut short: {t}");
+        }
+        match &self.first_mismatch {
+            None => {
+                let _ = writeln!(s, "all recomputed outputs equal the recorded ones bit for bit");
+            }
+            Some(m) => {
+                let _ = writeln!(
+                    s,
+                    "divergence: {} on {}, step {} (t = {:.3} s), {}: recorded {:e}, recomputed {:e} ({} ULPs)",
+                    m.controller, m.channel, m.step, m.time_s, m.field, m.recorded, m.recomputed, m.ulps
+                );
+                if self.mismatches_by_field.len() > 1 || self.mismatch_count > 1 {
+                    for (field, f) in &self.mismatches_by_field {
+                        let _ = writeln!(
+                            s,
+                            "  {field}: {} mismatches, max |difference| {:e}, steps {}..{}",
+                            f.count, f.max_abs_difference, f.first_step, f.last_step
+                        );
+                    }
+                }
+            }
+        }
+        s
+    }
+}
+
+/// ULP distance between two doubles (ordered by bit pattern across the sign).
+pub fn ulps(a: f64, b: f64) -> u64 {
+    let key = |x: f64| {
+        let bits = x.to_bits() as i64;
+        if bits < 0 {
+            i64::MIN - bits
+        } else {
+            bits
+        }
+    };
+    key(a).abs_diff(key(b))
+}
+
+struct Checker<'a> {
+    report: &'a mut ReplayReport,
+    keep_going: bool,
+    arm_period_nanos: u64,
+}
+
+impl Checker<'_> {
+    /// Compares one value; returns false when replay should stop.
+    fn check(
+        &mut self,
+        controller: &str,
+        channel: &str,
+        step: u64,
+        field: &str,
+        recorded: f64,
+        recomputed: f64,
+    ) -> bool {
+        if recorded.to_bits() == recomputed.to_bits() {
+            return true;
+        }
+        let m = Mismatch {
+            controller: controller.into(),
+            channel: channel.into(),
+            step,
+            time_s: (step * self.arm_period_nanos) as f64 * 1e-9,
+            field: field.into(),
+            recorded,
+            recomputed,
+            ulps: ulps(recorded, recomputed),
+        };
+        self.report.mismatch_count += 1;
+        let key = format!("{channel} {}", field.split('[').next().unwrap_or(field));
+        let e = self
+            .report
+            .mismatches_by_field
+            .entry(key)
+            .or_insert(FieldSummary {
+                count: 0,
+                max_abs_difference: 0.0,
+                first_step: step,
+                last_step: step,
+            });
+        e.count += 1;
+        e.max_abs_difference = e.max_abs_difference.max((recorded - recomputed).abs());
+        e.last_step = step;
+        if self.report.first_mismatch.is_none() {
+            self.report.first_mismatch = Some(m);
+        }
+        self.keep_going
+    }
+}
+
+fn invalid(path: &Path, what: &str, message: impl Into<String>) -> Error {
+    Error::invalid(path, what, message)
+}
+
+/// Reads the scenario and rule bases a recording carries.
+pub fn load_embedded(bytes: &[u8], path: &Path) -> Result<LoadedScenario> {
+    let options = mcap::read::Options::IgnoreEndMagic.into();
+    let reader = mcap::read::LinearReader::new_with_options(bytes, options)
+        .map_err(|e| invalid(path, "file", format!("not an MCAP file ({e})")))?;
+    let mut metadata: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
+    for record in reader {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) => {
+                metadata.insert(m.name, m.metadata);
+            }
+            // Metadata precedes the first chunk; stop at the first message data.
+            Ok(mcap::records::Record::Chunk { .. }) if metadata.len() >= 3 => break,
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    let get = |record: &str, key: &str| -> Result<String> {
+        metadata
+            .get(record)
+            .and_then(|m| m.get(key))
+            .cloned()
+            .ok_or_else(|| {
+                invalid(
+                    path,
+                    record,
+                    format!("metadata record `{record}` with key `{key}` is missing"),
+                )
+            })
+    };
+    let format: u32 = get(names::META_BUILD, "format_version")?
+        .parse()
+        .map_err(|_| invalid(path, names::META_BUILD, "format_version is not a number"))?;
+    if format > FORMAT_VERSION {
+        return Err(invalid(
+            path,
+            names::META_BUILD,
+            format!("format version {format} is newer than this program's {FORMAT_VERSION}"),
+        ));
+    }
+    let toml = get(names::META_SCENARIO, "toml")?;
+    let scenario_origin = PathBuf::from(format!("{}:{}", path.display(), names::ATTACH_SCENARIO));
+    let scenario = crate::scenario::parse_scenario(&toml, &scenario_origin)?;
+    let mut loaded =
+        LoadedScenario::from_scenario(scenario, scenario_origin, None, &RuleOverrides::default())?;
+    loaded.precompensator_rules = RuleBase::parse(
+        get(names::META_RULES, "precompensator")?,
+        PathBuf::from(format!("{}:{}", path.display(), names::ATTACH_PRECOMPENSATOR)),
+    )?;
+    loaded.platform_rules = RuleBase::parse(
+        get(names::META_RULES, "platform")?,
+        PathBuf::from(format!("{}:{}", path.display(), names::ATTACH_PLATFORM)),
+    )?;
+    Ok(loaded)
+}
+
+/// The rebuilt controllers, in the state of the file's first snapshot.
+struct Controllers {
+    precompensators: Vec<Precompensator>,
+    pids: Vec<Pid>,
+    network: Network,
+    platform: PlatformController,
+}
+
+impl Controllers {
+    fn new(loaded: &LoadedScenario, snapshot: &wire::Snapshot) -> Self {
+        let s = &loaded.scenario;
+        let inertia = crate::model::ArmDynamics::new(s.arm.clone()).constant_inertia_kgm2();
+        let precompensators = (0..3)
+            .map(|j| {
+                let mut p =
+                    Precompensator::new(loaded.precompensator_rules.engine.clone(), &s.precompensator, j);
+                if snapshot.precompensator_started {
+                    p.state.previous_error_rad = snapshot.precompensator_previous_error_rad.get(j).copied();
+                }
+                p
+            })
+            .collect();
+        let pids = (0..3)
+            .map(|j| {
+                let gains = PidGains::pole_placement(inertia[j], s.pid.beta_rad_per_s, s.pid.pole_ratio);
+                let mut p = Pid::new(gains, s.pid.torque_limit_nm[j], s.pid.anti_windup);
+                p.state.integral_rad_s = snapshot.pid_integral_rad_s.get(j).copied().unwrap_or(0.0);
+                p
+            })
+            .collect();
+        let mut network = Network::new(s.network.clone(), s.arm.link_lengths_m);
+        network.state.learning_rate = snapshot.network_learning_rate;
+        let platform = PlatformController::new(
+            loaded.platform_rules.engine.clone(),
+            s.platform_controller.clone(),
+            s.platform.clone(),
+        );
+        Controllers {
+            precompensators,
+            pids,
+            network,
+            platform,
+        }
+    }
+}
+
+/// Verifies a recording file. Bad files are errors (exit 2); divergences are in the report.
+pub fn verify_file(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    verify_bytes(&bytes, path, options)
+}
+
+pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
+    if bytes.len() < 8 || &bytes[..8] != mcap::MAGIC {
+        return Err(invalid(
+            path,
+            "file",
+            "not an MCAP file (no MCAP magic at the start)",
+        ));
+    }
+    let loaded = load_embedded(bytes, path)?;
+    let s = &loaded.scenario;
+    let mut report = ReplayReport {
+        file: path.to_path_buf(),
+        scenario: s.name.clone(),
+        ..Default::default()
+    };
+    let mut checker = Checker {
+        report: &mut report,
+        keep_going: options.keep_going,
+        arm_period_nanos: s.timing.arm_period_nanos,
+    };
+    let mut controllers: Option<Controllers> = None;
+    let mut seen_header = false;
+    let mut pending_precomp: Option<wire::PrecompensatorInput> = None;
+    let mut pending_pid: Option<wire::PidInput> = None;
+    let mut pending_network: Option<wire::NetworkInput> = None;
+    let mut pending_platform: Option<wire::PlatformControlInput> = None;
+    let mut verified: BTreeMap<&'static str, u64> = BTreeMap::new();
+    let mut last_time_nanos = 0u64;
+    let mut required_seen = [false; 4];
+
+    let mut on_message = |topic: &str, log_time: u64, data: &[u8]| -> Result<bool> {
+        last_time_nanos = log_time;
+        let decode_error = |what: &str, e: prost::DecodeError| {
+            invalid(
+                path,
+                topic,
+                format!("cannot decode {what} at log_time {log_time}: {e}"),
+            )
+        };
+        macro_rules! decode {
+            ($t:ty) => {
+                <$t>::decode(data).map_err(|e| decode_error(stringify!($t), e))?
+            };
+        }
+        match topic {
+            names::RUN => {
+                let header = decode!(wire::RunHeader);
+                if header.format_version > FORMAT_VERSION {
+                    return Err(invalid(
+                        path,
+                        names::RUN,
+                        format!(
+                            "schema version {} is newer than this program's {FORMAT_VERSION}",
+                            header.format_version
+                        ),
+                    ));
+                }
+                seen_header = true;
+            }
+            names::SNAPSHOT if controllers.is_none() => {
+                let snap = decode!(wire::Snapshot);
+                controllers = Some(Controllers::new(&loaded, &snap));
+            }
+            names::PRECOMPENSATOR_INPUT => {
+                pending_precomp = Some(decode!(wire::PrecompensatorInput));
+                required_seen[0] = true;
+            }
+            names::PRECOMPENSATOR_OUTPUT => {
+                let out = decode!(wire::PrecompensatorOutput);
+                let (Some(c), Some(input)) = (controllers.as_mut(), pending_precomp.take()) else {
+                    return Ok(true);
+                };
+                let joints = 3usize;
+                for k in 0..input.steps as usize {
+                    for j in 0..joints {
+                        let n = k * joints + j;
+                        let (Some(&desired), Some(&measured)) =
+                            (input.desired_rad.get(n), input.measured_rad.get(n))
+                        else {
+                            return Err(invalid(path, topic, "block shorter than its step count"));
+                        };
+                        let r = c.precompensators[j].step(&PrecompensatorInput {
+                            desired_rad: desired,
+                            measured_rad: measured,
+                        });
+                        let step = input.first_step + k as u64;
+                        let fields = [
+                            ("error_rad", out.error_rad.get(n), r.error_rad),
+                            ("delta_error_rad", out.delta_error_rad.get(n), r.delta_error_rad),
+                            ("correction_rad", out.correction_rad.get(n), r.correction_rad),
+                            ("corrected_rad", out.corrected_rad.get(n), r.corrected_rad),
+                        ];
+                        for (name, recorded, recomputed) in fields {
+                            let recorded = *recorded
+                                .ok_or_else(|| invalid(path, topic, "block shorter than its step count"))?;
+                            let field = format!("{name}[joint {}]", j + 1);
+                            if !checker.check("precompensator", topic, step, &field, recorded, recomputed) {
+                                return Ok(false);
+                            }
+                        }
+                    }
+                    *verified.entry("precompensator").or_default() += 1;
+                }
+            }
+            names::PID_INPUT => {
+                pending_pid = Some(decode!(wire::PidInput));
+                required_seen[1] = true;
+            }
+            names::PID_OUTPUT => {
+                let out = decode!(wire::PidOutput);
+                let (Some(c), Some(input)) = (controllers.as_mut(), pending_pid.take()) else {
+                    return Ok(true);
+                };
+                for k in 0..input.steps as usize {
+                    for j in 0..3 {
+                        let n = k * 3 + j;
+                        let (Some(&e), Some(&rate)) =
+                            (input.error_rad.get(n), input.error_rate_rad_per_s.get(n))
+                        else {
+                            return Err(invalid(path, topic, "block shorter than its step count"));
+                        };
+                        let r = c.pids[j].step(&PidInput {
+                            error_rad: e,
+                            error_rate_rad_per_s: rate,
+                            dt_s: input.dt_s,
+                        });
+                        let step = input.first_step + k as u64;
+                        let saturated = out.saturated.get(n).map(|&b| b as u8 as f64);
+                        let fields = [
+                            ("torque_nm", out.torque_nm.get(n).copied(), r.torque_nm),
+                            (
+                                "unsaturated_torque_nm",
+                                out.unsaturated_torque_nm.get(n).copied(),
+                                r.unsaturated_torque_nm,
+                            ),
+                            ("saturated", saturated, r.saturated as u8 as f64),
+                        ];
+                        for (name, recorded, recomputed) in fields {
+                            let recorded = recorded
+                                .ok_or_else(|| invalid(path, topic, "block shorter than its step count"))?;
+                            let field = format!("{name}[joint {}]", j + 1);
+                            if !checker.check("pid", topic, step, &field, recorded, recomputed) {
+                                return Ok(false);
+                            }
+                        }
+                    }
+                    *verified.entry("pid").or_default() += 1;
+                }
+            }
+            names::NETWORK_INPUT => {
+                pending_network = Some(decode!(wire::NetworkInput));
+                required_seen[2] = true;
+            }
+            names::NETWORK_OUTPUT => {
+                let out = decode!(wire::NetworkOutput);
+                let (Some(c), Some(input)) = (controllers.as_mut(), pending_network.take()) else {
+                    return Ok(true);
+                };
+                if input.q.len() != 5
+                    || input.target_m.len() != 3
+                    || out.weights.len() != 5
+                    || out.arm_q_rad.len() != 3
+                {
+                    return Err(invalid(
+                        path,
+                        topic,
+                        format!("malformed network step {}", input.step),
+                    ));
+                }
+                let r = c.network.step(&NetworkInput {
+                    q: std::array::from_fn(|i| input.q[i]),
+                    heading_rad: input.heading_rad,
+                    target_m: std::array::from_fn(|i| input.target_m[i]),
+                });
+                let mut fields: Vec<(String, f64, f64)> = Vec::new();
+                for (i, name) in ["w11", "w22", "w33", "b1", "b2"].iter().enumerate() {
+                    fields.push((format!("weights[{name}]"), out.weights[i], r.weights[i]));
+                }
+                for i in 0..3 {
+                    fields.push((
+                        format!("arm_q_rad[{}]", i + 1),
+                        out.arm_q_rad[i],
+                        r.reference.arm_q_rad[i],
+                    ));
+                }
+                let CoordinatedReference {
+                    arm_heading_world_rad,
+                    b_x_m,
+                    b_y_m,
+                    ..
+                } = r.reference;
+                fields.push((
+                    "arm_heading_world_rad".into(),
+                    out.arm_heading_world_rad,
+                    arm_heading_world_rad,
+                ));
+                fields.push(("b_x_m".into(), out.b_x_m, b_x_m));
+                fields.push(("b_y_m".into(), out.b_y_m, b_y_m));
+                fields.push(("final_error_m".into(), out.final_error_m, r.final_error_m));
+                fields.push(("iterations".into(), out.iterations as f64, r.iterations as f64));
+                for (field, recorded, recomputed) in fields {
+                    if !checker.check("network", topic, input.step, &field, recorded, recomputed) {
+                        return Ok(false);
+                    }
+                }
+                *verified.entry("network").or_default() += 1;
+            }
+            names::PLATFORM_INPUT => {
+                pending_platform = Some(decode!(wire::PlatformControlInput));
+                required_seen[3] = true;
+            }
+            names::PLATFORM_OUTPUT => {
+                let out = decode!(wire::PlatformControlOutput);
+                let (Some(c), Some(i)) = (controllers.as_ref(), pending_platform.take()) else {
+                    return Ok(true);
+                };
+                let r = c.platform.step(&PlatformControlInput {
+                    goal_x_m: i.goal_x_m,
+                    goal_y_m: i.goal_y_m,
+                    b_x_m: i.b_x_m,
+                    b_y_m: i.b_y_m,
+                    heading_rad: i.heading_rad,
+                });
+                let fields = [
+                    ("rho_m", out.rho_m, r.rho_m),
+                    ("bearing_deg", out.bearing_deg, r.bearing_deg),
+                    ("steering_deg", out.steering_deg, r.steering_deg),
+                    ("speed_mps", out.speed_mps, r.speed_mps),
+                    ("yaw_rate_rad_per_s", out.yaw_rate_rad_per_s, r.yaw_rate_rad_per_s),
+                    (
+                        "wheel_right_rad_per_s",
+                        out.wheel_right_rad_per_s,
+                        r.wheels.right_rad_per_s,
+                    ),
+                    (
+                        "wheel_left_rad_per_s",
+                        out.wheel_left_rad_per_s,
+                        r.wheels.left_rad_per_s,
+                    ),
+                ];
+                for (field, recorded, recomputed) in fields {
+                    if !checker.check("platform", topic, i.step, field, recorded, recomputed) {
+                        return Ok(false);
+                    }
+                }
+                *verified.entry("platform").or_default() += 1;
+            }
+            _ => {}
+        }
+        Ok(true)
+    };
+    let damage_seen = scan(bytes, &mut on_message)?;
+    let stopped = damage_seen.is_none() && checker.report.first_mismatch.is_some() && !options.keep_going;
+    if let Some(reason) = damage_seen.filter(|_| checker.report.truncated.is_none()) {
+        checker.report.truncated = Some(format!(
+            "after {:.3} s of recorded time ({reason}); everything before it was verified",
+            last_time_nanos.saturating_sub(s.timing.epoch_nanos) as f64 * 1e-9
+        ));
+    }
+    if checker.report.truncated.is_none() && !bytes.ends_with(mcap::MAGIC) && !stopped {
+        checker.report.truncated =
+            Some("the file ends inside its summary section (no footer); every message was read".into());
+    }
+    if !seen_header {
+        return Err(invalid(path, names::RUN, "the run header channel is missing"));
+    }
+    if controllers.is_none() {
+        return Err(invalid(path, names::SNAPSHOT, "no state snapshot to start from"));
+    }
+    let closed_loop = s.coordination.mode == crate::scenario::CoordinationMode::ClosedLoop;
+    let required = [
+        (names::PRECOMPENSATOR_INPUT, closed_loop),
+        (names::PID_INPUT, closed_loop),
+        (names::NETWORK_INPUT, true),
+        (names::PLATFORM_INPUT, closed_loop),
+    ];
+    if report_is_complete(&checker) {
+        for ((channel, needed), seen) in required.iter().zip(required_seen) {
+            if *needed && !seen {
+                return Err(invalid(path, channel, "required channel is missing"));
+            }
+        }
+    }
+    report.verified_steps = verified.into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    Ok(report)
+}
+
+/// Largest sane expansion of a chunk. Ours expand about 1.5×; a header claiming more than this
+/// is corrupt, and decompressing it would ask for an absurd allocation.
+const MAX_CHUNK_EXPANSION: u64 = 4096;
+const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// Receives (topic, log_time, data) of each message; returns false to stop.
+type OnMessage<'a> = dyn FnMut(&str, u64, &[u8]) -> Result<bool> + 'a;
+
+/// Calls `on_message(topic, log_time, data)` for every message in file order, chunk by chunk,
+/// until it returns false. Returns where and why the file stops being readable, if it does.
+///
+/// Chunks are decompressed here rather than by `mcap::MessageStream`, because a corrupt
+/// length inside a chunk makes that reader reserve an impossible buffer and panic; here every
+/// length is checked against what is actually there, and the chunk's CRC is verified.
+fn scan(bytes: &[u8], on_message: &mut OnMessage<'_>) -> Result<Option<String>> {
+    let options = mcap::read::Options::IgnoreEndMagic.into();
+    let reader = mcap::read::LinearReader::new_with_options(bytes, options)
+        .map_err(|e| Error::invalid("<mcap>", "file", format!("not a readable MCAP file ({e})")))?;
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    let mut handle =
+        |record: mcap::records::Record<'_>, topics: &mut BTreeMap<u16, String>| -> Result<Option<bool>> {
+            match record {
+                mcap::records::Record::Channel(c) => {
+                    topics.insert(c.id, c.topic);
+                }
+                mcap::records::Record::Message { header, data } => {
+                    let Some(topic) = topics.get(&header.channel_id) else {
+                        return Ok(None);
+                    };
+                    return on_message(topic, header.log_time, &data).map(Some);
+                }
+                _ => {}
+            }
+            Ok(Some(true))
+        };
+    for record in reader {
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => return Ok(Some(e.to_string())),
+        };
+        let mcap::records::Record::Chunk { header, data } = record else {
+            match handle(record, &mut topics)? {
+                Some(true) => continue,
+                Some(false) => return Ok(None),
+                None => return Ok(Some("a message names a channel that was never declared".into())),
+            }
+        };
+        let offset = data.as_ptr() as usize - bytes.as_ptr() as usize;
+        let corrupt = |why: String| Ok(Some(format!("the chunk at byte {offset} is corrupt: {why}")));
+        let claimed = header.uncompressed_size;
+        if claimed > MAX_CHUNK_BYTES || claimed > (data.len() as u64).saturating_mul(MAX_CHUNK_EXPANSION) {
+            return corrupt(format!("it claims {claimed} bytes uncompressed"));
+        }
+        let owned;
+        let records: &[u8] = match header.compression.as_str() {
+            "" => &data,
+            "zstd" => match zstd::bulk::decompress(&data, claimed as usize) {
+                Ok(d) => {
+                    owned = d;
+                    &owned
+                }
+                Err(e) => return corrupt(format!("zstd: {e}")),
+            },
+            other => return corrupt(format!("unsupported compression `{other}`")),
+        };
+        if records.len() as u64 != claimed {
+            return corrupt(format!(
+                "{} bytes uncompressed where it claims {claimed}",
+                records.len()
+            ));
+        }
+        if header.uncompressed_crc != 0 && crc32fast::hash(records) != header.uncompressed_crc {
+            return corrupt("CRC mismatch".into());
+        }
+        let mut at = 0usize;
+        while at < records.len() {
+            let Some(head) = records.get(at..at + 9) else {
+                return corrupt("a record header runs past the chunk".into());
+            };
+            let op = head[0];
+            let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+            let body_start = at + 9;
+            let Some(body) = usize::try_from(len)
+                .ok()
+                .and_then(|l| records.get(body_start..body_start.checked_add(l)?))
+            else {
+                return corrupt("a record runs past the chunk".into());
+            };
+            at = body_start + body.len();
+            let record = match mcap::parse_record(op, body) {
+                Ok(r) => r,
+                Err(e) => return corrupt(e.to_string()),
+            };
+            match handle(record, &mut topics)? {
+                Some(true) => {}
+                Some(false) => return Ok(None),
+                None => return corrupt("a message names a channel that was never declared".into()),
+            }
+        }
+    }
+    Ok(None)
+}
+
+/// A file cut short may legitimately lack later channels; a complete one may not.
+fn report_is_complete(checker: &Checker<'_>) -> bool {
+    checker.report.truncated.is_none() && checker.report.first_mismatch.is_none()
+}

@@ -1,0 +1,260 @@
+//! mm-replay: verification passes on a fresh recording and fails exactly where a recording
+//! was tampered with; damaged files end in a message, never a panic.
+
+use std::collections::BTreeMap;
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use mm::record::names;
+use mm::replay::{verify_bytes, ReplayOptions};
+use mm::scenario::{LoadedScenario, RuleOverrides, Scenario};
+use prost::Message;
+
+fn record(s: Scenario) -> Vec<u8> {
+    let loaded = LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap();
+    let mut out = Cursor::new(Vec::new());
+    mm::record::record_to(&loaded, &mut out, None).ok().unwrap();
+    out.into_inner()
+}
+
+fn short() -> Scenario {
+    let mut s = Scenario::default();
+    s.timing.duration_s = 2.0;
+    s
+}
+
+/// Rewrites a recording message by message with the schemas, channels and metadata of the
+/// original; `edit` may change or drop (None) a message's bytes.
+fn rewrite(bytes: &[u8], mut edit: impl FnMut(&str, usize, &[u8]) -> Option<Vec<u8>>) -> Vec<u8> {
+    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .create(Cursor::new(Vec::new()))
+        .unwrap();
+    for index in &summary.metadata_indexes {
+        w.write_metadata(&mcap::read::metadata(bytes, index).unwrap())
+            .unwrap();
+    }
+    let mut channels: BTreeMap<u16, u16> = BTreeMap::new();
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    for m in mcap::MessageStream::new(bytes).unwrap() {
+        let m = m.unwrap();
+        let id = *channels.entry(m.channel.id).or_insert_with(|| {
+            let s = m.channel.schema.as_ref().unwrap();
+            let schema = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
+            w.add_channel(
+                schema,
+                &m.channel.topic,
+                &m.channel.message_encoding,
+                &m.channel.metadata,
+            )
+            .unwrap()
+        });
+        let k = counts.entry(m.channel.topic.clone()).or_default();
+        let data = edit(&m.channel.topic, *k, &m.data);
+        *k += 1;
+        if let Some(data) = data {
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: id,
+                    sequence: m.sequence,
+                    log_time: m.log_time,
+                    publish_time: m.publish_time,
+                },
+                &data,
+            )
+            .unwrap();
+        }
+    }
+    w.finish().unwrap();
+    w.into_inner().into_inner()
+}
+
+fn verify(bytes: &[u8]) -> mm::Result<mm::replay::ReplayReport> {
+    verify_bytes(bytes, Path::new("test.mcap"), &ReplayOptions::default())
+}
+
+#[test]
+fn a_fresh_recording_verifies_bit_for_bit() {
+    let report = verify(&record(Scenario::default())).unwrap();
+    assert!(!report.diverged(), "{}", report.text());
+    let steps = |c: &str| report.verified_steps[c];
+    assert_eq!((steps("precompensator"), steps("pid")), (20_000, 20_000));
+    assert_eq!((steps("network"), steps("platform")), (1000, 1000));
+    assert!(report.truncated.is_none());
+    // A rewrite without changes is still verified: the check reads content, not bytes.
+    let same = rewrite(&record(short()), |_, _, d| Some(d.to_vec()));
+    assert!(!verify(&same).unwrap().diverged());
+}
+
+#[test]
+fn one_changed_output_is_named_exactly() {
+    let original = record(short());
+    // Block 37 of the precompensator output, step 37·20 + 5, joint 2: corrected_rad one ULP up.
+    let tampered = rewrite(&original, |topic, k, data| {
+        if topic == names::PRECOMPENSATOR_OUTPUT && k == 37 {
+            let mut m = mm::wire::PrecompensatorOutput::decode(data).unwrap();
+            let n = 5 * 3 + 1;
+            m.corrected_rad[n] = f64::from_bits(m.corrected_rad[n].to_bits() + 1);
+            Some(m.encode_to_vec())
+        } else {
+            Some(data.to_vec())
+        }
+    });
+    let report = verify(&tampered).unwrap();
+    assert!(report.diverged());
+    let m = report.first_mismatch.as_ref().unwrap();
+    assert_eq!(m.controller, "precompensator");
+    assert_eq!(m.channel, names::PRECOMPENSATOR_OUTPUT);
+    assert_eq!(m.step, 37 * 20 + 5);
+    assert_eq!(m.field, "corrected_rad[joint 2]");
+    assert_eq!(m.ulps, 1);
+    assert!((m.time_s - 0.745).abs() < 1e-12);
+    assert_eq!(report.mismatch_count, 1);
+
+    // Through the binary: exit 1 and the same words.
+    let dir = std::env::temp_dir().join(format!("mm-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("tampered.mcap");
+    std::fs::write(&file, &tampered).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("divergence: precompensator on /arm/precompensator/output, step 745 (t = 0.745 s), corrected_rad[joint 2]"),
+        "{text}"
+    );
+    let json = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+        .arg(&file)
+        .arg("--json")
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+    assert_eq!(v["first_mismatch"]["step"], 745);
+    assert_eq!(v["first_mismatch"]["ulps"], 1);
+}
+
+#[test]
+fn keep_going_summarises_every_mismatch() {
+    let original = record(short());
+    // Every PID torque of joint 3 in blocks 10..20 shifted: 200 steps.
+    let tampered = rewrite(&original, |topic, k, data| {
+        if topic == names::PID_OUTPUT && (10..20).contains(&k) {
+            let mut m = mm::wire::PidOutput::decode(data).unwrap();
+            for s in 0..m.steps as usize {
+                m.torque_nm[s * 3 + 2] += 1e-9;
+            }
+            Some(m.encode_to_vec())
+        } else {
+            Some(data.to_vec())
+        }
+    });
+    let report = verify_bytes(
+        &tampered,
+        Path::new("t.mcap"),
+        &ReplayOptions { keep_going: true },
+    )
+    .unwrap();
+    assert_eq!(report.mismatch_count, 200);
+    let f = &report.mismatches_by_field["/arm/pid/output torque_nm"];
+    assert_eq!((f.count, f.first_step, f.last_step), (200, 200, 399));
+    assert!((f.max_abs_difference - 1e-9).abs() < 1e-12);
+    assert_eq!(report.verified_steps["pid"], 2000, "keeps verifying to the end");
+}
+
+#[test]
+fn missing_channels_and_newer_schemas_are_errors() {
+    let original = record(short());
+    let without_pid = rewrite(&original, |topic, _, data| {
+        (topic != names::PID_INPUT).then(|| data.to_vec())
+    });
+    let e = verify(&without_pid).unwrap_err().to_string();
+    assert_eq!(e, "test.mcap: /arm/pid/input: required channel is missing");
+
+    let newer = rewrite(&original, |topic, _, data| {
+        if topic == names::RUN {
+            let mut h = mm::wire::RunHeader::decode(data).unwrap();
+            h.format_version = 99;
+            Some(h.encode_to_vec())
+        } else {
+            Some(data.to_vec())
+        }
+    });
+    let e = verify(&newer).unwrap_err().to_string();
+    assert!(
+        e.contains("schema version 99 is newer than this program's 1"),
+        "{e}"
+    );
+    assert!(verify(b"definitely not mcap")
+        .unwrap_err()
+        .to_string()
+        .contains("not an MCAP file"));
+}
+
+#[test]
+fn cut_and_corrupted_files_never_panic() {
+    let bytes = record(short());
+    let mut outcomes = BTreeMap::new();
+    for k in 1..60 {
+        let cut = bytes.len() * k / 60;
+        let outcome = match verify(&bytes[..cut]) {
+            Ok(r) if r.diverged() => "diverged",
+            Ok(r) => {
+                assert!(
+                    r.truncated.is_some() || cut == bytes.len(),
+                    "cut at {cut} not reported"
+                );
+                "verified"
+            }
+            Err(_) => "error",
+        };
+        *outcomes.entry(outcome).or_insert(0) += 1;
+    }
+    assert!(
+        outcomes.get("verified").copied().unwrap_or(0) > 30,
+        "{outcomes:?}"
+    );
+    // Byte flips: any outcome but a panic (the test would fail on one).
+    let mut state = 0x9e3779b97f4a7c15u64;
+    for _ in 0..400 {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+        let at = (state >> 20) as usize % bytes.len();
+        let mut damaged = bytes.clone();
+        damaged[at] ^= 1 << ((state >> 8) % 8);
+        let _ = verify(&damaged);
+    }
+}
+
+#[test]
+fn the_binary_answers_damaged_files_with_one_line_and_exit_2() {
+    let dir = std::env::temp_dir().join(format!("mm-replay-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cases: Vec<(PathBuf, Vec<u8>)> = vec![
+        (dir.join("empty.mcap"), Vec::new()),
+        (dir.join("text.mcap"), b"hello".to_vec()),
+        (dir.join("header-only.mcap"), record(short())[..200].to_vec()),
+    ];
+    for (path, data) in cases {
+        std::fs::write(&path, data).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+            .arg(&path)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{}: {err}", path.display());
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(
+            err.starts_with(&format!("mm-replay: {}", path.display())),
+            "{err}"
+        );
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+        .arg(dir.join("absent.mcap"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
