@@ -3,6 +3,7 @@
 //! log_time order, and each recomputed output is compared with the recorded one bit for bit.
 
 use std::collections::BTreeMap;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use prost::Message;
@@ -22,6 +23,10 @@ use crate::wire;
 pub struct ReplayOptions {
     /// Go on after the first mismatch and summarise all of them per field.
     pub keep_going: bool,
+    /// Start verifying at the latest state snapshot at or before this arm step.
+    pub from_step: u64,
+    /// Show progress on stderr (the binary sets this when stderr is a terminal).
+    pub progress: bool,
 }
 
 /// One recorded output that the recomputation does not reproduce.
@@ -58,6 +63,8 @@ pub struct ReplayReport {
     pub mismatches_by_field: BTreeMap<String, FieldSummary>,
     /// Where a damaged file ends, when it does not end properly.
     pub truncated: Option<String>,
+    /// The snapshot verification started from.
+    pub started_at_step: u64,
 }
 
 impl ReplayReport {
@@ -69,6 +76,13 @@ impl ReplayReport {
         use std::fmt::Write;
         let mut s = String::new();
         let _ = writeln!(s, "{}: scenario {}", self.file.display(), self.scenario);
+        if self.started_at_step > 0 {
+            let _ = writeln!(
+                s,
+                "  started from the state snapshot at step {}",
+                self.started_at_step
+            );
+        }
         for (controller, steps) in &self.verified_steps {
             let _ = writeln!(s, "  {controller:<16} {steps:>8} steps verified");
         }
@@ -126,13 +140,16 @@ impl Checker<'_> {
         controller: &str,
         channel: &str,
         step: u64,
-        field: &str,
+        field: &dyn Fn() -> String,
         recorded: f64,
         recomputed: f64,
     ) -> bool {
+        // `field` is formatted only on a mismatch: the common case allocates nothing.
         if recorded.to_bits() == recomputed.to_bits() {
             return true;
         }
+        let field = field();
+        let field = field.as_str();
         let m = Mismatch {
             controller: controller.into(),
             channel: channel.into(),
@@ -169,23 +186,27 @@ fn invalid(path: &Path, what: &str, message: impl Into<String>) -> Error {
     Error::invalid(path, what, message)
 }
 
-/// Reads the scenario and rule bases a recording carries.
-pub fn load_embedded(bytes: &[u8], path: &Path) -> Result<LoadedScenario> {
-    let options = mcap::read::Options::IgnoreEndMagic.into();
-    let reader = mcap::read::LinearReader::new_with_options(bytes, options)
-        .map_err(|e| invalid(path, "file", format!("not an MCAP file ({e})")))?;
+/// Reads the scenario and rule bases a recording carries (its metadata records, written
+/// before any message).
+pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenario> {
     let mut metadata: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
-    for record in reader {
-        match record {
-            Ok(mcap::records::Record::Metadata(m)) => {
-                metadata.insert(m.name, m.metadata);
-            }
-            // Metadata precedes the first chunk; stop at the first message data.
-            Ok(mcap::records::Record::Chunk { .. }) if metadata.len() >= 3 => break,
-            Ok(_) => {}
-            Err(_) => break,
-        }
-    }
+    records(
+        &mut source,
+        path,
+        &mut |record| {
+            Ok(match record {
+                mcap::records::Record::Metadata(m) => {
+                    metadata.insert(m.name, m.metadata);
+                    true
+                }
+                // The writer puts its three metadata records right after the first chunk (the
+                // schemas and channels); the messages come after them.
+                mcap::records::Record::Chunk { .. } => metadata.len() < 3,
+                _ => true,
+            })
+        },
+        false,
+    )?;
     let get = |record: &str, key: &str| -> Result<String> {
         metadata
             .get(record)
@@ -271,21 +292,47 @@ impl Controllers {
     }
 }
 
-/// Verifies a recording file. Bad files are errors (exit 2); divergences are in the report.
+/// Verifies a recording file, streaming it chunk by chunk (memory does not grow with the
+/// file). Bad files are errors (exit 2); divergences are in the report.
 pub fn verify_file(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    verify_bytes(&bytes, path, options)
+    let open = || {
+        std::fs::File::open(path)
+            .map(|f| std::io::BufReader::with_capacity(1 << 20, f))
+            .map_err(|e| Error::io(path, e))
+    };
+    let ends_with_magic = (|| -> std::io::Result<bool> {
+        use std::io::{Seek, SeekFrom};
+        let mut f = std::fs::File::open(path)?;
+        if f.metadata()?.len() < 16 {
+            return Ok(false);
+        }
+        f.seek(SeekFrom::End(-8))?;
+        let mut tail = [0u8; 8];
+        f.read_exact(&mut tail)?;
+        Ok(tail == *mcap::MAGIC)
+    })()
+    .unwrap_or(false);
+    verify(&mut || open(), path, options, ends_with_magic)
 }
 
+/// [`verify_file`] for a recording in memory.
 pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
-    if bytes.len() < 8 || &bytes[..8] != mcap::MAGIC {
-        return Err(invalid(
-            path,
-            "file",
-            "not an MCAP file (no MCAP magic at the start)",
-        ));
-    }
-    let loaded = load_embedded(bytes, path)?;
+    verify(
+        &mut || Ok(std::io::Cursor::new(bytes)),
+        path,
+        options,
+        bytes.len() >= 16 && bytes.ends_with(mcap::MAGIC),
+    )
+}
+
+/// Reads the file twice: once for its scenario and rule bases, once to verify.
+fn verify<R: Read>(
+    open: &mut dyn FnMut() -> Result<R>,
+    path: &Path,
+    options: &ReplayOptions,
+    ends_with_magic: bool,
+) -> Result<ReplayReport> {
+    let loaded = load_embedded(open()?, path)?;
     let s = &loaded.scenario;
     let mut report = ReplayReport {
         file: path.to_path_buf(),
@@ -307,6 +354,11 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
     let mut last_time_nanos = 0u64;
     let mut required_seen = [false; 4];
 
+    // Snapshots are written every `snapshot_period_nanos`; the latest at or before
+    // --from-step is the one to start from.
+    let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
+    let start_step = options.from_step / snapshot_every * snapshot_every;
+    let total_steps = crate::sim::total_ticks(&s.timing);
     let mut on_message = |topic: &str, log_time: u64, data: &[u8]| -> Result<bool> {
         last_time_nanos = log_time;
         let decode_error = |what: &str, e: prost::DecodeError| {
@@ -336,9 +388,14 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
                 }
                 seen_header = true;
             }
-            names::SNAPSHOT if controllers.is_none() => {
+            names::SNAPSHOT => {
                 let snap = decode!(wire::Snapshot);
-                controllers = Some(Controllers::new(&loaded, &snap));
+                // Replay starts at the snapshot `start_step`; everything before it is skipped
+                // (no controller exists yet to check it).
+                if controllers.is_none() && snap.step == start_step {
+                    controllers = Some(Controllers::new(&loaded, &snap));
+                    checker.report.started_at_step = snap.step;
+                }
             }
             names::PRECOMPENSATOR_INPUT => {
                 pending_precomp = Some(decode!(wire::PrecompensatorInput));
@@ -372,7 +429,7 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
                         for (name, recorded, recomputed) in fields {
                             let recorded = *recorded
                                 .ok_or_else(|| invalid(path, topic, "block shorter than its step count"))?;
-                            let field = format!("{name}[joint {}]", j + 1);
+                            let field = || format!("{name}[joint {}]", j + 1);
                             if !checker.check("precompensator", topic, step, &field, recorded, recomputed) {
                                 return Ok(false);
                             }
@@ -417,7 +474,7 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
                         for (name, recorded, recomputed) in fields {
                             let recorded = recorded
                                 .ok_or_else(|| invalid(path, topic, "block shorter than its step count"))?;
-                            let field = format!("{name}[joint {}]", j + 1);
+                            let field = || format!("{name}[joint {}]", j + 1);
                             if !checker.check("pid", topic, step, &field, recorded, recomputed) {
                                 return Ok(false);
                             }
@@ -427,7 +484,11 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
                 }
             }
             names::NETWORK_INPUT => {
-                pending_network = Some(decode!(wire::NetworkInput));
+                let input = decode!(wire::NetworkInput);
+                if options.progress && input.step % (50 * snapshot_every.max(1)) == 0 {
+                    eprint!("\rverifying: step {} of {}", input.step, total_steps);
+                }
+                pending_network = Some(input);
                 required_seen[2] = true;
             }
             names::NETWORK_OUTPUT => {
@@ -478,7 +539,14 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
                 fields.push(("final_error_m".into(), out.final_error_m, r.final_error_m));
                 fields.push(("iterations".into(), out.iterations as f64, r.iterations as f64));
                 for (field, recorded, recomputed) in fields {
-                    if !checker.check("network", topic, input.step, &field, recorded, recomputed) {
+                    if !checker.check(
+                        "network",
+                        topic,
+                        input.step,
+                        &|| field.clone(),
+                        recorded,
+                        recomputed,
+                    ) {
                         return Ok(false);
                     }
                 }
@@ -518,7 +586,14 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
                     ),
                 ];
                 for (field, recorded, recomputed) in fields {
-                    if !checker.check("platform", topic, i.step, field, recorded, recomputed) {
+                    if !checker.check(
+                        "platform",
+                        topic,
+                        i.step,
+                        &|| field.to_string(),
+                        recorded,
+                        recomputed,
+                    ) {
                         return Ok(false);
                     }
                 }
@@ -528,15 +603,18 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
         }
         Ok(true)
     };
-    let damage_seen = scan(bytes, &mut on_message)?;
-    let stopped = damage_seen.is_none() && checker.report.first_mismatch.is_some() && !options.keep_going;
+    let mut source = open()?;
+    let damage_seen = scan(&mut source, path, &mut on_message)?;
+    if options.progress {
+        eprint!("\r\x1b[2K");
+    }
     if let Some(reason) = damage_seen.filter(|_| checker.report.truncated.is_none()) {
         checker.report.truncated = Some(format!(
             "after {:.3} s of recorded time ({reason}); everything before it was verified",
             last_time_nanos.saturating_sub(s.timing.epoch_nanos) as f64 * 1e-9
         ));
     }
-    if checker.report.truncated.is_none() && !bytes.ends_with(mcap::MAGIC) && !stopped {
+    if checker.report.truncated.is_none() && !ends_with_magic {
         checker.report.truncated =
             Some("the file ends inside its summary section (no footer); every message was read".into());
     }
@@ -544,7 +622,11 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
         return Err(invalid(path, names::RUN, "the run header channel is missing"));
     }
     if controllers.is_none() {
-        return Err(invalid(path, names::SNAPSHOT, "no state snapshot to start from"));
+        return Err(invalid(
+            path,
+            names::SNAPSHOT,
+            format!("no state snapshot at step {start_step} to start from"),
+        ));
     }
     let closed_loop = s.coordination.mode == crate::scenario::CoordinationMode::ClosedLoop;
     let required = [
@@ -572,53 +654,109 @@ const MAX_CHUNK_BYTES: u64 = 1 << 30;
 /// Receives (topic, log_time, data) of each message; returns false to stop.
 type OnMessage<'a> = dyn FnMut(&str, u64, &[u8]) -> Result<bool> + 'a;
 
-/// Calls `on_message(topic, log_time, data)` for every message in file order, chunk by chunk,
-/// until it returns false. Returns where and why the file stops being readable, if it does.
-///
-/// Chunks are decompressed here rather than by `mcap::MessageStream`, because a corrupt
-/// length inside a chunk makes that reader reserve an impossible buffer and panic; here every
-/// length is checked against what is actually there, and the chunk's CRC is verified.
-fn scan(bytes: &[u8], on_message: &mut OnMessage<'_>) -> Result<Option<String>> {
-    let options = mcap::read::Options::IgnoreEndMagic.into();
-    let reader = mcap::read::LinearReader::new_with_options(bytes, options)
-        .map_err(|e| Error::invalid("<mcap>", "file", format!("not a readable MCAP file ({e})")))?;
+/// Calls `on_message(topic, log_time, data)` for every message in file order, until it
+/// returns false. Returns where and why the file stops being readable, if it does.
+fn scan(source: &mut impl Read, path: &Path, on_message: &mut OnMessage<'_>) -> Result<Option<String>> {
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    let mut handle =
-        |record: mcap::records::Record<'_>, topics: &mut BTreeMap<u16, String>| -> Result<Option<bool>> {
+    records(
+        source,
+        path,
+        &mut |record| {
             match record {
                 mcap::records::Record::Channel(c) => {
                     topics.insert(c.id, c.topic);
                 }
                 mcap::records::Record::Message { header, data } => {
-                    let Some(topic) = topics.get(&header.channel_id) else {
-                        return Ok(None);
-                    };
-                    return on_message(topic, header.log_time, &data).map(Some);
+                    if let Some(topic) = topics.get(&header.channel_id) {
+                        return on_message(topic, header.log_time, &data);
+                    }
                 }
                 _ => {}
             }
-            Ok(Some(true))
-        };
-    for record in reader {
-        let record = match record {
+            Ok(true)
+        },
+        true,
+    )
+}
+
+/// Walks the data section's records one at a time from a reader, unpacking chunks, and hands
+/// each to `each` until it returns false or the data section ends. Returns the damage that
+/// ended the walk early, if any. Only one chunk is ever in memory.
+///
+/// Chunks are decompressed here rather than by `mcap::MessageStream`, because a corrupt
+/// length inside a chunk makes that reader reserve an impossible buffer and panic: here every
+/// length is checked against what is actually there, and every chunk's CRC is verified.
+fn records(
+    source: &mut impl Read,
+    path: &Path,
+    each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<bool>,
+    unpack_chunks: bool,
+) -> Result<Option<String>> {
+    let mut magic = [0u8; 8];
+    if source.read_exact(&mut magic).is_err() || magic != *mcap::MAGIC {
+        return Err(invalid(
+            path,
+            "file",
+            "not an MCAP file (no MCAP magic at the start)",
+        ));
+    }
+    let mut offset = 8u64;
+    let mut body = Vec::new();
+    loop {
+        let mut head = [0u8; 9];
+        match read_fully(source, &mut head) {
+            Ok(0) => {
+                return Ok(Some(format!(
+                    "the file ends at byte {offset} without a data-end record"
+                )))
+            }
+            Ok(9) => {}
+            Ok(_) => return Ok(Some(format!("the file ends in a record header at byte {offset}"))),
+            Err(e) => return Err(Error::io(path, e)),
+        }
+        let op = head[0];
+        let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+        if len > MAX_CHUNK_BYTES {
+            return Ok(Some(format!("the record at byte {offset} claims {len} bytes")));
+        }
+        body.resize(len as usize, 0);
+        match read_fully(source, &mut body) {
+            Ok(n) if n == body.len() => {}
+            Ok(_) => {
+                return Ok(Some(format!(
+                    "the file ends in the middle of the record at byte {offset}"
+                )))
+            }
+            Err(e) => return Err(Error::io(path, e)),
+        }
+        let at = offset;
+        offset += 9 + len;
+        if op == mcap::records::op::DATA_END || op == mcap::records::op::FOOTER {
+            return Ok(None);
+        }
+        let record = match mcap::parse_record(op, &body) {
             Ok(r) => r,
-            Err(e) => return Ok(Some(e.to_string())),
+            Err(e) => return Ok(Some(format!("the record at byte {at} is corrupt: {e}"))),
         };
         let mcap::records::Record::Chunk { header, data } = record else {
-            match handle(record, &mut topics)? {
-                Some(true) => continue,
-                Some(false) => return Ok(None),
-                None => return Ok(Some("a message names a channel that was never declared".into())),
+            if !each(record)? {
+                return Ok(None);
             }
+            continue;
         };
-        let offset = data.as_ptr() as usize - bytes.as_ptr() as usize;
-        let corrupt = |why: String| Ok(Some(format!("the chunk at byte {offset} is corrupt: {why}")));
+        if !unpack_chunks {
+            if !each(mcap::records::Record::Chunk { header, data })? {
+                return Ok(None);
+            }
+            continue;
+        }
+        let corrupt = |why: String| Ok(Some(format!("the chunk at byte {at} is corrupt: {why}")));
         let claimed = header.uncompressed_size;
         if claimed > MAX_CHUNK_BYTES || claimed > (data.len() as u64).saturating_mul(MAX_CHUNK_EXPANSION) {
             return corrupt(format!("it claims {claimed} bytes uncompressed"));
         }
         let owned;
-        let records: &[u8] = match header.compression.as_str() {
+        let inner: &[u8] = match header.compression.as_str() {
             "" => &data,
             "zstd" => match zstd::bulk::decompress(&data, claimed as usize) {
                 Ok(d) => {
@@ -629,42 +767,53 @@ fn scan(bytes: &[u8], on_message: &mut OnMessage<'_>) -> Result<Option<String>> 
             },
             other => return corrupt(format!("unsupported compression `{other}`")),
         };
-        if records.len() as u64 != claimed {
+        if inner.len() as u64 != claimed {
             return corrupt(format!(
                 "{} bytes uncompressed where it claims {claimed}",
-                records.len()
+                inner.len()
             ));
         }
-        if header.uncompressed_crc != 0 && crc32fast::hash(records) != header.uncompressed_crc {
+        if header.uncompressed_crc != 0 && crc32fast::hash(inner) != header.uncompressed_crc {
             return corrupt("CRC mismatch".into());
         }
-        let mut at = 0usize;
-        while at < records.len() {
-            let Some(head) = records.get(at..at + 9) else {
+        let mut i = 0usize;
+        while i < inner.len() {
+            let Some(h) = inner.get(i..i + 9) else {
                 return corrupt("a record header runs past the chunk".into());
             };
-            let op = head[0];
-            let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
-            let body_start = at + 9;
-            let Some(body) = usize::try_from(len)
+            let len = u64::from_le_bytes(h[1..9].try_into().expect("8 bytes"));
+            let start = i + 9;
+            let Some(b) = usize::try_from(len)
                 .ok()
-                .and_then(|l| records.get(body_start..body_start.checked_add(l)?))
+                .and_then(|l| inner.get(start..start.checked_add(l)?))
             else {
                 return corrupt("a record runs past the chunk".into());
             };
-            at = body_start + body.len();
-            let record = match mcap::parse_record(op, body) {
-                Ok(r) => r,
+            i = start + b.len();
+            match mcap::parse_record(h[0], b) {
+                Ok(r) => {
+                    if !each(r)? {
+                        return Ok(None);
+                    }
+                }
                 Err(e) => return corrupt(e.to_string()),
-            };
-            match handle(record, &mut topics)? {
-                Some(true) => {}
-                Some(false) => return Ok(None),
-                None => return corrupt("a message names a channel that was never declared".into()),
             }
         }
     }
-    Ok(None)
+}
+
+/// `read_exact` that reports how much it got instead of failing at end of file.
+fn read_fully(source: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match source.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
 }
 
 /// A file cut short may legitimately lack later channels; a complete one may not.

@@ -156,7 +156,10 @@ fn keep_going_summarises_every_mismatch() {
     let report = verify_bytes(
         &tampered,
         Path::new("t.mcap"),
-        &ReplayOptions { keep_going: true },
+        &ReplayOptions {
+            keep_going: true,
+            ..Default::default()
+        },
     )
     .unwrap();
     assert_eq!(report.mismatch_count, 200);
@@ -257,4 +260,49 @@ fn the_binary_answers_damaged_files_with_one_line_and_exit_2() {
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn replay_from_a_snapshot_gives_the_outputs_of_a_replay_from_the_start() {
+    let mut s = short();
+    s.timing.duration_s = 3.0;
+    let original = record(s);
+    let from = |bytes: &[u8], step: u64| {
+        verify_bytes(
+            bytes,
+            Path::new("t.mcap"),
+            &ReplayOptions {
+                from_step: step,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let whole = from(&original, 0);
+    let later = from(&original, 1500);
+    assert_eq!(later.started_at_step, 1000, "the snapshot at or before step 1500");
+    assert!(!later.diverged());
+    assert_eq!(whole.verified_steps["precompensator"], 3000);
+    assert_eq!(later.verified_steps["precompensator"], 2000);
+    assert_eq!(later.verified_steps["network"], 100);
+    // A tampered output after the snapshot is found identically by both; one before it is
+    // outside the seeked replay.
+    let tamper = |block: usize| {
+        rewrite(&original, |topic, k, data| {
+            if topic == names::PID_OUTPUT && k == block {
+                let mut m = mm::wire::PidOutput::decode(data).unwrap();
+                m.torque_nm[4] += 1e-6;
+                Some(m.encode_to_vec())
+            } else {
+                Some(data.to_vec())
+            }
+        })
+    };
+    let late = tamper(120);
+    let (a, b) = (from(&late, 0), from(&late, 1500));
+    assert_eq!(a.first_mismatch, b.first_mismatch);
+    assert_eq!(a.first_mismatch.unwrap().step, 120 * 20 + 1);
+    let early = tamper(20);
+    assert!(from(&early, 0).diverged());
+    assert!(!from(&early, 1500).diverged());
 }

@@ -1,5 +1,6 @@
 //! mm-replay: recompute every controller output of a recording from its recorded inputs.
 
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -20,12 +21,17 @@ struct Args {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
+    /// Start at the latest state snapshot at or before this arm step.
+    #[arg(long, default_value_t = 0)]
+    from_step: u64,
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
     let options = ReplayOptions {
         keep_going: args.keep_going,
+        from_step: args.from_step,
+        progress: std::io::stderr().is_terminal(),
     };
     match verify_file(&args.file, &options) {
         Ok(report) => {
