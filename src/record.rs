@@ -300,8 +300,8 @@ pub struct Recorder {
     arm_period_nanos: u64,
     steps_per_message: u32,
     next_chunk_nanos: u64,
-    tool_path: Vec<fg::Pose>,
-    platform_path: Vec<fg::Pose>,
+    tool_path: std::collections::VecDeque<fg::Pose>,
+    platform_path: std::collections::VecDeque<fg::Pose>,
     saturated: [bool; 3],
     messages: u64,
     stop: Option<Arc<AtomicBool>>,
@@ -461,8 +461,8 @@ impl Recorder {
             arm_period_nanos: s.timing.arm_period_nanos,
             steps_per_message,
             next_chunk_nanos: s.recording.chunk_period_nanos,
-            tool_path: Vec::new(),
-            platform_path: Vec::new(),
+            tool_path: Default::default(),
+            platform_path: Default::default(),
             saturated: [false; 3],
             messages: 0,
             stop,
@@ -688,10 +688,18 @@ impl Recorder {
         let ch = self.ch.scene;
         self.write_foxglove(ch, t, target);
 
-        if t % self.scenario.recording.path_sample_period_nanos == 0 {
-            self.tool_path.push(pose([m[0], m[1], m[2]], identity()));
+        let r = self.scenario.recording;
+        if t % r.path_sample_period_nanos == 0 {
             let (bx, by) = self.platform_params.control_point_m(p);
-            self.platform_path.push(pose([bx, by, 0.0], yaw(p.heading_rad)));
+            for (path, pose) in [
+                (&mut self.tool_path, pose([m[0], m[1], m[2]], identity())),
+                (&mut self.platform_path, pose([bx, by, 0.0], yaw(p.heading_rad))),
+            ] {
+                if path.len() >= r.path_max_poses as usize {
+                    path.pop_front();
+                }
+                path.push_back(pose);
+            }
         }
     }
 
@@ -791,8 +799,11 @@ impl Recorder {
         let ch = self.ch.scene;
         self.write_foxglove(ch, t, update);
         for (ch, poses) in [
-            (self.ch.tool_path, self.tool_path.clone()),
-            (self.ch.platform_path, self.platform_path.clone()),
+            (self.ch.tool_path, self.tool_path.iter().cloned().collect()),
+            (
+                self.ch.platform_path,
+                self.platform_path.iter().cloned().collect(),
+            ),
         ] {
             let path = fg::PosesInFrame {
                 timestamp: ts,

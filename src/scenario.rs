@@ -185,6 +185,9 @@ pub struct RecordingConfig {
     pub scene_period_nanos: u64,
     /// The paths gain a pose at this period (a path message holds all poses so far).
     pub path_sample_period_nanos: u64,
+    /// A path keeps at most this many of its latest poses, so that long runs do not write
+    /// ever-growing path messages.
+    pub path_max_poses: u32,
     /// A full state snapshot on /snapshot at this period (replay can start at any of them).
     pub snapshot_period_nanos: u64,
     /// A chunk is closed at least this often in simulated time, so a crash loses at most this
@@ -201,6 +204,7 @@ impl Default for RecordingConfig {
             visual_period_nanos: 20_000_000,
             scene_period_nanos: 500_000_000,
             path_sample_period_nanos: 100_000_000,
+            path_max_poses: 1000,
             snapshot_period_nanos: 1_000_000_000,
             chunk_period_nanos: 1_000_000_000,
             zstd_level: 1,
@@ -547,6 +551,9 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
                 ),
             ));
         }
+    }
+    if r.path_max_poses == 0 {
+        return Err(c.err("recording.path_max_poses", "must be at least 1".into()));
     }
     if !(1..=19).contains(&r.zstd_level) {
         return Err(c.err(
