@@ -27,6 +27,9 @@ pub struct ReplayOptions {
     pub from_step: u64,
     /// Show progress on stderr (the binary sets this when stderr is a terminal).
     pub progress: bool,
+    /// Also re-run plant and controllers closed loop from the initial state and check that
+    /// every recorded plant state is reproduced bit for bit.
+    pub resim: bool,
 }
 
 /// One recorded output that the recomputation does not reproduce.
@@ -359,6 +362,8 @@ fn verify<R: Read>(
     let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
     let start_step = options.from_step / snapshot_every * snapshot_every;
     let total_steps = crate::sim::total_ticks(&s.timing);
+    // --resim: the whole run again, stepped along as the recorded plant states arrive.
+    let mut resim = options.resim.then(|| crate::sim::Simulation::new(&loaded));
     let mut on_message = |topic: &str, log_time: u64, data: &[u8]| -> Result<bool> {
         last_time_nanos = log_time;
         let decode_error = |what: &str, e: prost::DecodeError| {
@@ -387,6 +392,56 @@ fn verify<R: Read>(
                     ));
                 }
                 seen_header = true;
+            }
+            names::PLANT if resim.is_some() => {
+                let p = decode!(wire::PlantState);
+                let sim = resim.as_mut().expect("checked");
+                for k in 0..p.steps as usize {
+                    let index = p.first_step + k as u64;
+                    while sim.tick() < index {
+                        sim.step(&mut crate::sim::NoObserver);
+                    }
+                    let now = sim.sample();
+                    let short = || invalid(path, topic, "block shorter than its step count");
+                    let three = |v: &Vec<f64>| -> Result<[f64; 3]> {
+                        v.get(3 * k..3 * k + 3)
+                            .map(|s| [s[0], s[1], s[2]])
+                            .ok_or_else(short)
+                    };
+                    let one = |v: &Vec<f64>| -> Result<f64> { v.get(k).copied().ok_or_else(short) };
+                    let mut fields: Vec<(&str, f64, f64)> = Vec::with_capacity(24);
+                    for (name, recorded, ours) in [
+                        ("q_rad", three(&p.q_rad)?, now.arm.q_rad),
+                        ("qd_rad_per_s", three(&p.qd_rad_per_s)?, now.arm.qd_rad_per_s),
+                        ("qdd_rad_per_s2", three(&p.qdd_rad_per_s2)?, now.qdd_rad_per_s2),
+                        (
+                            "applied_torque_nm",
+                            three(&p.applied_torque_nm)?,
+                            now.applied_torque_nm,
+                        ),
+                        ("tool_m", three(&p.tool_m)?, now.tool_world_m),
+                    ] {
+                        for i in 0..3 {
+                            fields.push((name, recorded[i], ours[i]));
+                        }
+                    }
+                    fields.push(("x_o_m", one(&p.x_o_m)?, now.platform.x_o_m));
+                    fields.push(("y_o_m", one(&p.y_o_m)?, now.platform.y_o_m));
+                    fields.push(("heading_rad", one(&p.heading_rad)?, now.platform.heading_rad));
+                    for (n, (name, recorded, ours)) in fields.into_iter().enumerate() {
+                        let field = || {
+                            if n < 15 {
+                                format!("{name}[joint {}]", n % 3 + 1)
+                            } else {
+                                name.to_string()
+                            }
+                        };
+                        if !checker.check("resimulation", topic, index, &field, recorded, ours) {
+                            return Ok(false);
+                        }
+                    }
+                    *verified.entry("resimulation").or_default() += 1;
+                }
             }
             names::SNAPSHOT => {
                 let snap = decode!(wire::Snapshot);

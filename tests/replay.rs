@@ -306,3 +306,37 @@ fn replay_from_a_snapshot_gives_the_outputs_of_a_replay_from_the_start() {
     assert!(from(&early, 0).diverged());
     assert!(!from(&early, 1500).diverged());
 }
+
+#[test]
+fn resimulation_reproduces_every_plant_state_and_finds_a_changed_one() {
+    let original = record(short());
+    let opts = ReplayOptions {
+        resim: true,
+        ..Default::default()
+    };
+    let report = verify_bytes(&original, Path::new("t.mcap"), &opts).unwrap();
+    assert!(!report.diverged(), "{}", report.text());
+    assert_eq!(
+        report.verified_steps["resimulation"], 2001,
+        "the initial state and 2000 steps"
+    );
+    // Plant block 50 holds samples 981..1000 (block 0 is the initial state alone).
+    let tampered = rewrite(&original, |topic, k, data| {
+        if topic == names::PLANT && k == 50 {
+            let mut m = mm::wire::PlantState::decode(data).unwrap();
+            m.heading_rad[3] = f64::from_bits(m.heading_rad[3].to_bits() ^ 1);
+            Some(m.encode_to_vec())
+        } else {
+            Some(data.to_vec())
+        }
+    });
+    let report = verify_bytes(&tampered, Path::new("t.mcap"), &opts).unwrap();
+    let m = report.first_mismatch.unwrap();
+    assert_eq!(
+        (m.controller.as_str(), m.field.as_str(), m.step),
+        ("resimulation", "heading_rad", 984)
+    );
+    assert_eq!(m.ulps, 1);
+    // Without --resim the plant states are not checked.
+    assert!(!verify(&tampered).unwrap().diverged());
+}

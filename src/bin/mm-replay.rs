@@ -21,6 +21,9 @@ struct Args {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
+    /// Also re-run the plant and controllers closed loop and check every recorded plant state.
+    #[arg(long)]
+    resim: bool,
     /// Start at the latest state snapshot at or before this arm step.
     #[arg(long, default_value_t = 0)]
     from_step: u64,
@@ -32,6 +35,7 @@ fn main() -> ExitCode {
         keep_going: args.keep_going,
         from_step: args.from_step,
         progress: std::io::stderr().is_terminal(),
+        resim: args.resim,
     };
     match verify_file(&args.file, &options) {
         Ok(report) => {
