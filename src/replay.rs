@@ -30,6 +30,85 @@ pub struct ReplayOptions {
     /// Also re-run plant and controllers closed loop from the initial state and check that
     /// every recorded plant state is reproduced bit for bit.
     pub resim: bool,
+    /// Replay the recorded inputs through these rule bases too (open loop) and report how
+    /// their outputs differ from the recorded ones.
+    pub compare_precompensator: Option<RuleBase>,
+    pub compare_platform: Option<RuleBase>,
+}
+
+/// How another rule base's outputs differ from the recorded ones on the recorded inputs.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct Comparison {
+    pub rules: String,
+    pub steps: u64,
+    /// Per output field: RMS and max |difference|.
+    pub fields: BTreeMap<String, DifferenceStats>,
+    /// Steps at which the set of rules that fire differs between the two rule bases.
+    pub steps_with_different_fired_rules: u64,
+    /// The other rule base's rules weighted by how much they fire while its output differs:
+    /// Σ firing · |difference|, largest first (at most ten).
+    pub top_rules: Vec<(String, f64)>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct DifferenceStats {
+    pub rms: f64,
+    pub max_abs: f64,
+    #[serde(skip)]
+    sum_sq: f64,
+    #[serde(skip)]
+    count: u64,
+}
+
+impl DifferenceStats {
+    fn add(&mut self, d: f64) {
+        self.sum_sq += d * d;
+        self.count += 1;
+        self.max_abs = self.max_abs.max(d.abs());
+        self.rms = (self.sum_sq / self.count as f64).sqrt();
+    }
+}
+
+impl Comparison {
+    pub fn differs(&self) -> bool {
+        self.fields.values().any(|f| f.max_abs > 0.0) || self.steps_with_different_fired_rules > 0
+    }
+}
+
+/// A controller on another rule base, run beside the recorded one, with its scratch buffers
+/// for firing strengths and the per-rule weights of `Comparison::top_rules`.
+struct Alternative<C> {
+    controller: C,
+    comparison: Comparison,
+    new_firing: Vec<f64>,
+    old_firing: Vec<f64>,
+    weight: Vec<f64>,
+}
+
+impl<C> Alternative<C> {
+    fn new(controller: C, comparison: Comparison, rules: usize, recorded_rules: usize) -> Self {
+        Alternative {
+            controller,
+            comparison,
+            new_firing: vec![0.0; rules],
+            old_firing: vec![0.0; recorded_rules],
+            weight: vec![0.0; rules],
+        }
+    }
+}
+
+/// Rule labels as the file names them, for the report.
+fn rule_labels(rules: &RuleBase) -> Vec<String> {
+    rules
+        .block
+        .rule_blocks
+        .iter()
+        .flat_map(|b| b.rules.iter().map(|r| format!("RULE {}", r.label)))
+        .collect()
+}
+
+fn fired_set_differs(a: &[f64], b: &[f64]) -> bool {
+    a.len() != b.len() || a.iter().zip(b).any(|(x, y)| (*x > 0.0) != (*y > 0.0))
 }
 
 /// One recorded output that the recomputation does not reproduce.
@@ -68,6 +147,8 @@ pub struct ReplayReport {
     pub truncated: Option<String>,
     /// The snapshot verification started from.
     pub started_at_step: u64,
+    /// `--rules-arm` / `--rules-platform`: how the other rule bases differ.
+    pub comparisons: BTreeMap<String, Comparison>,
 }
 
 impl ReplayReport {
@@ -91,6 +172,34 @@ impl ReplayReport {
         }
         if let Some(t) = &self.truncated {
             let _ = writeln!(s, "  file cut short: {t}");
+        }
+        for (controller, c) in &self.comparisons {
+            let _ = writeln!(
+                s,
+                "{controller} through {} ({} steps, open loop):",
+                c.rules, c.steps
+            );
+            for (field, d) in &c.fields {
+                let _ = writeln!(
+                    s,
+                    "  {field:<24} RMS difference {:.6e}, max {:.6e}",
+                    d.rms, d.max_abs
+                );
+            }
+            let _ = writeln!(
+                s,
+                "  steps whose fired rules differ: {}",
+                c.steps_with_different_fired_rules
+            );
+            if !c.top_rules.is_empty() {
+                let top: Vec<String> = c
+                    .top_rules
+                    .iter()
+                    .take(5)
+                    .map(|(r, w)| format!("{r} ({w:.3e})"))
+                    .collect();
+                let _ = writeln!(s, "  rules contributing most: {}", top.join(", "));
+            }
         }
         match &self.first_mismatch {
             None => {
@@ -362,6 +471,9 @@ fn verify<R: Read>(
     let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
     let start_step = options.from_step / snapshot_every * snapshot_every;
     let total_steps = crate::sim::total_ticks(&s.timing);
+    // --rules-*: second controllers on the other rule bases, fed the same recorded inputs.
+    let mut alt_precomp: Option<Alternative<Vec<Precompensator>>> = None;
+    let mut alt_platform: Option<Alternative<PlatformController>> = None;
     // --resim: the whole run again, stepped along as the recorded plant states arrive.
     let mut resim = options.resim.then(|| crate::sim::Simulation::new(&loaded));
     let mut on_message = |topic: &str, log_time: u64, data: &[u8]| -> Result<bool> {
@@ -450,6 +562,32 @@ fn verify<R: Read>(
                 if controllers.is_none() && snap.step == start_step {
                     controllers = Some(Controllers::new(&loaded, &snap));
                     checker.report.started_at_step = snap.step;
+                    if let Some(rules) = &options.compare_precompensator {
+                        let mut other = loaded.clone();
+                        other.precompensator_rules = rules.clone();
+                        let c = Controllers::new(&other, &snap);
+                        let n = rules.engine.rule_count();
+                        let comparison = Comparison {
+                            rules: rules.origin.display().to_string(),
+                            ..Default::default()
+                        };
+                        let old_n = loaded.precompensator_rules.engine.rule_count();
+                        alt_precomp = Some(Alternative::new(c.precompensators, comparison, n, old_n));
+                    }
+                    if let Some(rules) = &options.compare_platform {
+                        let ctl = PlatformController::new(
+                            rules.engine.clone(),
+                            s.platform_controller.clone(),
+                            s.platform.clone(),
+                        );
+                        let n = rules.engine.rule_count();
+                        let comparison = Comparison {
+                            rules: rules.origin.display().to_string(),
+                            ..Default::default()
+                        };
+                        let old_n = loaded.platform_rules.engine.rule_count();
+                        alt_platform = Some(Alternative::new(ctl, comparison, n, old_n));
+                    }
                 }
             }
             names::PRECOMPENSATOR_INPUT => {
@@ -475,6 +613,34 @@ fn verify<R: Read>(
                             measured_rad: measured,
                         });
                         let step = input.first_step + k as u64;
+                        if let Some(Alternative {
+                            controller: alts,
+                            comparison: cmp,
+                            new_firing,
+                            old_firing,
+                            weight,
+                        }) = alt_precomp.as_mut()
+                        {
+                            let a = alts[j].step(&PrecompensatorInput {
+                                desired_rad: desired,
+                                measured_rad: measured,
+                            });
+                            let d = a.correction_rad - r.correction_rad;
+                            cmp.fields.entry("correction_rad".into()).or_default().add(d);
+                            cmp.fields
+                                .entry("corrected_rad".into())
+                                .or_default()
+                                .add(a.corrected_rad - r.corrected_rad);
+                            alts[j].firing(a.error_rad, a.delta_error_rad, new_firing);
+                            c.precompensators[j].firing(r.error_rad, r.delta_error_rad, old_firing);
+                            if fired_set_differs(new_firing, old_firing) {
+                                cmp.steps_with_different_fired_rules += 1;
+                            }
+                            for (w, f) in weight.iter_mut().zip(new_firing.iter()) {
+                                *w += f * d.abs();
+                            }
+                            cmp.steps += 1;
+                        }
                         let fields = [
                             ("error_rad", out.error_rad.get(n), r.error_rad),
                             ("delta_error_rad", out.delta_error_rad.get(n), r.delta_error_rad),
@@ -623,6 +789,45 @@ fn verify<R: Read>(
                     b_y_m: i.b_y_m,
                     heading_rad: i.heading_rad,
                 });
+                if let Some(Alternative {
+                    controller: alt,
+                    comparison: cmp,
+                    new_firing,
+                    old_firing,
+                    weight,
+                }) = alt_platform.as_mut()
+                {
+                    let a = alt.step(&PlatformControlInput {
+                        goal_x_m: i.goal_x_m,
+                        goal_y_m: i.goal_y_m,
+                        b_x_m: i.b_x_m,
+                        b_y_m: i.b_y_m,
+                        heading_rad: i.heading_rad,
+                    });
+                    let d = a.steering_deg - r.steering_deg;
+                    cmp.fields.entry("steering_deg".into()).or_default().add(d);
+                    cmp.fields
+                        .entry("yaw_rate_rad_per_s".into())
+                        .or_default()
+                        .add(a.yaw_rate_rad_per_s - r.yaw_rate_rad_per_s);
+                    cmp.fields
+                        .entry("wheel_right_rad_per_s".into())
+                        .or_default()
+                        .add(a.wheels.right_rad_per_s - r.wheels.right_rad_per_s);
+                    cmp.fields
+                        .entry("wheel_left_rad_per_s".into())
+                        .or_default()
+                        .add(a.wheels.left_rad_per_s - r.wheels.left_rad_per_s);
+                    alt.firing(&a, new_firing);
+                    c.platform.firing(&r, old_firing);
+                    if fired_set_differs(new_firing, old_firing) {
+                        cmp.steps_with_different_fired_rules += 1;
+                    }
+                    for (w, f) in weight.iter_mut().zip(new_firing.iter()) {
+                        *w += f * d.abs();
+                    }
+                    cmp.steps += 1;
+                }
                 let fields = [
                     ("rho_m", out.rho_m, r.rho_m),
                     ("bearing_deg", out.bearing_deg, r.bearing_deg),
@@ -668,6 +873,25 @@ fn verify<R: Read>(
             "after {:.3} s of recorded time ({reason}); everything before it was verified",
             last_time_nanos.saturating_sub(s.timing.epoch_nanos) as f64 * 1e-9
         ));
+    }
+    let finish = |(cmp, weight, rules): (Comparison, Vec<f64>, &RuleBase)| {
+        let mut cmp = cmp;
+        let labels = rule_labels(rules);
+        let mut ranked: Vec<(String, f64)> =
+            labels.into_iter().zip(weight).filter(|(_, w)| *w > 0.0).collect();
+        // Largest first; ties in file order, so the report is deterministic.
+        ranked.sort_by(|a, b| b.1.total_cmp(&a.1));
+        ranked.truncate(10);
+        cmp.top_rules = ranked;
+        cmp
+    };
+    if let (Some(a), Some(rules)) = (alt_precomp, &options.compare_precompensator) {
+        let c = finish((a.comparison, a.weight, rules));
+        checker.report.comparisons.insert("precompensator".into(), c);
+    }
+    if let (Some(a), Some(rules)) = (alt_platform, &options.compare_platform) {
+        let c = finish((a.comparison, a.weight, rules));
+        checker.report.comparisons.insert("platform".into(), c);
     }
     if checker.report.truncated.is_none() && !ends_with_magic {
         checker.report.truncated =

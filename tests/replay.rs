@@ -340,3 +340,43 @@ fn resimulation_reproduces_every_plant_state_and_finds_a_changed_one() {
     // Without --resim the plant states are not checked.
     assert!(!verify(&tampered).unwrap().diverged());
 }
+
+#[test]
+fn another_rule_base_is_compared_open_loop() {
+    let original = record(short());
+    let text = mm::scenario::DEFAULT_PRECOMPENSATOR_FCL.replace(
+        "RULE 25 : IF e IS ZE AND de IS ZE THEN m IS ZE;",
+        "RULE 25 : IF e IS ZE AND de IS ZE THEN m IS PS;",
+    );
+    assert_ne!(text, mm::scenario::DEFAULT_PRECOMPENSATOR_FCL);
+    let other = mm::scenario::RuleBase::parse(text, "other.fcl".into()).unwrap();
+    let same = mm::scenario::RuleBase::parse(
+        mm::scenario::DEFAULT_PRECOMPENSATOR_FCL.to_string(),
+        "same.fcl".into(),
+    )
+    .unwrap();
+    let run = |rules| {
+        verify_bytes(
+            &original,
+            Path::new("t.mcap"),
+            &ReplayOptions {
+                compare_precompensator: Some(rules),
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let diff = run(other);
+    assert!(!diff.diverged(), "the recording itself still verifies");
+    let c = &diff.comparisons["precompensator"];
+    assert_eq!(c.steps, 6000);
+    assert!(c.fields["correction_rad"].rms > 0.0 && c.fields["correction_rad"].max_abs > 0.0);
+    assert!(c.differs());
+    // The changed rule is the one that matters most: it fires whenever the error is small.
+    assert_eq!(c.top_rules[0].0, "RULE 25");
+    assert_eq!(c.steps_with_different_fired_rules, 0, "same antecedents fire");
+    let none = run(same);
+    let c = &none.comparisons["precompensator"];
+    assert!(!c.differs());
+    assert!(c.fields.values().all(|f| f.max_abs == 0.0));
+}

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use mm::replay::{verify_file, ReplayOptions};
+use mm::replay::{verify_file, ReplayOptions, ReplayReport};
+use mm::scenario::RuleBase;
 
 #[derive(Parser)]
 #[command(
@@ -27,17 +28,32 @@ struct Args {
     /// Start at the latest state snapshot at or before this arm step.
     #[arg(long, default_value_t = 0)]
     from_step: u64,
+    /// Also replay the recorded inputs through this precompensator rule base (open loop).
+    #[arg(long)]
+    rules_arm: Option<PathBuf>,
+    /// Also replay the recorded inputs through this platform rule base (open loop).
+    #[arg(long)]
+    rules_platform: Option<PathBuf>,
+    /// With --rules-*: exit 1 when the other rule base's outputs differ.
+    #[arg(long)]
+    fail_on_diff: bool,
 }
 
-fn main() -> ExitCode {
-    let args = Args::parse();
+fn run(args: &Args) -> mm::Result<ReplayReport> {
     let options = ReplayOptions {
         keep_going: args.keep_going,
         from_step: args.from_step,
         progress: std::io::stderr().is_terminal(),
         resim: args.resim,
+        compare_precompensator: args.rules_arm.as_deref().map(RuleBase::read).transpose()?,
+        compare_platform: args.rules_platform.as_deref().map(RuleBase::read).transpose()?,
     };
-    match verify_file(&args.file, &options) {
+    verify_file(&args.file, &options)
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
         Ok(report) => {
             if args.json {
                 println!(
@@ -47,7 +63,8 @@ fn main() -> ExitCode {
             } else {
                 print!("{}", report.text());
             }
-            if report.diverged() {
+            let differs = args.fail_on_diff && report.comparisons.values().any(|c| c.differs());
+            if report.diverged() || differs {
                 ExitCode::from(1)
             } else {
                 ExitCode::SUCCESS

@@ -77,6 +77,17 @@ impl PlatformController {
         }
     }
 
+    /// Each rule's firing strength for the (ρ, θ) of this output, in file order.
+    pub fn firing(&self, output: &PlatformControlOutput, firing: &mut [f64]) {
+        let mut gamma = [0.0];
+        self.engine
+            .eval_with_firing(&[output.rho_m, output.bearing_deg], &mut gamma, firing);
+    }
+
+    pub fn rule_count(&self) -> usize {
+        self.engine.rule_count()
+    }
+
     pub fn step(&self, input: &PlatformControlInput) -> PlatformControlOutput {
         let dx = input.goal_x_m - input.b_x_m;
         let dy = input.goal_y_m - input.b_y_m;

@@ -87,6 +87,20 @@ impl Precompensator {
         ]
     }
 
+    /// Each rule's firing strength for these (unnormalised) inputs, in file order.
+    pub fn firing(&self, error_rad: f64, delta_error_rad: f64, firing: &mut [f64]) {
+        let mut m = [0.0];
+        self.engine.eval_with_firing(
+            &self.normalised_inputs(error_rad, delta_error_rad),
+            &mut m,
+            firing,
+        );
+    }
+
+    pub fn rule_count(&self) -> usize {
+        self.engine.rule_count()
+    }
+
     pub fn step(&mut self, input: &PrecompensatorInput) -> PrecompensatorOutput {
         let error_rad = input.desired_rad - input.measured_rad;
         let delta_error_rad = self.state.previous_error_rad.map_or(0.0, |p| error_rad - p);

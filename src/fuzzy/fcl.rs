@@ -254,7 +254,12 @@ impl<'a> Parser<'a> {
             Some(Token {
                 tok: Tok::Number(v), ..
             }) => {
-                let s = format_number(*v);
+                // A label, not a quantity: `RULE 7` stays "7".
+                let s = if v.fract() == 0.0 && v.abs() < 1e15 {
+                    format!("{}", *v as i64)
+                } else {
+                    format!("{v}")
+                };
                 self.pos += 1;
                 Ok(s)
             }
