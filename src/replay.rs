@@ -149,6 +149,37 @@ pub struct ReplayReport {
     pub started_at_step: u64,
     /// `--rules-arm` / `--rules-platform`: how the other rule bases differ.
     pub comparisons: BTreeMap<String, Comparison>,
+    /// `--resim` with `--rules-*`: the recorded run's tracking and the new run's, closed loop.
+    pub resimulated: Option<ResimComparison>,
+}
+
+/// Tracking metrics of a run after its settle time.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct TrackingMetrics {
+    pub ee_error_rms_m: f64,
+    pub ee_error_max_m: f64,
+    pub ee_error_rms_axis_m: [f64; 3],
+    pub ee_error_max_axis_m: [f64; 3],
+    pub control_effort_nm2s: [f64; 3],
+}
+
+impl From<&crate::sim::RunSummary> for TrackingMetrics {
+    fn from(r: &crate::sim::RunSummary) -> Self {
+        TrackingMetrics {
+            ee_error_rms_m: r.after_settle.rms_m(),
+            ee_error_max_m: r.after_settle.max_m,
+            ee_error_rms_axis_m: r.after_settle.rms_axis_m(),
+            ee_error_max_axis_m: r.after_settle.max_axis_m,
+            control_effort_nm2s: r.control_effort_nm2s,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct ResimComparison {
+    pub settle_s: f64,
+    pub recorded: TrackingMetrics,
+    pub new: TrackingMetrics,
 }
 
 impl ReplayReport {
@@ -199,6 +230,50 @@ impl ReplayReport {
                     .map(|(r, w)| format!("{r} ({w:.3e})"))
                     .collect();
                 let _ = writeln!(s, "  rules contributing most: {}", top.join(", "));
+            }
+        }
+        if let Some(r) = &self.resimulated {
+            let _ = writeln!(
+                s,
+                "closed-loop re-simulation, after {:.1} s:   recorded run     new rule bases",
+                r.settle_s
+            );
+            let row = |s: &mut String, label: &str, a: f64, b: f64| {
+                let _ = writeln!(s, "  {label:<30} {:>14.6e} {:>16.6e}", a, b);
+            };
+            row(
+                &mut s,
+                "tool error RMS [m]",
+                r.recorded.ee_error_rms_m,
+                r.new.ee_error_rms_m,
+            );
+            row(
+                &mut s,
+                "tool error max [m]",
+                r.recorded.ee_error_max_m,
+                r.new.ee_error_max_m,
+            );
+            for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+                row(
+                    &mut s,
+                    &format!("  {axis} RMS / max [m]"),
+                    r.recorded.ee_error_rms_axis_m[i],
+                    r.new.ee_error_rms_axis_m[i],
+                );
+                row(
+                    &mut s,
+                    "",
+                    r.recorded.ee_error_max_axis_m[i],
+                    r.new.ee_error_max_axis_m[i],
+                );
+            }
+            for i in 0..3 {
+                row(
+                    &mut s,
+                    &format!("control effort joint {} [N²m²s]", i + 1),
+                    r.recorded.control_effort_nm2s[i],
+                    r.new.control_effort_nm2s[i],
+                );
             }
         }
         match &self.first_mismatch {
@@ -892,6 +967,22 @@ fn verify<R: Read>(
     if let (Some(a), Some(rules)) = (alt_platform, &options.compare_platform) {
         let c = finish((a.comparison, a.weight, rules));
         checker.report.comparisons.insert("platform".into(), c);
+    }
+    if options.resim && (options.compare_precompensator.is_some() || options.compare_platform.is_some()) {
+        let recorded = crate::sim::run(&loaded, &mut crate::sim::NoObserver);
+        let mut other = loaded.clone();
+        if let Some(r) = &options.compare_precompensator {
+            other.precompensator_rules = r.clone();
+        }
+        if let Some(r) = &options.compare_platform {
+            other.platform_rules = r.clone();
+        }
+        let new = crate::sim::run(&other, &mut crate::sim::NoObserver);
+        checker.report.resimulated = Some(ResimComparison {
+            settle_s: recorded.settle_s,
+            recorded: (&recorded).into(),
+            new: (&new).into(),
+        });
     }
     if checker.report.truncated.is_none() && !ends_with_magic {
         checker.report.truncated =

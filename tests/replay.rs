@@ -375,6 +375,28 @@ fn another_rule_base_is_compared_open_loop() {
     // The changed rule is the one that matters most: it fires whenever the error is small.
     assert_eq!(c.top_rules[0].0, "RULE 25");
     assert_eq!(c.steps_with_different_fired_rules, 0, "same antecedents fire");
+    // With --resim the two closed-loop runs are reported side by side; they differ.
+    let other = mm::scenario::RuleBase::parse(
+        mm::scenario::DEFAULT_PRECOMPENSATOR_FCL.replace(
+            "RULE 25 : IF e IS ZE AND de IS ZE THEN m IS ZE;",
+            "RULE 25 : IF e IS ZE AND de IS ZE THEN m IS PS;",
+        ),
+        "other.fcl".into(),
+    )
+    .unwrap();
+    let both = verify_bytes(
+        &original,
+        Path::new("t.mcap"),
+        &ReplayOptions {
+            resim: true,
+            compare_precompensator: Some(other),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let r = both.resimulated.expect("side-by-side metrics");
+    assert!(r.recorded.ee_error_rms_m > 0.0 && r.new.ee_error_rms_m > 0.0);
+    assert_ne!(r.recorded.ee_error_rms_m, r.new.ee_error_rms_m);
     let none = run(same);
     let c = &none.comparisons["precompensator"];
     assert!(!c.differs());
