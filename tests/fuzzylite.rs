@@ -6,25 +6,13 @@
 //! says so and passes, unless `MM_REQUIRE_PYTHON=1` (set by `tools/test` and CI), where a
 //! missing environment is a failure.
 
+mod common;
+
 use std::fmt::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use mm::fuzzy::{fcl, Activation, AndMethod, Defuzzification, Engine, FunctionBlock, Membership, OrMethod};
-
-fn python() -> Option<PathBuf> {
-    match std::env::var_os("MM_PYTHON") {
-        Some(p) => Some(PathBuf::from(p)),
-        None => {
-            assert!(
-                std::env::var("MM_REQUIRE_PYTHON").as_deref() != Ok("1"),
-                "MM_REQUIRE_PYTHON=1 but MM_PYTHON is not set: run the tests through tools/test"
-            );
-            eprintln!("fuzzylite comparison skipped: MM_PYTHON not set (tools/test sets it)");
-            None
-        }
-    }
-}
 
 /// fuzzylite's FLL for a function block: point-form terms become `Discrete` (linear between
 /// the points, constant outside, as in FCL), singletons `Constant`.
@@ -139,7 +127,9 @@ fn to_fll(fb: &FunctionBlock, resolution: u32) -> String {
 }
 
 fn compare_with_fuzzylite(name: &str, text: &str, points: &[[f64; 2]]) {
-    let Some(python) = python() else { return };
+    let Some(python) = common::python("fuzzylite comparison") else {
+        return;
+    };
     let fb = fcl::parse(text, Path::new(name)).unwrap();
     let engine = Engine::new(&fb, Path::new(name)).unwrap();
     let dir = std::env::temp_dir().join(format!("mm-fuzzylite-{}-{name}", std::process::id()));

@@ -2,26 +2,16 @@
 //! `mcap-protobuf-support`, decoding every message from the schemas embedded in the file.
 //! `tools/test` provides the environment (see tests/fuzzylite.rs for the MM_PYTHON contract).
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn python() -> Option<PathBuf> {
-    match std::env::var_os("MM_PYTHON") {
-        Some(p) => Some(PathBuf::from(p)),
-        None => {
-            assert!(
-                std::env::var("MM_REQUIRE_PYTHON").as_deref() != Ok("1"),
-                "MM_REQUIRE_PYTHON=1 but MM_PYTHON is not set: run the tests through tools/test"
-            );
-            eprintln!("Python reader check skipped: MM_PYTHON not set (tools/test sets it)");
-            None
-        }
-    }
-}
+use std::path::Path;
+use std::process::Command;
 
 #[test]
 fn python_mcap_decodes_every_message_and_agrees_with_the_statistics() {
-    let Some(python) = python() else { return };
+    let Some(python) = common::python("Python reader check") else {
+        return;
+    };
     let dir = std::env::temp_dir().join(format!("mm-python-reader-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("chapter.mcap");
