@@ -307,11 +307,14 @@ pub struct Recorder {
     stop: Option<Arc<AtomicBool>>,
 }
 
-fn foxglove_schema<T: Encode>(
+/// A channel of one of Foxglove's types, with the schema the `foxglove` crate publishes.
+fn foxglove_channel<T: Encode>(
     writer: &mut mcap::Writer<impl Write + Seek>,
+    topic: &str,
 ) -> std::result::Result<u16, RecordError> {
     let schema = T::get_schema().expect("foxglove types carry their schema");
-    Ok(writer.add_schema(&schema.name, &schema.encoding, &schema.data)?)
+    let id = writer.add_schema(&schema.name, &schema.encoding, &schema.data)?;
+    Ok(writer.add_channel(id, topic, "protobuf", &BTreeMap::new())?)
 }
 
 /// Creates the writer with the pinned options and writes everything that precedes the run:
@@ -344,26 +347,11 @@ fn open_writer<W: Write + Seek>(
         snapshot: mm_channel(&mut writer, "Snapshot", SNAPSHOT)?,
         viz_tool: mm_channel(&mut writer, "ToolTracking", VIZ_TOOL)?,
         viz_joints: mm_channel(&mut writer, "JointAngles", VIZ_JOINTS)?,
-        tf: {
-            let id = foxglove_schema::<fg::FrameTransforms>(&mut writer)?;
-            writer.add_channel(id, TF, "protobuf", &no_meta)?
-        },
-        scene: {
-            let id = foxglove_schema::<fg::SceneUpdate>(&mut writer)?;
-            writer.add_channel(id, SCENE, "protobuf", &no_meta)?
-        },
-        tool_path: {
-            let id = foxglove_schema::<fg::PosesInFrame>(&mut writer)?;
-            writer.add_channel(id, TOOL_PATH, "protobuf", &no_meta)?
-        },
-        platform_path: {
-            let id = foxglove_schema::<fg::PosesInFrame>(&mut writer)?;
-            writer.add_channel(id, PLATFORM_PATH, "protobuf", &no_meta)?
-        },
-        log: {
-            let id = foxglove_schema::<fg::Log>(&mut writer)?;
-            writer.add_channel(id, LOG, "protobuf", &no_meta)?
-        },
+        tf: foxglove_channel::<fg::FrameTransforms>(&mut writer, TF)?,
+        scene: foxglove_channel::<fg::SceneUpdate>(&mut writer, SCENE)?,
+        tool_path: foxglove_channel::<fg::PosesInFrame>(&mut writer, TOOL_PATH)?,
+        platform_path: foxglove_channel::<fg::PosesInFrame>(&mut writer, PLATFORM_PATH)?,
+        log: foxglove_channel::<fg::Log>(&mut writer, LOG)?,
     };
     let epoch = s.timing.epoch_nanos;
     // Self-contained: the scenario with every default written out, both rule bases, and
@@ -1137,7 +1125,58 @@ fn wire_network_output(step: u64, o: &NetworkOutput) -> wire::NetworkOutput {
     }
 }
 
-fn wire_snapshot(s: &Snapshot) -> wire::Snapshot {
+/// The inverse of [`wire_snapshot`]; `None` when an array has the wrong length.
+pub fn model_snapshot(w: &wire::Snapshot) -> Option<Snapshot> {
+    fn arr<const N: usize>(v: &[f64]) -> Option<[f64; N]> {
+        v.try_into().ok()
+    }
+    let vec3 = |v: &[f64]| arr::<3>(v).map(nalgebra::Vector3::from);
+    let previous = if w.precompensator_started {
+        arr::<3>(&w.precompensator_previous_error_rad)?.map(Some)
+    } else {
+        [None; 3]
+    };
+    let last_reference = match (&w.last_reference, w.has_last_reference) {
+        (Some(r), true) => Some(crate::control::network::CoordinatedReference {
+            arm_q_rad: arr(&r.arm_q_rad)?,
+            arm_heading_world_rad: r.arm_heading_world_rad,
+            b_x_m: r.b_x_m,
+            b_y_m: r.b_y_m,
+        }),
+        (_, true) => return None,
+        _ => None,
+    };
+    Some(Snapshot {
+        tick: w.step,
+        arm: crate::model::ArmState {
+            q_rad: vec3(&w.arm_q_rad)?,
+            qd_rad_per_s: vec3(&w.arm_qd_rad_per_s)?,
+        },
+        platform: crate::model::PlatformState {
+            x_o_m: w.x_o_m,
+            y_o_m: w.y_o_m,
+            heading_rad: w.heading_rad,
+            wheel_right_rad: w.wheel_right_rad,
+            wheel_left_rad: w.wheel_left_rad,
+        },
+        wheels: crate::model::WheelSpeeds {
+            right_rad_per_s: w.wheel_right_rad_per_s,
+            left_rad_per_s: w.wheel_left_rad_per_s,
+        },
+        pid_integral_rad_s: arr(&w.pid_integral_rad_s)?,
+        precompensator_previous_error_rad: previous,
+        network_learning_rate: w.network_learning_rate,
+        arm_reference_from_rad: arr(&w.arm_reference_from_rad)?,
+        arm_reference_rate_rad_per_s: arr(&w.arm_reference_rate_rad_per_s)?,
+        b_reference_from_m: arr(&w.b_reference_from_m)?,
+        b_reference_rate_mps: arr(&w.b_reference_rate_mps)?,
+        last_reference,
+        last_applied_torque_nm: vec3(&w.last_applied_torque_nm)?,
+    })
+}
+
+/// A snapshot on the wire (`/snapshot`).
+pub fn wire_snapshot(s: &Snapshot) -> wire::Snapshot {
     let started = s.precompensator_previous_error_rad.iter().all(Option::is_some);
     wire::Snapshot {
         step: s.tick,

@@ -11,12 +11,12 @@ use serde::Serialize;
 
 use crate::control::network::CoordinatedReference;
 use crate::control::{
-    Network, NetworkInput, Pid, PidGains, PidInput, PlatformControlInput, PlatformController, Precompensator,
-    PrecompensatorInput,
+    NetworkInput, PidInput, PlatformControlInput, PlatformController, Precompensator, PrecompensatorInput,
 };
 use crate::error::{Error, Result};
 use crate::record::{names, FORMAT_VERSION};
 use crate::scenario::{LoadedScenario, RuleBase, RuleOverrides};
+use crate::sim::Controllers;
 use crate::wire;
 
 #[derive(Debug, Clone, Default)]
@@ -433,50 +433,18 @@ pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenari
     Ok(loaded)
 }
 
-/// The rebuilt controllers, in the state of the file's first snapshot.
-struct Controllers {
-    precompensators: Vec<Precompensator>,
-    pids: Vec<Pid>,
-    network: Network,
-    platform: PlatformController,
-}
-
-impl Controllers {
-    fn new(loaded: &LoadedScenario, snapshot: &wire::Snapshot) -> Self {
-        let s = &loaded.scenario;
-        let inertia = crate::model::ArmDynamics::new(s.arm.clone()).constant_inertia_kgm2();
-        let precompensators = (0..3)
-            .map(|j| {
-                let mut p =
-                    Precompensator::new(loaded.precompensator_rules.engine.clone(), &s.precompensator, j);
-                if snapshot.precompensator_started {
-                    p.state.previous_error_rad = snapshot.precompensator_previous_error_rad.get(j).copied();
-                }
-                p
-            })
-            .collect();
-        let pids = (0..3)
-            .map(|j| {
-                let gains = PidGains::pole_placement(inertia[j], s.pid.beta_rad_per_s, s.pid.pole_ratio);
-                let mut p = Pid::new(gains, s.pid.torque_limit_nm[j], s.pid.anti_windup);
-                p.state.integral_rad_s = snapshot.pid_integral_rad_s.get(j).copied().unwrap_or(0.0);
-                p
-            })
-            .collect();
-        let mut network = Network::new(s.network.clone(), s.arm.link_lengths_m);
-        network.state.learning_rate = snapshot.network_learning_rate;
-        let platform = PlatformController::new(
-            loaded.platform_rules.engine.clone(),
-            s.platform_controller.clone(),
-            s.platform.clone(),
-        );
-        Controllers {
-            precompensators,
-            pids,
-            network,
-            platform,
-        }
-    }
+/// The controllers as the recording's snapshot left them.
+fn controllers_at(loaded: &LoadedScenario, snapshot: &wire::Snapshot, path: &Path) -> Result<Controllers> {
+    let snap = crate::record::model_snapshot(snapshot).ok_or_else(|| {
+        invalid(
+            path,
+            names::SNAPSHOT,
+            format!("malformed snapshot at step {}", snapshot.step),
+        )
+    })?;
+    let mut c = Controllers::new(loaded);
+    c.restore(&snap);
+    Ok(c)
 }
 
 /// Verifies a recording file, streaming it chunk by chunk (memory does not grow with the
@@ -547,7 +515,7 @@ fn verify<R: Read>(
     let start_step = options.from_step / snapshot_every * snapshot_every;
     let total_steps = crate::sim::total_ticks(&s.timing);
     // --rules-*: second controllers on the other rule bases, fed the same recorded inputs.
-    let mut alt_precomp: Option<Alternative<Vec<Precompensator>>> = None;
+    let mut alt_precomp: Option<Alternative<[Precompensator; 3]>> = None;
     let mut alt_platform: Option<Alternative<PlatformController>> = None;
     // --resim: the whole run again, stepped along as the recorded plant states arrive.
     let mut resim = options.resim.then(|| crate::sim::Simulation::new(&loaded));
@@ -635,12 +603,12 @@ fn verify<R: Read>(
                 // Replay starts at the snapshot `start_step`; everything before it is skipped
                 // (no controller exists yet to check it).
                 if controllers.is_none() && snap.step == start_step {
-                    controllers = Some(Controllers::new(&loaded, &snap));
+                    controllers = Some(controllers_at(&loaded, &snap, path)?);
                     checker.report.started_at_step = snap.step;
                     if let Some(rules) = &options.compare_precompensator {
                         let mut other = loaded.clone();
                         other.precompensator_rules = rules.clone();
-                        let c = Controllers::new(&other, &snap);
+                        let c = controllers_at(&other, &snap, path)?;
                         let n = rules.engine.rule_count();
                         let comparison = Comparison {
                             rules: rules.origin.display().to_string(),
@@ -1005,7 +973,8 @@ fn verify<R: Read>(
         (names::NETWORK_INPUT, true),
         (names::PLATFORM_INPUT, closed_loop),
     ];
-    if report_is_complete(&checker) {
+    // A file cut short may legitimately lack later channels; a complete one may not.
+    if checker.report.truncated.is_none() && checker.report.first_mismatch.is_none() {
         for ((channel, needed), seen) in required.iter().zip(required_seen) {
             if *needed && !seen {
                 return Err(invalid(path, channel, "required channel is missing"));
@@ -1184,9 +1153,4 @@ fn read_fully(source: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> 
         }
     }
     Ok(got)
-}
-
-/// A file cut short may legitimately lack later channels; a complete one may not.
-fn report_is_complete(checker: &Checker<'_>) -> bool {
-    checker.report.truncated.is_none() && checker.report.first_mismatch.is_none()
 }

@@ -152,6 +152,61 @@ pub struct RunSummary {
     pub arm_q_max_rad: [f64; 3],
 }
 
+/// Every controller of a run, built from a scenario and its rule bases: the simulation runs
+/// them, replay rebuilds them to recompute recorded outputs.
+#[derive(Debug, Clone)]
+pub struct Controllers {
+    pub precompensators: [Precompensator; 3],
+    pub pids: [Pid; 3],
+    pub platform: PlatformController,
+    pub network: Network,
+}
+
+impl Controllers {
+    /// Controllers in their initial state: integrators holding the arm against gravity at
+    /// the start posture (bumpless start), so the run begins in equilibrium instead of with a
+    /// sag the PID must undo.
+    pub fn new(loaded: &LoadedScenario) -> Self {
+        let s = &loaded.scenario;
+        let dynamics = ArmDynamics::new(s.arm.clone());
+        let inertia = dynamics.constant_inertia_kgm2();
+        let holding_nm = dynamics.gravity_nm(&initial_state(s).0.q_rad);
+        Controllers {
+            pids: std::array::from_fn(|i| {
+                let gains = PidGains::pole_placement(inertia[i], s.pid.beta_rad_per_s, s.pid.pole_ratio);
+                let mut pid = Pid::new(gains, s.pid.torque_limit_nm[i], s.pid.anti_windup);
+                pid.state.integral_rad_s = holding_nm[i] / gains.ki_nm_per_rad_s;
+                pid
+            }),
+            precompensators: std::array::from_fn(|i| {
+                Precompensator::new(loaded.precompensator_rules.engine.clone(), &s.precompensator, i)
+            }),
+            platform: PlatformController::new(
+                loaded.platform_rules.engine.clone(),
+                s.platform_controller.clone(),
+                s.platform.clone(),
+            ),
+            network: Network::new(s.network.clone(), s.arm.link_lengths_m),
+        }
+    }
+
+    /// Puts the controllers in the state a snapshot recorded.
+    pub fn restore(&mut self, s: &Snapshot) {
+        for i in 0..3 {
+            self.pids[i].state.integral_rad_s = s.pid_integral_rad_s[i];
+            self.precompensators[i].state.previous_error_rad = s.precompensator_previous_error_rad[i];
+        }
+        self.network.state.learning_rate = s.network_learning_rate;
+    }
+}
+
+/// The network's work over a run, for the summary.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct NetworkTotals {
+    iterations: u64,
+    max_residual_m: f64,
+}
+
 /// The running system: plant, controllers and the references between coordinator ticks.
 #[derive(Debug, Clone)]
 pub struct Simulation {
@@ -160,10 +215,7 @@ pub struct Simulation {
     platform_params: PlatformParams,
     pub arm: ArmState,
     pub platform: PlatformState,
-    precompensators: [Precompensator; 3],
-    pids: [Pid; 3],
-    platform_controller: PlatformController,
-    network: Network,
+    pub controllers: Controllers,
     wheels: WheelSpeeds,
     /// Joint references at the last coordinator tick and the slope towards the next one;
     /// element 0 is the arm's heading in the world, θ = θ1 + φ (see [`Simulation::step`]).
@@ -176,6 +228,7 @@ pub struct Simulation {
     tick: u64,
     ticks_per_coordinator: u64,
     last_applied_torque_nm: Vector3<f64>,
+    network_totals: NetworkTotals,
 }
 
 /// Arm steps in a run of the scenario's duration.
@@ -207,26 +260,9 @@ impl Simulation {
     pub fn new(loaded: &LoadedScenario) -> Self {
         let s = loaded.scenario.clone();
         let dynamics = ArmDynamics::new(s.arm.clone());
-        let inertia = dynamics.constant_inertia_kgm2();
         let (arm, platform) = initial_state(&s);
-        // Bumpless start: each integrator starts with the torque that holds the arm against
-        // gravity, so the run begins in equilibrium instead of with a sag the PID must undo.
+        let controllers = Controllers::new(loaded);
         let holding_nm = dynamics.gravity_nm(&arm.q_rad);
-        let pids = std::array::from_fn(|i| {
-            let gains = PidGains::pole_placement(inertia[i], s.pid.beta_rad_per_s, s.pid.pole_ratio);
-            let mut pid = Pid::new(gains, s.pid.torque_limit_nm[i], s.pid.anti_windup);
-            pid.state.integral_rad_s = holding_nm[i] / gains.ki_nm_per_rad_s;
-            pid
-        });
-        let precompensators = std::array::from_fn(|i| {
-            Precompensator::new(loaded.precompensator_rules.engine.clone(), &s.precompensator, i)
-        });
-        let platform_controller = PlatformController::new(
-            loaded.platform_rules.engine.clone(),
-            s.platform_controller.clone(),
-            s.platform.clone(),
-        );
-        let network = Network::new(s.network.clone(), s.arm.link_lengths_m);
         let (b_x, b_y) = s.platform.control_point_m(&platform);
         Simulation {
             ticks_per_coordinator: s.timing.coordinator_period_nanos / s.timing.arm_period_nanos,
@@ -234,10 +270,8 @@ impl Simulation {
             dynamics,
             arm,
             platform,
-            precompensators,
-            pids,
-            platform_controller,
-            network,
+            controllers,
+            network_totals: NetworkTotals::default(),
             wheels: WheelSpeeds::default(),
             arm_reference_from_rad: [arm.q_rad[0] + platform.heading_rad, arm.q_rad[1], arm.q_rad[2]],
             arm_reference_rate_rad_per_s: [0.0; 3],
@@ -256,11 +290,11 @@ impl Simulation {
             arm: self.arm,
             platform: self.platform,
             wheels: self.wheels,
-            pid_integral_rad_s: std::array::from_fn(|i| self.pids[i].state.integral_rad_s),
+            pid_integral_rad_s: std::array::from_fn(|i| self.controllers.pids[i].state.integral_rad_s),
             precompensator_previous_error_rad: std::array::from_fn(|i| {
-                self.precompensators[i].state.previous_error_rad
+                self.controllers.precompensators[i].state.previous_error_rad
             }),
-            network_learning_rate: self.network.state.learning_rate,
+            network_learning_rate: self.controllers.network.state.learning_rate,
             arm_reference_from_rad: self.arm_reference_from_rad,
             arm_reference_rate_rad_per_s: self.arm_reference_rate_rad_per_s,
             b_reference_from_m: self.b_reference_from_m,
@@ -276,11 +310,7 @@ impl Simulation {
         self.arm = s.arm;
         self.platform = s.platform;
         self.wheels = s.wheels;
-        for i in 0..3 {
-            self.pids[i].state.integral_rad_s = s.pid_integral_rad_s[i];
-            self.precompensators[i].state.previous_error_rad = s.precompensator_previous_error_rad[i];
-        }
-        self.network.state.learning_rate = s.network_learning_rate;
+        self.controllers.restore(s);
         self.arm_reference_from_rad = s.arm_reference_from_rad;
         self.arm_reference_rate_rad_per_s = s.arm_reference_rate_rad_per_s;
         self.b_reference_from_m = s.b_reference_from_m;
@@ -350,7 +380,9 @@ impl Simulation {
                 .task
                 .desired_m(Self::seconds(t_nanos + period_nanos)),
         };
-        let output = self.network.step(&input);
+        let output = self.controllers.network.step(&input);
+        self.network_totals.iterations += output.iterations as u64;
+        self.network_totals.max_residual_m = self.network_totals.max_residual_m.max(output.final_error_m);
         observer.coordinator(t_nanos, &input, &output);
         let r = output.reference;
         // The ramp starts where the previous one was heading: continuous references.
@@ -377,7 +409,7 @@ impl Simulation {
                 b_y_m: b_y,
                 heading_rad: heading,
             };
-            let pout = self.platform_controller.step(&pin);
+            let pout = self.controllers.platform.step(&pin);
             observer.platform_control(t_nanos, &pin, &pout);
             self.wheels = pout.wheels;
         }
@@ -415,13 +447,13 @@ impl Simulation {
                         desired_rad: desired,
                         measured_rad: self.arm.q_rad[i],
                     };
-                    let pre_out = self.precompensators[i].step(&pre_in);
+                    let pre_out = self.controllers.precompensators[i].step(&pre_in);
                     let pid_in = PidInput {
                         error_rad: pre_out.corrected_rad - self.arm.q_rad[i],
                         error_rate_rad_per_s: rate - self.arm.qd_rad_per_s[i],
                         dt_s,
                     };
-                    let pid_out = self.pids[i].step(&pid_in);
+                    let pid_out = self.controllers.pids[i].step(&pid_in);
                     torque[i] = pid_out.torque_nm;
                     observer.joint(
                         t_nanos,
@@ -507,6 +539,8 @@ impl Simulation {
             previous_b = b;
         }
         summary.arm_steps = self.tick;
+        summary.network_iterations = self.network_totals.iterations;
+        summary.network_max_residual_m = self.network_totals.max_residual_m;
         summary.duration_s = Self::seconds(self.time_nanos());
         let tool = self.tool_world_m();
         summary.final_tool_world_m = tool.into();
@@ -516,49 +550,7 @@ impl Simulation {
     }
 }
 
-/// Tracks the network's work across a run (iterations, worst residual) for the summary.
-pub struct NetworkStats<'a, O: Observer + ?Sized> {
-    pub inner: &'a mut O,
-    pub iterations: u64,
-    pub max_residual_m: f64,
-}
-
-impl<O: Observer + ?Sized> Observer for NetworkStats<'_, O> {
-    fn coordinator(&mut self, t: u64, input: &NetworkInput, output: &NetworkOutput) {
-        self.iterations += output.iterations as u64;
-        self.max_residual_m = self.max_residual_m.max(output.final_error_m);
-        self.inner.coordinator(t, input, output);
-    }
-    fn platform_control(&mut self, t: u64, input: &PlatformControlInput, output: &PlatformControlOutput) {
-        self.inner.platform_control(t, input, output);
-    }
-    fn joint(&mut self, t: u64, step: &JointStep) {
-        self.inner.joint(t, step);
-    }
-    fn plant(&mut self, sample: &PlantSample) {
-        self.inner.plant(sample);
-    }
-    fn wants_snapshot(&self, tick: u64) -> bool {
-        self.inner.wants_snapshot(tick)
-    }
-    fn snapshot(&mut self, snapshot: &Snapshot) {
-        self.inner.snapshot(snapshot);
-    }
-    fn should_stop(&self) -> bool {
-        self.inner.should_stop()
-    }
-}
-
 /// Runs a loaded scenario from its initial state and summarises it.
 pub fn run(loaded: &LoadedScenario, observer: &mut dyn Observer) -> RunSummary {
-    let mut sim = Simulation::new(loaded);
-    let mut stats = NetworkStats {
-        inner: observer,
-        iterations: 0,
-        max_residual_m: 0.0,
-    };
-    let mut summary = sim.run(&mut stats);
-    summary.network_iterations = stats.iterations;
-    summary.network_max_residual_m = stats.max_residual_m;
-    summary
+    Simulation::new(loaded).run(observer)
 }

@@ -461,3 +461,22 @@ fn the_foxglove_layout_matches_the_recording() {
     }
     assert!(checked >= 15, "checked {checked} references");
 }
+
+#[test]
+fn snapshots_survive_the_wire() {
+    let loaded = loaded(short());
+    let mut sim = mm::sim::Simulation::new(&loaded);
+    for _ in 0..1234 {
+        sim.step(&mut mm::sim::NoObserver);
+    }
+    let snap = sim.snapshot();
+    let wire = mm::record::wire_snapshot(&snap);
+    assert_eq!(mm::record::model_snapshot(&wire), Some(snap));
+    let back = mm::wire::Snapshot::decode(&wire.encode_to_vec()[..]).unwrap();
+    assert_eq!(mm::record::model_snapshot(&back), Some(snap));
+    let first = mm::sim::Simulation::new(&loaded).snapshot();
+    assert_eq!(
+        mm::record::model_snapshot(&mm::record::wire_snapshot(&first)),
+        Some(first)
+    );
+}
