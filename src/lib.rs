@@ -3,6 +3,7 @@
 
 pub mod control;
 pub mod error;
+pub mod evolve;
 pub mod fuzzy;
 pub mod math;
 pub mod model;

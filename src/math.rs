@@ -40,6 +40,17 @@ pub fn tanh(x: f64) -> f64 {
 }
 
 #[inline]
+pub fn exp(x: f64) -> f64 {
+    libm::exp(x)
+}
+
+/// Natural logarithm.
+#[inline]
+pub fn ln(x: f64) -> f64 {
+    libm::log(x)
+}
+
+#[inline]
 pub fn sqrt(x: f64) -> f64 {
     x.sqrt()
 }

@@ -50,6 +50,38 @@ pub struct JointStep {
     pub pid_output: PidOutput,
 }
 
+/// One joint's control step, as every loop applies it (the simulation, the GA's arm-only
+/// runs): the precompensator turns θd into θc, eq. (16)–(21), and the PID acts on
+/// e' = θc − θ and ė = θ̇d − θ̇.
+pub fn control_joint(
+    precompensator: &mut Precompensator,
+    pid: &mut Pid,
+    joint: usize,
+    [desired_rad, desired_rate_rad_per_s]: [f64; 2],
+    [measured_rad, measured_rate_rad_per_s]: [f64; 2],
+    dt_s: f64,
+) -> JointStep {
+    let precompensator_input = PrecompensatorInput {
+        desired_rad,
+        measured_rad,
+    };
+    let precompensator_output = precompensator.step(&precompensator_input);
+    let pid_input = PidInput {
+        error_rad: precompensator_output.corrected_rad - measured_rad,
+        error_rate_rad_per_s: desired_rate_rad_per_s - measured_rate_rad_per_s,
+        dt_s,
+    };
+    let pid_output = pid.step(&pid_input);
+    JointStep {
+        joint,
+        desired_rate_rad_per_s,
+        precompensator_input,
+        precompensator_output,
+        pid_input,
+        pid_output,
+    }
+}
+
 /// Hooks called as the run proceeds, in simulation order; the recorder implements them.
 pub trait Observer {
     fn coordinator(&mut self, _time_nanos: u64, _input: &NetworkInput, _output: &NetworkOutput) {}
@@ -162,22 +194,28 @@ pub struct Controllers {
     pub network: Network,
 }
 
+/// The joint PIDs with pole-placement gains, their integrators holding the arm against
+/// gravity at `q_rad`.
+pub fn holding_pids(s: &Scenario, q_rad: &Vector3<f64>) -> [Pid; 3] {
+    let dynamics = ArmDynamics::new(s.arm.clone());
+    let inertia = dynamics.constant_inertia_kgm2();
+    let holding_nm = dynamics.gravity_nm(q_rad);
+    std::array::from_fn(|i| {
+        let gains = PidGains::pole_placement(inertia[i], s.pid.beta_rad_per_s, s.pid.pole_ratio);
+        let mut pid = Pid::new(gains, s.pid.torque_limit_nm[i], s.pid.anti_windup);
+        pid.state.integral_rad_s = holding_nm[i] / gains.ki_nm_per_rad_s;
+        pid
+    })
+}
+
 impl Controllers {
     /// Controllers in their initial state: integrators holding the arm against gravity at
     /// the start posture (bumpless start), so the run begins in equilibrium instead of with a
     /// sag the PID must undo.
     pub fn new(loaded: &LoadedScenario) -> Self {
         let s = &loaded.scenario;
-        let dynamics = ArmDynamics::new(s.arm.clone());
-        let inertia = dynamics.constant_inertia_kgm2();
-        let holding_nm = dynamics.gravity_nm(&initial_state(s).0.q_rad);
         Controllers {
-            pids: std::array::from_fn(|i| {
-                let gains = PidGains::pole_placement(inertia[i], s.pid.beta_rad_per_s, s.pid.pole_ratio);
-                let mut pid = Pid::new(gains, s.pid.torque_limit_nm[i], s.pid.anti_windup);
-                pid.state.integral_rad_s = holding_nm[i] / gains.ki_nm_per_rad_s;
-                pid
-            }),
+            pids: holding_pids(s, &initial_state(s).0.q_rad),
             precompensators: std::array::from_fn(|i| {
                 Precompensator::new(loaded.precompensator_rules.engine.clone(), &s.precompensator, i)
             }),
@@ -443,29 +481,16 @@ impl Simulation {
                         rate -= heading_rate_rad_per_s;
                         desired -= self.platform.heading_rad;
                     }
-                    let pre_in = PrecompensatorInput {
-                        desired_rad: desired,
-                        measured_rad: self.arm.q_rad[i],
-                    };
-                    let pre_out = self.controllers.precompensators[i].step(&pre_in);
-                    let pid_in = PidInput {
-                        error_rad: pre_out.corrected_rad - self.arm.q_rad[i],
-                        error_rate_rad_per_s: rate - self.arm.qd_rad_per_s[i],
+                    let step = control_joint(
+                        &mut self.controllers.precompensators[i],
+                        &mut self.controllers.pids[i],
+                        i,
+                        [desired, rate],
+                        [self.arm.q_rad[i], self.arm.qd_rad_per_s[i]],
                         dt_s,
-                    };
-                    let pid_out = self.controllers.pids[i].step(&pid_in);
-                    torque[i] = pid_out.torque_nm;
-                    observer.joint(
-                        t_nanos,
-                        &JointStep {
-                            joint: i,
-                            desired_rate_rad_per_s: rate,
-                            precompensator_input: pre_in,
-                            precompensator_output: pre_out,
-                            pid_input: pid_in,
-                            pid_output: pid_out,
-                        },
                     );
+                    torque[i] = step.pid_output.torque_nm;
+                    observer.joint(t_nanos, &step);
                 }
                 self.arm = self.dynamics.rk4_step(&self.arm, &torque, dt_s);
                 self.platform = self.platform_params.step(&self.platform, &self.wheels, dt_s);

@@ -22,6 +22,8 @@ use crate::scenario::{CoordinationMode, LoadedScenario, Scenario};
 use crate::sim::{JointStep, Observer, PlantSample, RunSummary, Snapshot};
 use crate::wire;
 
+pub mod evolution;
+
 /// Revision of the mm.v1 schemas this program writes ([`wire::RunHeader::format_version`]).
 pub const FORMAT_VERSION: u32 = 1;
 
@@ -66,11 +68,16 @@ pub mod names {
 /// The writer settings, pinned: library string, chunking, compression level, and
 /// single-threaded compression (multi-threaded zstd output depends on the thread count).
 pub fn write_options(scenario: &Scenario) -> mcap::WriteOptions {
+    pinned_write_options(scenario.recording.zstd_level)
+}
+
+/// [`write_options`] for any recording of this program.
+pub fn pinned_write_options(zstd_level: u32) -> mcap::WriteOptions {
     mcap::WriteOptions::new()
         .library(program_version())
         .profile("")
         .compression(Some(mcap::Compression::Zstd))
-        .compression_level(scenario.recording.zstd_level)
+        .compression_level(zstd_level)
         .compression_threads(0)
         // Chunks are closed by simulated time (`recording.chunk_period_nanos`); this byte
         // bound only caps memory if a period holds unusually much.
@@ -112,29 +119,13 @@ pub struct RecordOptions {
 /// On a write failure the error names the file; what was written before it (every closed
 /// chunk) stays readable.
 pub fn record_file(loaded: &LoadedScenario, path: &Path, options: &RecordOptions) -> Result<RecordReport> {
-    let mut open = std::fs::OpenOptions::new();
-    open.write(true);
-    if options.force {
-        open.create(true).truncate(true);
-    } else {
-        open.create_new(true);
-    }
-    let file = open.open(path).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::AlreadyExists {
-            Error::invalid(path, "--out", "exists; pass --force to overwrite it")
-        } else {
-            Error::io(path, e)
-        }
-    })?;
+    let file = create_output(path, options.force, "--out")?;
     let (summary, messages) = record_to(
         loaded,
         BufWriter::with_capacity(1 << 20, file),
         options.stop.clone(),
     )
-    .map_err(|e| match e {
-        RecordError::Io(source) => Error::io(path, source),
-        RecordError::Mcap(m) => Error::invalid(path, "mcap", m.to_string()),
-    })?;
+    .map_err(|e| e.at(path))?;
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
     Ok(RecordReport {
         path: path.to_path_buf(),
@@ -144,11 +135,40 @@ pub fn record_file(loaded: &LoadedScenario, path: &Path, options: &RecordOptions
     })
 }
 
+/// Creates an output file, refusing an existing one unless `force`; `flag` is the option that
+/// named it, for the error.
+pub fn create_output(path: &Path, force: bool, flag: &str) -> Result<std::fs::File> {
+    let mut open = std::fs::OpenOptions::new();
+    open.write(true);
+    if force {
+        open.create(true).truncate(true);
+    } else {
+        open.create_new(true);
+    }
+    open.open(path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::AlreadyExists {
+            Error::invalid(path, flag, "exists; pass --force to overwrite it")
+        } else {
+            Error::io(path, e)
+        }
+    })
+}
+
 /// Why writing stopped; mapped to [`Error`] with the path by the caller.
 #[derive(Debug)]
 pub enum RecordError {
     Io(std::io::Error),
     Mcap(mcap::McapError),
+}
+
+impl RecordError {
+    /// The library error, naming the file being written.
+    pub fn at(self, path: &Path) -> Error {
+        match self {
+            RecordError::Io(source) => Error::io(path, source),
+            RecordError::Mcap(m) => Error::invalid(path, "mcap", m.to_string()),
+        }
+    }
 }
 
 impl From<mcap::McapError> for RecordError {

@@ -1,0 +1,107 @@
+//! mm-evolve: find a rule base by the chapter's GA (precompensator) or (μ+λ)-EP (platform).
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::{Parser, ValueEnum};
+use mm::evolve::job::{self, Algorithm, JobOptions};
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Which {
+    /// Genetic algorithm for the arm precompensator's 7×7 consequents.
+    Ga,
+    /// (μ+λ) evolutionary programming for the platform controller's consequents.
+    Ep,
+}
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Evolve a rule base: GA for the precompensator, (μ+λ)-EP for the platform"
+)]
+struct Args {
+    algorithm: Which,
+    /// Evolution config (TOML); every default when omitted.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Where to write the best rule base (FCL).
+    #[arg(long)]
+    out: PathBuf,
+    /// Also record the run, one message per generation, as MCAP.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Threads for fitness evaluation (the result does not depend on it); all cores by default.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Seed, instead of the config's.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Overwrite existing output files.
+    #[arg(long)]
+    force: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let options = JobOptions {
+        algorithm: match args.algorithm {
+            Which::Ga => Algorithm::Ga,
+            Which::Ep => Algorithm::Ep,
+        },
+        config: args.config,
+        out: args.out,
+        record: args.record,
+        threads: args.threads.unwrap_or_else(mm::evolve::parallel::default_threads),
+        seed: args.seed,
+        force: args.force,
+    };
+    let show = !args.quiet && std::io::stderr().is_terminal();
+    let started = Instant::now();
+    let report = job::run(&options, &mut |g| {
+        if show {
+            let rate = g.evaluations as f64 / started.elapsed().as_secs_f64().max(1e-9);
+            eprint!(
+                "\r\x1b[2Kgeneration {:>4}  best {:.6}  mean {:.6}  diversity {:.3}  {:.0} evaluations/s",
+                g.generation, g.best, g.mean, g.diversity, rate
+            );
+            let _ = std::io::stderr().flush();
+        }
+    })?;
+    if show {
+        eprintln!();
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    println!(
+        "{}: {} generations, {} evaluations in {seconds:.1} s ({:.0}/s), seed {}",
+        report.algorithm.name(),
+        report.generations,
+        report.evaluations,
+        report.evaluations as f64 / seconds.max(1e-9),
+        report.seed
+    );
+    println!(
+        "fitness (cost, lower is better): evolved {:.6}, base {} {:.6}",
+        report.best_fitness,
+        report.base_origin.display(),
+        report.base_fitness
+    );
+    println!("wrote {}", options.out.display());
+    if let Some(r) = &options.record {
+        println!("wrote {}", r.display());
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mm-evolve: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,415 @@
+//! The evolution config: one TOML file, every field defaulted, unknown keys rejected, ranges
+//! checked with the field named (as scenarios are).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{line_column, Error, Result};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvolveConfig {
+    /// The scenario that supplies the plant, the controllers' settings and the rule bases whose
+    /// antecedents are kept (relative to the config file). Unset: the default scenario.
+    pub scenario: Option<PathBuf>,
+    /// Every random draw derives from (seed, generation, index); `--seed` overrides it.
+    pub seed: u64,
+    pub ga: GaConfig,
+    pub ep: EpConfig,
+}
+
+impl Default for EvolveConfig {
+    fn default() -> Self {
+        EvolveConfig {
+            scenario: None,
+            seed: 1,
+            ga: GaConfig::default(),
+            ep: EpConfig::default(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Selection {
+    /// The best of `tournament_size` individuals drawn with replacement.
+    Tournament,
+    /// Fitness-proportional, with fitness 1 / (1 + Φ_F) since Φ_F is a cost.
+    Roulette,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Crossover {
+    OnePoint,
+    Uniform,
+}
+
+/// GA = {M(t), l, D, Φ_F, sel, pcross, pmut}, eq. (28): l is the rule count of the base rule
+/// base (49 for 7×7), the alleles are its output terms (S_m).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GaConfig {
+    /// D.
+    pub population: usize,
+    pub generations: usize,
+    pub selection: Selection,
+    pub tournament_size: usize,
+    pub crossover: Crossover,
+    /// pcross: the chance that a child is a crossover of its two parents (else a copy of the
+    /// first).
+    pub crossover_probability: f64,
+    /// pmut: per gene, the chance of becoming another element of S_m.
+    pub mutation_probability: f64,
+    /// The best this many pass unchanged to the next generation.
+    pub elite: usize,
+    pub fitness: ArmFitnessConfig,
+}
+
+impl Default for GaConfig {
+    fn default() -> Self {
+        GaConfig {
+            population: 50,
+            generations: 100,
+            selection: Selection::Tournament,
+            tournament_size: 3,
+            crossover: Crossover::OnePoint,
+            crossover_probability: 0.9,
+            mutation_probability: 0.02,
+            elite: 2,
+            fitness: ArmFitnessConfig::default(),
+        }
+    }
+}
+
+/// Φ_F for the precompensator: closed-loop runs of the arm alone (PID + precompensator + the
+/// arm's dynamics) along test trajectories.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArmFitnessConfig {
+    /// Added per unit of the fraction of joint steps whose torque hit its limit.
+    pub saturation_penalty: f64,
+    pub trajectories: Vec<ArmTrajectory>,
+}
+
+impl Default for ArmFitnessConfig {
+    fn default() -> Self {
+        ArmFitnessConfig {
+            saturation_penalty: 10.0,
+            trajectories: vec![
+                ArmTrajectory::Scenario { duration_s: 4.0 },
+                ArmTrajectory::Move {
+                    offset_rad: [0.2, -0.15, 0.25],
+                    move_s: 1.0,
+                    hold_s: 0.5,
+                },
+            ],
+        }
+    }
+}
+
+/// A joint-space reference for the arm-only runs, starting at rest in the scenario's initial
+/// posture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ArmTrajectory {
+    /// The joint references the scenario's task produces (the network in kinematic
+    /// coordination) over its first `duration_s`: the motion the controller must serve.
+    Scenario { duration_s: f64 },
+    /// A minimum-jerk (quintic) move by `offset_rad` in `move_s`, then `hold_s` at rest.
+    Move {
+        offset_rad: [f64; 3],
+        move_s: f64,
+        hold_s: f64,
+    },
+}
+
+/// EP = {I(t), L, μ, λ, sel, pmut, f, g}, eq. (33).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EpConfig {
+    pub mu: usize,
+    pub lambda: usize,
+    pub generations: usize,
+    /// σ of every consequent in the first population.
+    pub initial_sigma_deg: f64,
+    /// σ never falls below this, so the search never freezes completely.
+    pub min_sigma_deg: f64,
+    /// The first population holds the base rule base's consequents (its terms' values) as
+    /// one individual, beside μ − 1 random ones: evolution refines the expert's rules.
+    pub include_base: bool,
+    pub fitness: PlatformFitnessConfig,
+}
+
+impl Default for EpConfig {
+    fn default() -> Self {
+        EpConfig {
+            mu: 15,
+            lambda: 30,
+            generations: 150,
+            initial_sigma_deg: 20.0,
+            min_sigma_deg: 0.5,
+            include_base: true,
+            fitness: PlatformFitnessConfig::default(),
+        }
+    }
+}
+
+/// Where a reaching run starts: the control point B and the heading.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StartPose {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub heading_deg: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Goal {
+    pub x_m: f64,
+    pub y_m: f64,
+}
+
+/// A tracking run: the goal moves from `from` to `to` at `speed_mps`, given to the controller
+/// one control period ahead, as the network gives the platform its next reference.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Track {
+    pub from: Goal,
+    pub to: Goal,
+    pub speed_mps: f64,
+}
+
+/// f for the platform controller: reaching runs of the platform alone from every start to
+/// every goal, and tracking runs of a moving goal.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlatformFitnessConfig {
+    pub starts: Vec<StartPose>,
+    pub goals: Vec<Goal>,
+    /// In the chapter's task the platform chases the network's reference a few millimetres
+    /// ahead, where reaching runs (which end at `tolerance_m`) never test the rules.
+    pub tracks: Vec<Track>,
+    /// Weight of each tracking run's cost: its RMS distance behind the reference, relative to
+    /// the distance the reference moves in a control period.
+    pub track_weight: f64,
+    /// The scenario itself, closed loop (network, arm and platform) for this long (0: not
+    /// run): the platform's rules must also serve the coordination they are part of.
+    pub scenario_duration_s: f64,
+    /// Weight of that run's RMS end-effector error, per millimetre.
+    pub scenario_weight_per_mm: f64,
+    /// A run that has not come within `tolerance_m` of its goal by then failed.
+    pub max_time_s: f64,
+    pub tolerance_m: f64,
+    /// Weight of the path's excess length over the straight line (relative).
+    pub path_weight: f64,
+    /// Cost of a failed run, plus its remaining distance relative to the straight line.
+    pub failure_penalty: f64,
+}
+
+impl Default for PlatformFitnessConfig {
+    fn default() -> Self {
+        let start = |heading_deg| StartPose {
+            x_m: 0.0,
+            y_m: 0.0,
+            heading_deg,
+        };
+        PlatformFitnessConfig {
+            starts: vec![start(0.0), start(90.0), start(180.0), start(-120.0)],
+            goals: vec![
+                Goal { x_m: 3.0, y_m: 0.5 },
+                Goal { x_m: 1.0, y_m: 2.0 },
+                Goal { x_m: -1.5, y_m: -1.0 },
+            ],
+            // The chapter's P1 → P2 reference for B: 4 m diagonal in 20 s.
+            tracks: vec![Track {
+                from: Goal { x_m: 0.0, y_m: 0.0 },
+                to: Goal { x_m: 4.0, y_m: 4.0 },
+                speed_mps: 0.28,
+            }],
+            track_weight: 10.0,
+            scenario_duration_s: 5.0,
+            scenario_weight_per_mm: 100.0,
+            max_time_s: 20.0,
+            tolerance_m: 0.01,
+            path_weight: 2.0,
+            failure_penalty: 10.0,
+        }
+    }
+}
+
+impl EvolveConfig {
+    /// Reads and validates a config file; errors name the file and the line or field.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = crate::error::read_text(path)?;
+        let config = Self::parse(&text, path)?;
+        config.validate(path)?;
+        Ok(config)
+    }
+
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
+        toml::from_str::<EvolveConfig>(text).map_err(|e| {
+            let (line, column) = e.span().map_or((1, 1), |s| line_column(text, s.start));
+            Error::Parse {
+                path: path.to_path_buf(),
+                line,
+                column,
+                message: e.message().trim().to_string(),
+            }
+        })
+    }
+
+    /// Every field with its value, defaults included: what a recording of the run stores.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a config always serialises")
+    }
+
+    pub fn validate(&self, origin: &Path) -> Result<()> {
+        let err = |field: &str, message: String| Err(Error::invalid(origin, field, message));
+        let probability = |field: &str, p: f64| {
+            if (0.0..=1.0).contains(&p) {
+                Ok(())
+            } else {
+                err(field, format!("must be a probability in [0, 1], got {p}"))
+            }
+        };
+        let positive = |field: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                err(field, format!("must be a positive number, got {v}"))
+            }
+        };
+        let non_negative = |field: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                err(field, format!("must be a non-negative number, got {v}"))
+            }
+        };
+        let at_least = |field: &str, v: usize, min: usize| {
+            if v >= min {
+                Ok(())
+            } else {
+                err(field, format!("must be at least {min}, got {v}"))
+            }
+        };
+        let finite = |field: &str, v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                err(field, format!("must be a finite number, got {v}"))
+            }
+        };
+
+        let ga = &self.ga;
+        at_least("ga.population", ga.population, 2)?;
+        at_least("ga.generations", ga.generations, 1)?;
+        at_least("ga.tournament_size", ga.tournament_size, 1)?;
+        if ga.tournament_size > ga.population {
+            err(
+                "ga.tournament_size",
+                format!(
+                    "must not exceed ga.population ({}), got {}",
+                    ga.population, ga.tournament_size
+                ),
+            )?;
+        }
+        probability("ga.crossover_probability", ga.crossover_probability)?;
+        probability("ga.mutation_probability", ga.mutation_probability)?;
+        if ga.elite >= ga.population {
+            err(
+                "ga.elite",
+                format!(
+                    "must be below ga.population ({}), got {}",
+                    ga.population, ga.elite
+                ),
+            )?;
+        }
+        non_negative("ga.fitness.saturation_penalty", ga.fitness.saturation_penalty)?;
+        if ga.fitness.trajectories.is_empty() {
+            err(
+                "ga.fitness.trajectories",
+                "the test set is empty: give at least one trajectory".into(),
+            )?;
+        }
+        for (k, t) in ga.fitness.trajectories.iter().enumerate() {
+            let field = |name: &str| format!("ga.fitness.trajectories[{k}].{name}");
+            match t {
+                ArmTrajectory::Scenario { duration_s } => positive(&field("duration_s"), *duration_s)?,
+                ArmTrajectory::Move {
+                    offset_rad,
+                    move_s,
+                    hold_s,
+                } => {
+                    for v in offset_rad {
+                        finite(&field("offset_rad"), *v)?;
+                    }
+                    if offset_rad.iter().all(|v| *v == 0.0) {
+                        err(
+                            &field("offset_rad"),
+                            "is all zero: the move would not move the arm".into(),
+                        )?;
+                    }
+                    positive(&field("move_s"), *move_s)?;
+                    non_negative(&field("hold_s"), *hold_s)?;
+                }
+            }
+        }
+
+        let ep = &self.ep;
+        at_least("ep.mu", ep.mu, 1)?;
+        at_least("ep.lambda", ep.lambda, 1)?;
+        at_least("ep.generations", ep.generations, 1)?;
+        positive("ep.initial_sigma_deg", ep.initial_sigma_deg)?;
+        positive("ep.min_sigma_deg", ep.min_sigma_deg)?;
+        let f = &ep.fitness;
+        if f.starts.is_empty() {
+            err(
+                "ep.fitness.starts",
+                "the test set is empty: give at least one start pose".into(),
+            )?;
+        }
+        if f.goals.is_empty() {
+            err(
+                "ep.fitness.goals",
+                "the test set is empty: give at least one goal".into(),
+            )?;
+        }
+        for (k, s) in f.starts.iter().enumerate() {
+            for (name, v) in [("x_m", s.x_m), ("y_m", s.y_m), ("heading_deg", s.heading_deg)] {
+                finite(&format!("ep.fitness.starts[{k}].{name}"), v)?;
+            }
+        }
+        for (k, g) in f.goals.iter().enumerate() {
+            for (name, v) in [("x_m", g.x_m), ("y_m", g.y_m)] {
+                finite(&format!("ep.fitness.goals[{k}].{name}"), v)?;
+            }
+        }
+        for (k, t) in f.tracks.iter().enumerate() {
+            let field = |name: &str| format!("ep.fitness.tracks[{k}].{name}");
+            for (name, v) in [
+                ("from.x_m", t.from.x_m),
+                ("from.y_m", t.from.y_m),
+                ("to.x_m", t.to.x_m),
+                ("to.y_m", t.to.y_m),
+            ] {
+                finite(&field(name), v)?;
+            }
+            positive(&field("speed_mps"), t.speed_mps)?;
+            if t.from == t.to {
+                err(&field("to"), "equals from: the goal would not move".into())?;
+            }
+        }
+        non_negative("ep.fitness.track_weight", f.track_weight)?;
+        non_negative("ep.fitness.scenario_duration_s", f.scenario_duration_s)?;
+        non_negative("ep.fitness.scenario_weight_per_mm", f.scenario_weight_per_mm)?;
+        positive("ep.fitness.max_time_s", f.max_time_s)?;
+        positive("ep.fitness.tolerance_m", f.tolerance_m)?;
+        non_negative("ep.fitness.path_weight", f.path_weight)?;
+        non_negative("ep.fitness.failure_penalty", f.failure_penalty)?;
+        Ok(())
+    }
+}

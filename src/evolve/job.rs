@@ -1,0 +1,194 @@
+//! One `mm-evolve` run: config and scenario in, evolved FCL (and optionally a recording) out.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use super::config::EvolveConfig;
+use super::{ep, ga, Generation};
+use crate::error::{Error, Result};
+use crate::record::create_output;
+use crate::record::evolution::{EvolutionHeader, EvolutionRecorder};
+use crate::scenario::{LoadedScenario, RuleOverrides};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Algorithm {
+    /// The GA for the arm precompensator.
+    Ga,
+    /// The (μ+λ)-EP for the platform controller.
+    Ep,
+}
+
+impl Algorithm {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algorithm::Ga => "ga",
+            Algorithm::Ep => "ep",
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct JobOptions {
+    pub algorithm: Algorithm,
+    /// Unset: every default.
+    pub config: Option<PathBuf>,
+    pub out: PathBuf,
+    pub record: Option<PathBuf>,
+    pub threads: usize,
+    /// Overrides the config's seed.
+    pub seed: Option<u64>,
+    /// Overwrite existing output files.
+    pub force: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobReport {
+    pub algorithm: Algorithm,
+    pub seed: u64,
+    pub generations: u32,
+    pub evaluations: u64,
+    /// Fitness (a cost) of the scenario's rule base and of the evolved one.
+    pub base_fitness: f64,
+    pub best_fitness: f64,
+    pub base_origin: PathBuf,
+}
+
+/// Loads the config (defaults when none), and the scenario it names relative to it.
+pub fn load(config_path: Option<&Path>) -> Result<(EvolveConfig, LoadedScenario)> {
+    let config = match config_path {
+        Some(p) => EvolveConfig::load(p)?,
+        None => EvolveConfig::default(),
+    };
+    let loaded = match (&config.scenario, config_path) {
+        (None, _) => LoadedScenario::default_scenario()?,
+        (Some(s), base) => {
+            let resolved = match base.and_then(Path::parent) {
+                Some(dir) if s.is_relative() => dir.join(s),
+                _ => s.clone(),
+            };
+            LoadedScenario::load(&resolved, &RuleOverrides::default())?
+        }
+    };
+    Ok((config, loaded))
+}
+
+/// Runs the job. `progress` sees every generation as it completes.
+pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Result<JobReport> {
+    let (mut config, loaded) = load(options.config.as_deref())?;
+    if let Some(seed) = options.seed {
+        config.seed = seed;
+    }
+    let config_origin = options
+        .config
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("<default>"));
+    let base = match options.algorithm {
+        Algorithm::Ga => &loaded.precompensator_rules,
+        Algorithm::Ep => &loaded.platform_rules,
+    };
+    // Outputs are opened before the run, so a bad path fails now rather than after it.
+    let mut out = create_output(&options.out, options.force, "--out")?;
+    let config_toml = config.to_toml();
+    let scenario_toml = crate::scenario::to_toml(&loaded.scenario);
+    let mut recorder = match &options.record {
+        Some(path) => Some(EvolutionRecorder::create(
+            path,
+            options.force,
+            &EvolutionHeader {
+                algorithm: options.algorithm.name(),
+                seed: config.seed,
+                config_toml: &config_toml,
+                scenario_toml: &scenario_toml,
+                base_rules_fcl: &base.text,
+                epoch_nanos: loaded.scenario.timing.epoch_nanos,
+            },
+        )?),
+        None => None,
+    };
+    let mut write_error = None;
+    let mut last_generation = 0;
+    let mut on_generation = |g: &Generation| {
+        last_generation = g.generation;
+        if let (Some(r), None) = (recorder.as_mut(), &write_error) {
+            if let Err(e) = r.write(g) {
+                write_error = Some(e);
+            }
+        }
+        progress(g);
+    };
+    let threads = options.threads.max(1);
+    let (block, base_fitness, best_fitness, evaluations, describe) = match options.algorithm {
+        Algorithm::Ga => {
+            let problem = ga::GaProblem::new(&loaded, &config.ga.fitness)
+                .map_err(|e| with_origin(e, &config_origin))?;
+            let base_fitness = problem.cost(&problem.base_genes()).total;
+            let outcome = ga::run(&problem, &config.ga, config.seed, threads, &mut on_generation);
+            let c = &config.ga;
+            let describe = format!(
+                "GA, eq. (28): D = {}, {} generations, {:?} selection, {:?} crossover (p = {}), mutation p = {}, elite {}",
+                c.population, c.generations, c.selection, c.crossover, c.crossover_probability, c.mutation_probability, c.elite
+            );
+            (
+                outcome.block,
+                base_fitness,
+                outcome.best_cost,
+                outcome.evaluations,
+                describe,
+            )
+        }
+        Algorithm::Ep => {
+            let problem = ep::EpProblem::new(&loaded, &config.ep.fitness)?;
+            let base_fitness = problem.fitness.cost(&base.engine);
+            let outcome = ep::run(&problem, &config.ep, config.seed, threads, &mut on_generation);
+            let c = &config.ep;
+            let describe = format!(
+                "(mu+lambda)-EP, eq. (33): mu = {}, lambda = {}, {} generations, initial sigma {} deg",
+                c.mu, c.lambda, c.generations, c.initial_sigma_deg
+            );
+            (
+                outcome.block,
+                base_fitness,
+                outcome.best_cost,
+                outcome.evaluations,
+                describe,
+            )
+        }
+    };
+    let text = format!(
+        "(* Evolved by {} {}: {describe}; seed {}.\n   Fitness (a cost, lower is better) {best_fitness:.6}; the base rule base {} has {base_fitness:.6}.\n   Antecedents and terms are the base's. *)\n{}",
+        crate::record::program_version(),
+        options.algorithm.name(),
+        config.seed,
+        base.origin.display(),
+        crate::fuzzy::fcl::write(&block),
+    );
+    out.write_all(text.as_bytes())
+        .and_then(|()| out.flush())
+        .map_err(|e| Error::io(&options.out, e))?;
+    // The rule base is written even when the recording failed: the run is not lost.
+    if let Some(e) = write_error {
+        return Err(e);
+    }
+    if let Some(r) = recorder {
+        r.finish(&text)?;
+    }
+    Ok(JobReport {
+        algorithm: options.algorithm,
+        seed: config.seed,
+        generations: last_generation,
+        evaluations,
+        base_fitness,
+        best_fitness,
+        base_origin: base.origin.clone(),
+    })
+}
+
+/// Errors about the test set found while building the problem belong to the config file.
+fn with_origin(e: Error, config: &Path) -> Error {
+    match e {
+        Error::Invalid { field, message, .. } if field.starts_with("ga.") => {
+            Error::invalid(config, field, message)
+        }
+        other => other,
+    }
+}

@@ -1,0 +1,52 @@
+//! Evolution of the rule bases: the chapter's GA for the precompensator's consequents, §4.1.2,
+//! eq. (28)–(30), and (μ+λ)-EP for the platform's, §4.2, eq. (33).
+//!
+//! Both minimise a cost (Φ_F, f) computed from closed-loop simulations; "fitness" below is
+//! that cost, lower is better. Runs are reproducible whatever the thread count: random draws
+//! come from per-(seed, generation, index) streams ([`random`]), evaluations are pure and
+//! stored by index ([`parallel`]), and sorting breaks ties by index.
+
+pub mod arm;
+pub mod config;
+pub mod ep;
+pub mod ga;
+pub mod job;
+pub mod parallel;
+pub mod platform;
+pub mod random;
+
+pub use config::EvolveConfig;
+
+/// What one generation looked like, for progress and the recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Generation {
+    /// 0 is the initial population.
+    pub generation: u32,
+    /// Fitness evaluations so far, this generation's included.
+    pub evaluations: u64,
+    pub best: f64,
+    pub mean: f64,
+    pub worst: f64,
+    /// GA: mean pairwise Hamming distance / l; EP: mean per-consequent standard deviation
+    /// across the population [deg].
+    pub diversity: f64,
+    /// The best individual's consequents (GA: the S_m values).
+    pub best_consequents: Vec<f64>,
+    /// EP only: the best individual's σ [deg].
+    pub best_sigmas: Vec<f64>,
+}
+
+/// Indices of `costs` from best to worst; ties keep index order, so the ranking is a function
+/// of the costs alone.
+pub(crate) fn ranking(costs: &[f64]) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..costs.len()).collect();
+    order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(a.cmp(&b)));
+    order
+}
+
+/// (best, mean, worst) of the costs, summed in index order.
+pub(crate) fn spread(costs: &[f64]) -> (f64, f64, f64) {
+    let best = costs.iter().copied().fold(f64::INFINITY, f64::min);
+    let worst = costs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (best, costs.iter().sum::<f64>() / costs.len() as f64, worst)
+}

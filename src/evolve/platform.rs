@@ -1,0 +1,229 @@
+//! f of the EP: how well a steering rule base drives the platform alone to a point.
+//!
+//! Every start pose is run towards every goal, the controller at the coordinator period, the
+//! odometry at the arm period, as in the full simulation. A run that brings B within
+//! `tolerance_m` of the goal costs its time relative to the straight line driven at full
+//! speed, plus `path_weight` × the path's excess length over that line; a run that has not
+//! arrived by `max_time_s` costs `failure_penalty` plus its remaining distance relative to the
+//! line. A tracking run chases a goal moving along a line, handed to the controller one
+//! control period ahead (as the network hands the platform its next reference); it costs
+//! `track_weight` × the RMS distance from B to the goal it was given one period earlier,
+//! relative to the distance the goal moves in a period. The scenario run is the scenario
+//! itself, closed loop for `scenario_duration_s`; it costs `scenario_weight_per_mm` × its RMS
+//! end-effector error in millimetres. f is the mean over all runs.
+
+use super::config::PlatformFitnessConfig;
+use crate::control::{PlatformControlInput, PlatformController};
+use crate::fuzzy::Engine;
+use crate::math::{hypot, rad_from_deg};
+use crate::model::PlatformParams;
+use crate::scenario::LoadedScenario;
+
+#[derive(Debug, Clone)]
+pub struct PlatformFitness {
+    loaded: LoadedScenario,
+    runs: Vec<Run>,
+    config: PlatformFitnessConfig,
+}
+
+/// One reaching run: B's start and heading, the goal, the straight-line distance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Run {
+    start_b_m: [f64; 2],
+    heading_rad: f64,
+    goal_m: [f64; 2],
+    straight_m: f64,
+}
+
+/// The outcome of one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reach {
+    /// Time of arrival; `None` when the run failed.
+    pub reached_s: Option<f64>,
+    pub path_length_m: f64,
+    pub straight_m: f64,
+    pub final_distance_m: f64,
+    pub cost: f64,
+}
+
+impl PlatformFitness {
+    pub fn new(loaded: &LoadedScenario, config: &PlatformFitnessConfig) -> Self {
+        let mut runs = Vec::new();
+        for s in &config.starts {
+            for g in &config.goals {
+                let straight_m = hypot(g.x_m - s.x_m, g.y_m - s.y_m);
+                // A goal on the start is no test of steering.
+                if straight_m > config.tolerance_m {
+                    runs.push(Run {
+                        start_b_m: [s.x_m, s.y_m],
+                        heading_rad: rad_from_deg(s.heading_deg),
+                        goal_m: [g.x_m, g.y_m],
+                        straight_m,
+                    });
+                }
+            }
+        }
+        PlatformFitness {
+            loaded: loaded.clone(),
+            runs,
+            config: config.clone(),
+        }
+    }
+
+    pub fn run_count(&self) -> usize {
+        self.runs.len() + self.config.tracks.len() + usize::from(self.config.scenario_duration_s > 0.0)
+    }
+
+    fn controller(&self, engine: &Engine) -> PlatformController {
+        let s = &self.loaded.scenario;
+        PlatformController::new(engine.clone(), s.platform_controller.clone(), s.platform.clone())
+    }
+
+    /// f of a steering rule base: the mean run cost.
+    pub fn cost(&self, engine: &Engine) -> f64 {
+        let n = self.run_count();
+        if n == 0 {
+            return 0.0;
+        }
+        let reaching: f64 = self.reaches(engine).iter().map(|r| r.cost).sum();
+        let tracking: f64 = self
+            .tracking(engine)
+            .iter()
+            .map(|t| self.config.track_weight * t)
+            .sum();
+        let scenario = self
+            .scenario_error_m(engine)
+            .map_or(0.0, |rms_m| self.config.scenario_weight_per_mm * rms_m * 1e3);
+        let f = (reaching + tracking + scenario) / n as f64;
+        if f.is_finite() {
+            f
+        } else {
+            super::arm::DIVERGED_COST
+        }
+    }
+
+    /// Every reaching run's outcome, in (start, goal) order.
+    pub fn reaches(&self, engine: &Engine) -> Vec<Reach> {
+        let controller = self.controller(engine);
+        let params = &self.loaded.scenario.platform;
+        self.runs
+            .iter()
+            .map(|run| self.reach(&controller, params, run))
+            .collect()
+    }
+
+    /// RMS end-effector error of the scenario's closed-loop run with this rule base, if the
+    /// test set has it.
+    pub fn scenario_error_m(&self, engine: &Engine) -> Option<f64> {
+        if self.config.scenario_duration_s <= 0.0 {
+            return None;
+        }
+        let mut loaded = self.loaded.clone();
+        loaded.scenario.timing.duration_s = self.config.scenario_duration_s;
+        loaded.platform_rules.engine = engine.clone();
+        Some(
+            crate::sim::run(&loaded, &mut crate::sim::NoObserver)
+                .whole_run
+                .rms_m(),
+        )
+    }
+
+    /// Every tracking run's relative RMS lag, in config order.
+    pub fn tracking(&self, engine: &Engine) -> Vec<f64> {
+        let controller = self.controller(engine);
+        let s = &self.loaded.scenario;
+        let t = &s.timing;
+        let dt_s = t.arm_period_nanos as f64 * 1e-9;
+        let period_s = t.coordinator_period_nanos as f64 * 1e-9;
+        let ticks_per_control = t.coordinator_period_nanos / t.arm_period_nanos;
+        let params = &s.platform;
+        self.config
+            .tracks
+            .iter()
+            .map(|track| {
+                let (dx, dy) = (track.to.x_m - track.from.x_m, track.to.y_m - track.from.y_m);
+                let length_m = hypot(dx, dy);
+                let duration_s = length_m / track.speed_mps;
+                let goal_at = |t_s: f64| {
+                    let u = (t_s / duration_s).min(1.0);
+                    [track.from.x_m + u * dx, track.from.y_m + u * dy]
+                };
+                let heading_rad = crate::math::atan2(dy, dx);
+                let mut state = params.state_with_control_point(track.from.x_m, track.from.y_m, heading_rad);
+                let controls = (duration_s / period_s).ceil() as u64;
+                let mut sum_sq_m2 = 0.0;
+                let mut given = goal_at(0.0);
+                for k in 0..controls {
+                    let (x, y) = params.control_point_m(&state);
+                    if k > 0 {
+                        sum_sq_m2 += (given[0] - x).powi(2) + (given[1] - y).powi(2);
+                    }
+                    given = goal_at((k + 1) as f64 * period_s);
+                    let out = controller.step(&PlatformControlInput {
+                        goal_x_m: given[0],
+                        goal_y_m: given[1],
+                        b_x_m: x,
+                        b_y_m: y,
+                        heading_rad: state.heading_rad,
+                    });
+                    for _ in 0..ticks_per_control {
+                        state = params.step(&state, &out.wheels, dt_s);
+                    }
+                }
+                let rms_m = crate::math::sqrt(sum_sq_m2 / (controls.max(2) - 1) as f64);
+                rms_m / (track.speed_mps * period_s)
+            })
+            .collect()
+    }
+
+    fn reach(&self, controller: &PlatformController, params: &PlatformParams, run: &Run) -> Reach {
+        let t = &self.loaded.scenario.timing;
+        let c = &self.config;
+        let dt_s = t.arm_period_nanos as f64 * 1e-9;
+        let ticks_per_control = t.coordinator_period_nanos / t.arm_period_nanos;
+        let max_ticks = (c.max_time_s / dt_s).round() as u64;
+        let mut state = params.state_with_control_point(run.start_b_m[0], run.start_b_m[1], run.heading_rad);
+        let mut b = run.start_b_m;
+        let mut path_length_m = 0.0;
+        let mut wheels = Default::default();
+        let distance = |b: [f64; 2]| hypot(run.goal_m[0] - b[0], run.goal_m[1] - b[1]);
+        let mut reached_s = None;
+        for tick in 0..max_ticks {
+            if tick % ticks_per_control == 0 {
+                let out = controller.step(&PlatformControlInput {
+                    goal_x_m: run.goal_m[0],
+                    goal_y_m: run.goal_m[1],
+                    b_x_m: b[0],
+                    b_y_m: b[1],
+                    heading_rad: state.heading_rad,
+                });
+                wheels = out.wheels;
+            }
+            state = params.step(&state, &wheels, dt_s);
+            let (x, y) = params.control_point_m(&state);
+            path_length_m += hypot(x - b[0], y - b[1]);
+            b = [x, y];
+            if distance(b) < c.tolerance_m {
+                reached_s = Some((tick + 1) as f64 * dt_s);
+                break;
+            }
+        }
+        let final_distance_m = distance(b);
+        let ideal_s = run.straight_m / self.loaded.scenario.platform_controller.max_speed_mps;
+        let cost = match reached_s {
+            Some(t_s) => t_s / ideal_s + c.path_weight * (path_length_m / run.straight_m - 1.0).max(0.0),
+            None => c.failure_penalty + final_distance_m / run.straight_m,
+        };
+        Reach {
+            reached_s,
+            path_length_m,
+            straight_m: run.straight_m,
+            final_distance_m,
+            cost: if cost.is_finite() {
+                cost
+            } else {
+                super::arm::DIVERGED_COST
+            },
+        }
+    }
+}

@@ -1,0 +1,146 @@
+//! Recording an evolution run: one `mm.v1.EvolutionGeneration` per generation, with the
+//! config, the seed, the scenario and the base rule base as metadata, and the evolved rule
+//! base as an attachment. log_time is the epoch plus one second per generation, so Foxglove's
+//! plots show the run with generations along the time axis.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Seek, Write};
+use std::path::{Path, PathBuf};
+
+use prost::Message;
+
+use super::{create_output, names, pinned_write_options, program_version, RecordError};
+use crate::error::{Error, Result};
+use crate::evolve::Generation;
+use crate::wire;
+
+/// The FileDescriptorSet of `schemas/mm/v1/evolution.proto`.
+pub const EVOLUTION_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_evolution_descriptor_set.bin"));
+
+pub const GENERATION: &str = "/evolution/generation";
+pub const META_EVOLUTION: &str = "mm.evolution";
+pub const ATTACH_CONFIG: &str = "evolve.toml";
+pub const ATTACH_RESULT: &str = "evolved.fcl";
+
+/// Spacing of generations on the time axis.
+const GENERATION_NANOS: u64 = 1_000_000_000;
+
+/// What the file says about the run, besides its generations. The thread count is not in it:
+/// it does not change the result, and the file must not change with it either.
+#[derive(Debug, Clone)]
+pub struct EvolutionHeader<'a> {
+    pub algorithm: &'static str,
+    pub seed: u64,
+    pub config_toml: &'a str,
+    pub scenario_toml: &'a str,
+    pub base_rules_fcl: &'a str,
+    pub epoch_nanos: u64,
+}
+
+pub struct EvolutionRecorder<W: Write + Seek> {
+    path: PathBuf,
+    writer: mcap::Writer<W>,
+    channel: u16,
+    algorithm: &'static str,
+    epoch_nanos: u64,
+    sequence: u32,
+    last_time_nanos: u64,
+}
+
+impl EvolutionRecorder<BufWriter<File>> {
+    pub fn create(path: &Path, force: bool, header: &EvolutionHeader) -> Result<Self> {
+        let file = create_output(path, force, "--record")?;
+        Self::new(path, BufWriter::new(file), header)
+    }
+}
+
+impl<W: Write + Seek> EvolutionRecorder<W> {
+    pub fn new(path: &Path, out: W, header: &EvolutionHeader) -> Result<Self> {
+        let fail = |e: RecordError| e.at(path);
+        let mut writer = pinned_write_options(1).create(out).map_err(|e| fail(e.into()))?;
+        let open = |writer: &mut mcap::Writer<W>| -> std::result::Result<u16, RecordError> {
+            let schema =
+                writer.add_schema("mm.v1.EvolutionGeneration", "protobuf", EVOLUTION_DESCRIPTOR_SET)?;
+            let channel = writer.add_channel(schema, GENERATION, "protobuf", &BTreeMap::new())?;
+            let metadata = [
+                ("algorithm", header.algorithm.to_string()),
+                ("seed", header.seed.to_string()),
+                ("config", header.config_toml.to_string()),
+                ("scenario", header.scenario_toml.to_string()),
+                ("base_rules", header.base_rules_fcl.to_string()),
+            ];
+            writer.write_metadata(&mcap::records::Metadata {
+                name: META_EVOLUTION.into(),
+                metadata: metadata.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
+            })?;
+            writer.write_metadata(&mcap::records::Metadata {
+                name: names::META_BUILD.into(),
+                metadata: [("program".to_string(), program_version())].into_iter().collect(),
+            })?;
+            writer.attach(&mcap::Attachment {
+                log_time: header.epoch_nanos,
+                create_time: header.epoch_nanos,
+                name: ATTACH_CONFIG.into(),
+                media_type: "application/toml".into(),
+                data: std::borrow::Cow::Borrowed(header.config_toml.as_bytes()),
+            })?;
+            Ok(channel)
+        };
+        let channel = open(&mut writer).map_err(fail)?;
+        Ok(EvolutionRecorder {
+            path: path.to_path_buf(),
+            writer,
+            channel,
+            algorithm: header.algorithm,
+            epoch_nanos: header.epoch_nanos,
+            sequence: 0,
+            last_time_nanos: header.epoch_nanos,
+        })
+    }
+
+    pub fn write(&mut self, g: &Generation) -> Result<()> {
+        let message = wire::EvolutionGeneration {
+            generation: g.generation,
+            algorithm: self.algorithm.into(),
+            evaluations: g.evaluations,
+            best_fitness: g.best,
+            mean_fitness: g.mean,
+            worst_fitness: g.worst,
+            diversity: g.diversity,
+            best_consequents: g.best_consequents.clone(),
+            best_sigmas_deg: g.best_sigmas.clone(),
+        };
+        let t = self.epoch_nanos + u64::from(g.generation) * GENERATION_NANOS;
+        self.last_time_nanos = t;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channel,
+            sequence: self.sequence,
+            log_time: t,
+            publish_time: t,
+        };
+        self.sequence += 1;
+        self.writer
+            .write_to_known_channel(&header, &message.encode_to_vec())
+            .map_err(|e| RecordError::from(e).at(&self.path))
+    }
+
+    /// Attaches the evolved rule base and writes the summary.
+    pub fn finish(mut self, evolved_fcl: &str) -> Result<()> {
+        let path = self.path.clone();
+        let t = self.last_time_nanos;
+        self.writer
+            .attach(&mcap::Attachment {
+                log_time: t,
+                create_time: t,
+                name: ATTACH_RESULT.into(),
+                media_type: "text/plain".into(),
+                data: std::borrow::Cow::Borrowed(evolved_fcl.as_bytes()),
+            })
+            .and_then(|()| self.writer.finish().map(|_| ()))
+            .map_err(|e| RecordError::from(e).at(&path))?;
+        let mut out = self.writer.into_inner();
+        out.flush().map_err(|e| Error::io(&path, e))
+    }
+}
