@@ -21,6 +21,7 @@ def main() -> int:
     plant_steps = 0
     arm_steps = 0
     last_tool = None
+    last_best = None
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
@@ -30,6 +31,8 @@ def main() -> int:
             if schema.name == "mm.v1.PlantState":
                 plant_steps += decoded.steps
                 last_tool = list(decoded.tool_m[-3:])
+            elif schema.name == "mm.v1.EvolutionGeneration":
+                last_best = decoded.best_fitness
             elif schema.name == "mm.v1.PrecompensatorInput":
                 arm_steps += decoded.steps
                 if len(decoded.desired_rad) != 3 * decoded.steps:
@@ -51,7 +54,10 @@ def main() -> int:
     print(f"total {total}")
     print(f"plant_steps {plant_steps}")
     print(f"arm_steps {arm_steps}")
-    print("last_tool " + " ".join(repr(v) for v in last_tool))
+    if last_tool is not None:
+        print("last_tool " + " ".join(repr(v) for v in last_tool))
+    if last_best is not None:
+        print(f"last_best {last_best!r}")
     return 0 if ok else 1
 
 
