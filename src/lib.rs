@@ -8,6 +8,7 @@ pub mod fuzzy;
 pub mod math;
 pub mod model;
 pub mod record;
+pub mod regress;
 pub mod replay;
 pub mod report;
 pub mod scenario;

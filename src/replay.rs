@@ -15,7 +15,7 @@ use crate::control::{
 };
 use crate::error::{Error, Result};
 use crate::record::{names, FORMAT_VERSION};
-use crate::scenario::{LoadedScenario, RuleBase, RuleOverrides};
+use crate::scenario::{LoadedScenario, RuleBase};
 use crate::sim::Controllers;
 use crate::wire;
 
@@ -420,17 +420,16 @@ pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenari
     let toml = get(names::META_SCENARIO, "toml")?;
     let scenario_origin = PathBuf::from(format!("{}:{}", path.display(), names::ATTACH_SCENARIO));
     let scenario = crate::scenario::parse_scenario(&toml, &scenario_origin)?;
-    let mut loaded =
-        LoadedScenario::from_scenario(scenario, scenario_origin, None, &RuleOverrides::default())?;
-    loaded.precompensator_rules = RuleBase::parse(
+    // The file's own rule bases, never the paths its scenario names.
+    let precompensator = RuleBase::parse(
         get(names::META_RULES, "precompensator")?,
         PathBuf::from(format!("{}:{}", path.display(), names::ATTACH_PRECOMPENSATOR)),
     )?;
-    loaded.platform_rules = RuleBase::parse(
+    let platform = RuleBase::parse(
         get(names::META_RULES, "platform")?,
         PathBuf::from(format!("{}:{}", path.display(), names::ATTACH_PLATFORM)),
     )?;
-    Ok(loaded)
+    LoadedScenario::from_parts(scenario, scenario_origin, precompensator, platform)
 }
 
 /// The controllers as the recording's snapshot left them.
@@ -966,12 +965,12 @@ fn verify<R: Read>(
             format!("no state snapshot at step {start_step} to start from"),
         ));
     }
-    let closed_loop = s.coordination.mode == crate::scenario::CoordinationMode::ClosedLoop;
+    let mode = s.coordination.mode;
     let required = [
-        (names::PRECOMPENSATOR_INPUT, closed_loop),
-        (names::PID_INPUT, closed_loop),
-        (names::NETWORK_INPUT, true),
-        (names::PLATFORM_INPUT, closed_loop),
+        (names::PRECOMPENSATOR_INPUT, mode.has_arm_control()),
+        (names::PID_INPUT, mode.has_arm_control()),
+        (names::NETWORK_INPUT, mode.has_network()),
+        (names::PLATFORM_INPUT, mode.has_platform_control()),
     ];
     // A file cut short may legitimately lack later channels; a complete one may not.
     if checker.report.truncated.is_none() && checker.report.first_mismatch.is_none() {
@@ -995,7 +994,11 @@ type OnMessage<'a> = dyn FnMut(&str, u64, &[u8]) -> Result<bool> + 'a;
 
 /// Calls `on_message(topic, log_time, data)` for every message in file order, until it
 /// returns false. Returns where and why the file stops being readable, if it does.
-fn scan(source: &mut impl Read, path: &Path, on_message: &mut OnMessage<'_>) -> Result<Option<String>> {
+pub(crate) fn scan(
+    source: &mut impl Read,
+    path: &Path,
+    on_message: &mut OnMessage<'_>,
+) -> Result<Option<String>> {
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
     records(
         source,

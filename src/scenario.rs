@@ -143,18 +143,59 @@ pub enum CoordinationMode {
     /// The network's references are applied to the plant directly (no dynamics, no
     /// controllers): isolates the coordination itself.
     Kinematic,
+    /// The arm alone: the platform parked, no network; the joint references step by
+    /// `coordination.arm_step_rad` from the start posture at `arm_step_time_s`.
+    ArmOnly,
+    /// The platform alone: its controller drives B to the task's goal (x, y); no network; the
+    /// PIDs hold the arm in its start posture relative to the platform.
+    PlatformOnly,
+}
+
+impl CoordinationMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            CoordinationMode::ClosedLoop => "closed-loop",
+            CoordinationMode::Kinematic => "kinematic",
+            CoordinationMode::ArmOnly => "arm-only",
+            CoordinationMode::PlatformOnly => "platform-only",
+        }
+    }
+
+    /// The network runs (closed loop and kinematic coordination).
+    pub fn has_network(self) -> bool {
+        matches!(self, CoordinationMode::ClosedLoop | CoordinationMode::Kinematic)
+    }
+
+    /// The joint controllers run on the arm's dynamics.
+    pub fn has_arm_control(self) -> bool {
+        self != CoordinationMode::Kinematic
+    }
+
+    /// The platform's fuzzy controller runs.
+    pub fn has_platform_control(self) -> bool {
+        matches!(
+            self,
+            CoordinationMode::ClosedLoop | CoordinationMode::PlatformOnly
+        )
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Coordination {
     pub mode: CoordinationMode,
+    /// `arm-only`: the step added to the start posture's joint references.
+    pub arm_step_rad: [f64; 3],
+    /// `arm-only`: when the step happens (on the first coordinator tick at or after it).
+    pub arm_step_time_s: f64,
 }
 
 impl Default for Coordination {
     fn default() -> Self {
         Coordination {
             mode: CoordinationMode::ClosedLoop,
+            arm_step_rad: [0.05, 0.05, -0.05],
+            arm_step_time_s: 0.2,
         }
     }
 }
@@ -342,7 +383,6 @@ impl LoadedScenario {
             DEFAULT_PRECOMPENSATOR_FCL,
             "fixtures/rulebases/precompensator.fcl",
         )?;
-        precompensator_rules.expect_signature(&["e", "de"], &["m"], "precompensator")?;
         let platform_rules = load(
             &overrides.platform,
             &scenario.platform_controller.rules,
@@ -350,6 +390,19 @@ impl LoadedScenario {
             DEFAULT_PLATFORM_FCL,
             "fixtures/rulebases/platform.fcl",
         )?;
+        Self::from_parts(scenario, origin, precompensator_rules, platform_rules)
+    }
+
+    /// A scenario with rule bases already in hand (a recording's own): its rule-base paths
+    /// are not read.
+    pub fn from_parts(
+        scenario: Scenario,
+        origin: PathBuf,
+        precompensator_rules: RuleBase,
+        platform_rules: RuleBase,
+    ) -> Result<Self> {
+        validate(&scenario, &origin)?;
+        precompensator_rules.expect_signature(&["e", "de"], &["m"], "precompensator")?;
         platform_rules.expect_signature(&["rho", "theta"], &["gamma"], "platform")?;
         Ok(LoadedScenario {
             origin,
@@ -528,6 +581,8 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
     c.non_negative("network.tolerance_m", n.tolerance_m)?;
     c.non_negative("network.lm_damping", n.lm_damping)?;
     c.non_negative("metrics.settle_s", s.metrics.settle_s)?;
+    c.finite_each("coordination.arm_step_rad", &s.coordination.arm_step_rad)?;
+    c.non_negative("coordination.arm_step_time_s", s.coordination.arm_step_time_s)?;
     let r = &s.recording;
     if r.arm_steps_per_message == 0 || r.arm_steps_per_message > 100_000 {
         return Err(c.err(

@@ -267,6 +267,8 @@ pub struct Simulation {
     ticks_per_coordinator: u64,
     last_applied_torque_nm: Vector3<f64>,
     network_totals: NetworkTotals,
+    /// The arm's posture at the start: what `arm-only` and `platform-only` hold.
+    start_q_rad: [f64; 3],
 }
 
 /// Arm steps in a run of the scenario's duration.
@@ -318,6 +320,7 @@ impl Simulation {
             last_reference: None,
             tick: 0,
             last_applied_torque_nm: holding_nm,
+            start_q_rad: arm.q_rad.into(),
             scenario: s,
         }
     }
@@ -404,6 +407,61 @@ impl Simulation {
     }
 
     fn coordinate(&mut self, observer: &mut dyn Observer) {
+        match self.scenario.coordination.mode {
+            CoordinationMode::ClosedLoop | CoordinationMode::Kinematic => {
+                self.coordinate_by_network(observer)
+            }
+            CoordinationMode::ArmOnly => self.hold_or_step_arm(),
+            CoordinationMode::PlatformOnly => self.drive_platform_to_goal(observer),
+        }
+    }
+
+    /// `arm-only`: the start posture, plus the configured step once its time has come; the
+    /// platform stays where it is.
+    fn hold_or_step_arm(&mut self) {
+        let c = &self.scenario.coordination;
+        let stepped = Self::seconds(self.time_nanos()) >= c.arm_step_time_s;
+        let q0 = self.start_q_rad;
+        self.arm_reference_from_rad = std::array::from_fn(|i| {
+            let base = if i == 0 {
+                q0[0] + self.platform.heading_rad
+            } else {
+                q0[i]
+            };
+            if stepped {
+                base + c.arm_step_rad[i]
+            } else {
+                base
+            }
+        });
+        self.arm_reference_rate_rad_per_s = [0.0; 3];
+        self.wheels = WheelSpeeds::default();
+    }
+
+    /// `platform-only`: the platform controller drives B to the task's goal; the arm's
+    /// references keep its start posture relative to the platform (the yaw reference turns
+    /// with the platform, so θ1's reference stays put).
+    fn drive_platform_to_goal(&mut self, observer: &mut dyn Observer) {
+        let t_nanos = self.time_nanos();
+        let (b_x, b_y) = self.platform_params.control_point_m(&self.platform);
+        let heading = self.platform.heading_rad;
+        let goal = self.scenario.task.goal_m;
+        let pin = PlatformControlInput {
+            goal_x_m: goal[0],
+            goal_y_m: goal[1],
+            b_x_m: b_x,
+            b_y_m: b_y,
+            heading_rad: heading,
+        };
+        let pout = self.controllers.platform.step(&pin);
+        observer.platform_control(t_nanos, &pin, &pout);
+        self.wheels = pout.wheels;
+        let q0 = self.start_q_rad;
+        self.arm_reference_from_rad = [q0[0] + heading, q0[1], q0[2]];
+        self.arm_reference_rate_rad_per_s = [self.platform_params.yaw_rate_rad_per_s(&self.wheels), 0.0, 0.0];
+    }
+
+    fn coordinate_by_network(&mut self, observer: &mut dyn Observer) {
         let t_nanos = self.time_nanos();
         let period_nanos = self.scenario.timing.coordinator_period_nanos;
         let period_s = Self::seconds(period_nanos);
@@ -467,7 +525,7 @@ impl Simulation {
         let t_nanos = self.time_nanos();
         let dt_s = Self::seconds(self.scenario.timing.arm_period_nanos);
         match self.scenario.coordination.mode {
-            CoordinationMode::ClosedLoop => {
+            CoordinationMode::ClosedLoop | CoordinationMode::ArmOnly | CoordinationMode::PlatformOnly => {
                 let since_s = self.since_coordinator_s(self.tick);
                 // θ1 = θ − φ (eq. 56) with the heading and yaw rate of this instant.
                 let heading_rate_rad_per_s = self.platform_params.yaw_rate_rad_per_s(&self.wheels);

@@ -418,6 +418,6 @@ fn an_existing_output_is_refused_without_force() {
 
 #[test]
 fn the_shipped_config_writes_out_every_default() {
-    let path = root().join("fixtures/evolve/default.toml");
+    let path = root().join("fixtures/defaults/evolve.toml");
     assert_eq!(EvolveConfig::load(&path).unwrap(), EvolveConfig::default());
 }

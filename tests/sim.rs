@@ -144,7 +144,7 @@ fn two_runs_are_identical_bit_for_bit() {
 
 #[test]
 fn the_shipped_chapter_scenario_file_is_the_default() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/scenarios/chapter.toml");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/defaults/scenario.toml");
     let from_file = LoadedScenario::load(&path, &RuleOverrides::default()).unwrap();
     let mut expected = Scenario::default();
     expected.precompensator.rules = Some("../rulebases/precompensator.fcl".into());

@@ -18,7 +18,7 @@ use prost::Message;
 use crate::control::{NetworkInput, NetworkOutput, PlatformControlInput, PlatformControlOutput};
 use crate::error::{Error, Result};
 use crate::math::sin_cos;
-use crate::scenario::{CoordinationMode, LoadedScenario, Scenario};
+use crate::scenario::{LoadedScenario, Scenario};
 use crate::sim::{JointStep, Observer, PlantSample, RunSummary, Snapshot};
 use crate::wire;
 
@@ -486,11 +486,7 @@ impl Recorder {
             epoch_nanos: epoch,
             arm_steps: total_steps,
             arm_steps_per_message: steps_per_message,
-            coordination_mode: match s.coordination.mode {
-                CoordinationMode::ClosedLoop => "closed-loop",
-                CoordinationMode::Kinematic => "kinematic",
-            }
-            .into(),
+            coordination_mode: s.coordination.mode.name().into(),
             joints: 3,
         };
         let run = recorder.ch.run;

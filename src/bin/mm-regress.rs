@@ -1,0 +1,103 @@
+//! mm-regress: every scenario of the suite recorded afresh and compared with its golden file.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use mm::regress::{self, RunOptions, Shard, Suite, SuiteReport};
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Run the scenario suite against its golden recordings",
+    args_conflicts_with_subcommands = true
+)]
+struct Args {
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// Suite directory of scenario files (*.toml); golden files are in DIR/../golden.
+    #[arg(default_value = "fixtures/scenarios")]
+    dir: PathBuf,
+    /// Golden-file directory, instead of DIR/../golden.
+    #[arg(long)]
+    golden: Option<PathBuf>,
+    /// Rewrite the golden files that differ or are missing, after showing what changes.
+    #[arg(long)]
+    bless: bool,
+    /// Run slice I of N (0-based): the scenarios whose sorted position is I modulo N.
+    #[arg(long, value_parser = Shard::parse)]
+    shard: Option<Shard>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Also write the JSON report to this file (for `mm-regress merge`).
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Combine shard reports into one; exit status as for the whole suite.
+    Merge {
+        #[arg(required = true)]
+        reports: Vec<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn read_report(path: &PathBuf) -> anyhow::Result<(PathBuf, SuiteReport)> {
+    let text = std::fs::read_to_string(path).map_err(|e| mm::Error::io(path, e))?;
+    let report = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
+    Ok((path.clone(), report))
+}
+
+fn print(report: &SuiteReport, json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        print!("{}", regress::report_text(report));
+    }
+    Ok(())
+}
+
+fn run(args: Args) -> anyhow::Result<u8> {
+    let report = match args.command {
+        Some(Command::Merge { reports, json }) => {
+            let reports = reports
+                .iter()
+                .map(read_report)
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let merged = regress::merge(&reports)?;
+            print(&merged, json)?;
+            return Ok(merged.exit_code());
+        }
+        None => {
+            let suite = Suite::discover(&args.dir, args.golden.as_deref())?;
+            regress::run(
+                &suite,
+                &RunOptions {
+                    shard: args.shard,
+                    bless: args.bless,
+                },
+            )
+        }
+    };
+    if let Some(path) = &args.report {
+        let text = serde_json::to_string_pretty(&report)?;
+        std::fs::write(path, text + "\n").map_err(|e| mm::Error::io(path, e))?;
+    }
+    print(&report, args.json)?;
+    Ok(report.exit_code())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("mm-regress: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

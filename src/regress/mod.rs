@@ -1,0 +1,605 @@
+//! The regression suite: every scenario of a directory recorded afresh and compared with its
+//! golden recording, decoded message by message and byte for byte.
+//!
+//! Layout: `DIR/*.toml` are the scenarios, `DIR/../golden/<stem>.mcap` their golden files
+//! (`fixtures/scenarios`, `fixtures/golden`). A shard `I/N` is every scenario whose position in
+//! the sorted list is I modulo N, so N machines split the suite without talking to each other;
+//! their JSON reports merge into one.
+
+pub mod diff;
+
+use std::collections::BTreeMap;
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::scenario::{LoadedScenario, RuleOverrides};
+
+/// Identifies the report format in JSON.
+pub const REPORT_FORMAT: &str = "mm-regress/1";
+
+/// Which slice of the suite to run: scenarios whose sorted position ≡ index (mod count).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `I/N` with 0 ≤ I < N (0-based, as a Kubernetes Indexed Job's completion index
+    /// or a Slurm array `--array=0-(N-1)`).
+    pub fn parse(text: &str) -> std::result::Result<Shard, String> {
+        let (i, n) = text
+            .split_once('/')
+            .ok_or_else(|| format!("`{text}` is not I/N"))?;
+        let index: usize = i
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{i}` is not a shard index"))?;
+        let count: usize = n
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{n}` is not a shard count"))?;
+        if count == 0 || index >= count {
+            return Err(format!("shard {index}/{count}: need 0 ≤ I < N"));
+        }
+        Ok(Shard { index, count })
+    }
+
+    pub fn contains(&self, position: usize) -> bool {
+        position % self.count == self.index
+    }
+}
+
+/// The scenarios of a suite and where their golden files live.
+#[derive(Debug, Clone)]
+pub struct Suite {
+    pub dir: PathBuf,
+    pub golden_dir: PathBuf,
+    /// Sorted by file name.
+    pub scenarios: Vec<PathBuf>,
+}
+
+impl Suite {
+    /// `dir/*.toml`, golden files in `golden_dir` (default: `dir/../golden`).
+    pub fn discover(dir: &Path, golden_dir: Option<&Path>) -> Result<Suite> {
+        let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+        let mut scenarios = Vec::new();
+        for entry in entries {
+            let path = entry.map_err(|e| Error::io(dir, e))?.path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                scenarios.push(path);
+            }
+        }
+        scenarios.sort();
+        if scenarios.is_empty() {
+            return Err(Error::invalid(
+                dir,
+                "DIR",
+                "no scenario files (*.toml) in the suite directory",
+            ));
+        }
+        let names_a_directory = matches!(
+            dir.components().next_back(),
+            Some(std::path::Component::Normal(_))
+        );
+        let golden_dir = match (golden_dir, dir.parent()) {
+            (Some(g), _) => g.to_path_buf(),
+            (None, Some(parent)) if names_a_directory => parent.join("golden"),
+            (None, _) => dir.join("..").join("golden"),
+        };
+        Ok(Suite {
+            dir: dir.to_path_buf(),
+            golden_dir,
+            scenarios,
+        })
+    }
+
+    /// What stored paths are relative to: the directory holding the suite directory.
+    pub fn root(&self) -> PathBuf {
+        normalised(&self.dir.join(".."))
+    }
+
+    pub fn name_of(path: &Path) -> String {
+        path.file_stem()
+            .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
+    }
+
+    pub fn golden_of(&self, scenario: &Path) -> PathBuf {
+        self.golden_dir.join(format!("{}.mcap", Self::name_of(scenario)))
+    }
+}
+
+/// Where a fresh recording first departs from its golden file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Difference {
+    /// The channel of the first differing message; empty when only bytes outside messages
+    /// differ.
+    pub channel: String,
+    /// That message's position on its channel, its log time and, for controller messages,
+    /// the simulation step (and joint) the field belongs to.
+    pub message: u64,
+    pub log_time_nanos: u64,
+    pub step: Option<u64>,
+    pub joint: Option<u32>,
+    pub field: String,
+    pub golden: String,
+    pub fresh: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "status", rename_all = "kebab-case")]
+pub enum Outcome {
+    /// Same bytes.
+    Pass,
+    Regression {
+        difference: Difference,
+    },
+    /// `--bless` wrote the golden file (it was missing or differed).
+    Blessed {
+        previous: Option<Difference>,
+    },
+    /// The scenario could not be run or the golden file is missing or unreadable.
+    Error {
+        message: String,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CaseReport {
+    pub scenario: String,
+    pub scenario_file: PathBuf,
+    pub golden_file: PathBuf,
+    pub messages: u64,
+    pub bytes: u64,
+    #[serde(flatten)]
+    pub outcome: Outcome,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SuiteReport {
+    pub format: String,
+    /// Every scenario of the suite (all shards), sorted: what a merge must cover.
+    pub suite: Vec<String>,
+    pub shards: Vec<Shard>,
+    pub cases: Vec<CaseReport>,
+}
+
+impl SuiteReport {
+    pub fn count(&self, pred: impl Fn(&Outcome) -> bool) -> usize {
+        self.cases.iter().filter(|c| pred(&c.outcome)).count()
+    }
+
+    pub fn regressions(&self) -> usize {
+        self.count(|o| matches!(o, Outcome::Regression { .. }))
+    }
+
+    pub fn errors(&self) -> usize {
+        self.count(|o| matches!(o, Outcome::Error { .. }))
+    }
+
+    /// 0 all passed (or blessed), 1 a regression, 2 an error.
+    pub fn exit_code(&self) -> u8 {
+        if self.errors() > 0 {
+            2
+        } else if self.regressions() > 0 {
+            1
+        } else {
+            0
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunOptions {
+    pub shard: Option<Shard>,
+    pub bless: bool,
+}
+
+/// Runs the suite (or one shard of it).
+pub fn run(suite: &Suite, options: &RunOptions) -> SuiteReport {
+    let cases = suite
+        .scenarios
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| options.shard.is_none_or(|s| s.contains(*k)))
+        .map(|(_, path)| run_case(suite, path, options.bless))
+        .collect();
+    SuiteReport {
+        format: REPORT_FORMAT.into(),
+        suite: suite.scenarios.iter().map(|p| Suite::name_of(p)).collect(),
+        shards: options.shard.into_iter().collect(),
+        cases,
+    }
+}
+
+/// Records a scenario into memory, as `mm-record --scenario` would write it but with the
+/// origins stored in the file (scenario and rule-base paths) made relative to `root`, so that
+/// the bytes do not depend on where the suite is checked out or run from.
+pub fn record_scenario(path: &Path, root: &Path) -> Result<(Vec<u8>, u64)> {
+    let mut loaded = LoadedScenario::load(path, &RuleOverrides::default())?;
+    loaded.origin = portable(&loaded.origin, root);
+    // Built-in rule bases (no path in the scenario) keep their fixed name.
+    if loaded.scenario.precompensator.rules.is_some() {
+        loaded.precompensator_rules.origin = portable(&loaded.precompensator_rules.origin, root);
+    }
+    if loaded.scenario.platform_controller.rules.is_some() {
+        loaded.platform_rules.origin = portable(&loaded.platform_rules.origin, root);
+    }
+    let mut out = Cursor::new(Vec::new());
+    let (_, messages) = crate::record::record_to(&loaded, &mut out, None).map_err(|e| e.at(path))?;
+    Ok((out.into_inner(), messages))
+}
+
+fn run_case(suite: &Suite, path: &Path, bless: bool) -> CaseReport {
+    let golden_file = suite.golden_of(path);
+    let mut report = CaseReport {
+        scenario: Suite::name_of(path),
+        scenario_file: path.to_path_buf(),
+        golden_file: golden_file.clone(),
+        messages: 0,
+        bytes: 0,
+        outcome: Outcome::Pass,
+    };
+    let error = |e: Error| Outcome::Error {
+        message: e.to_string(),
+    };
+    let (fresh, messages) = match record_scenario(path, &suite.root()) {
+        Ok(r) => r,
+        Err(e) => {
+            report.outcome = error(e);
+            return report;
+        }
+    };
+    report.messages = messages;
+    report.bytes = fresh.len() as u64;
+    let golden = match std::fs::read(&golden_file) {
+        Ok(g) => Some(g),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => {
+            report.outcome = error(Error::io(&golden_file, e));
+            return report;
+        }
+    };
+    let difference = match &golden {
+        Some(g) if *g == fresh => None,
+        Some(g) => Some(compare(&golden_file, g, &fresh)),
+        None => None,
+    };
+    report.outcome = match (bless, golden.is_some(), difference) {
+        (_, true, None) => Outcome::Pass,
+        (false, true, Some(d)) => Outcome::Regression { difference: d },
+        (false, false, _) => error(Error::invalid(
+            &golden_file,
+            "golden",
+            format!(
+                "missing: run `mm-regress --bless {}` to create it",
+                suite.dir.display()
+            ),
+        )),
+        (true, _, previous) => {
+            let written = std::fs::create_dir_all(&suite.golden_dir)
+                .and_then(|()| std::fs::write(&golden_file, &fresh))
+                .map_err(|e| Error::io(&golden_file, e));
+            match written {
+                Ok(()) => Outcome::Blessed { previous },
+                Err(e) => error(e),
+            }
+        }
+    };
+    report
+}
+
+/// `path` without `.` and `..` components, absolute (from the working directory if relative).
+fn normalised(path: &Path) -> PathBuf {
+    use std::path::Component;
+    let absolute = if path.is_relative() {
+        std::env::current_dir().unwrap_or_default().join(path)
+    } else {
+        path.to_path_buf()
+    };
+    let mut out = PathBuf::new();
+    for c in absolute.components() {
+        match c {
+            Component::CurDir => {}
+            Component::ParentDir => {
+                out.pop();
+            }
+            other => out.push(other),
+        }
+    }
+    out
+}
+
+/// `path` relative to `root` when it lies inside it, with `/` separators; else its file name.
+fn portable(path: &Path, root: &Path) -> PathBuf {
+    let full = normalised(path);
+    match full.strip_prefix(root) {
+        Ok(relative) => PathBuf::from(
+            relative
+                .components()
+                .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                .collect::<Vec<_>>()
+                .join("/"),
+        ),
+        Err(_) => full.file_name().map_or(full.clone(), PathBuf::from),
+    }
+}
+
+/// One message as read from a file.
+struct Message {
+    topic: String,
+    log_time_nanos: u64,
+    data: Vec<u8>,
+}
+
+fn messages(path: &Path, bytes: &[u8]) -> (Vec<Message>, Option<String>) {
+    let mut out = Vec::new();
+    let outcome = crate::replay::scan(&mut Cursor::new(bytes), path, &mut |topic, t, data| {
+        out.push(Message {
+            topic: topic.to_string(),
+            log_time_nanos: t,
+            data: data.to_vec(),
+        });
+        Ok(true)
+    });
+    let problem = match outcome {
+        Ok(truncated) => truncated,
+        Err(e) => Some(e.to_string()),
+    };
+    (out, problem)
+}
+
+/// The first difference between a golden file and a fresh recording whose bytes differ.
+pub fn compare(golden_path: &Path, golden: &[u8], fresh: &[u8]) -> Difference {
+    let (old, old_problem) = messages(golden_path, golden);
+    let (new, _) = messages(Path::new("<fresh>"), fresh);
+    let mut schemas = diff::Schemas::default();
+    let mut schema_of: BTreeMap<String, String> = BTreeMap::new();
+    if let Ok(Some(summary)) = mcap::Summary::read(fresh) {
+        for ch in summary.channels.values() {
+            if let Some(s) = &ch.schema {
+                schemas.add(&s.data);
+                schema_of.insert(ch.topic.clone(), s.name.clone());
+            }
+        }
+    }
+    let mut per_channel: BTreeMap<&str, u64> = BTreeMap::new();
+    for (a, b) in old.iter().zip(&new) {
+        let index = *per_channel.entry(b.topic.as_str()).or_default();
+        *per_channel.get_mut(b.topic.as_str()).unwrap() += 1;
+        let mut d = Difference {
+            channel: b.topic.clone(),
+            message: index,
+            log_time_nanos: b.log_time_nanos,
+            step: None,
+            joint: None,
+            field: String::new(),
+            golden: String::new(),
+            fresh: String::new(),
+        };
+        if a.topic != b.topic || a.log_time_nanos != b.log_time_nanos {
+            d.field = "(channel, log_time)".into();
+            d.golden = format!("{} at {}", a.topic, a.log_time_nanos);
+            d.fresh = format!("{} at {}", b.topic, b.log_time_nanos);
+            return d;
+        }
+        if a.data == b.data {
+            continue;
+        }
+        let name = schema_of.get(&b.topic).cloned().unwrap_or_default();
+        let f = schemas
+            .first_difference(&name, &a.data, &b.data)
+            .unwrap_or(diff::FieldDifference {
+                field: "(encoding)".into(),
+                top_index: None,
+                golden: format!("{} bytes", a.data.len()),
+                fresh: format!("{} bytes", b.data.len()),
+            });
+        (d.step, d.joint) = step_of(&b.data, f.top_index);
+        d.field = f.field;
+        d.golden = f.golden;
+        d.fresh = f.fresh;
+        return d;
+    }
+    let end = |what: &str, golden: String, fresh: String| Difference {
+        channel: String::new(),
+        message: 0,
+        log_time_nanos: 0,
+        step: None,
+        joint: None,
+        field: what.into(),
+        golden,
+        fresh,
+    };
+    if old.len() != new.len() || old_problem.is_some() {
+        return end(
+            "(message count)",
+            match old_problem {
+                Some(p) => format!("{} messages; {p}", old.len()),
+                None => format!("{} messages", old.len()),
+            },
+            format!("{} messages", new.len()),
+        );
+    }
+    // Same messages, other bytes: metadata, attachments, schemas or the writer changed.
+    let offset = golden
+        .iter()
+        .zip(fresh)
+        .position(|(a, b)| a != b)
+        .unwrap_or(golden.len().min(fresh.len()));
+    end(
+        "(file bytes outside messages: metadata, attachments, schemas or writer)",
+        format!("{} bytes, first difference at byte {offset}", golden.len()),
+        format!("{} bytes", fresh.len()),
+    )
+}
+
+/// The simulation step (and joint) of an element of a block message: blocks carry
+/// `first_step` (field 1) and `steps` (field 2), per-joint arrays hold 3 values per step.
+fn step_of(data: &[u8], index: Option<usize>) -> (Option<u64>, Option<u32>) {
+    use prost::Message as _;
+    #[derive(Clone, PartialEq, prost::Message)]
+    struct Block {
+        #[prost(uint64, tag = "1")]
+        first_step: u64,
+        #[prost(uint32, tag = "2")]
+        steps: u32,
+    }
+    let Ok(block) = Block::decode(data) else {
+        return (None, None);
+    };
+    match index {
+        Some(i) if block.steps > 0 => {
+            // Per-joint arrays hold 3 values per step, per-step ones 1.
+            (Some(block.first_step + (i / 3) as u64), Some((i % 3) as u32))
+        }
+        _ => (Some(block.first_step), None),
+    }
+}
+
+/// Combines shard reports into one: they must come from the same suite and cover each of its
+/// scenarios exactly once.
+pub fn merge(reports: &[(PathBuf, SuiteReport)]) -> Result<SuiteReport> {
+    let Some((first_path, first)) = reports.first() else {
+        return Err(Error::invalid("<merge>", "REPORTS", "no reports given"));
+    };
+    let mut cases: BTreeMap<String, CaseReport> = BTreeMap::new();
+    let mut shards = Vec::new();
+    for (path, r) in reports {
+        if r.format != REPORT_FORMAT {
+            return Err(Error::invalid(
+                path,
+                "format",
+                format!("`{}`, expected `{REPORT_FORMAT}`", r.format),
+            ));
+        }
+        if r.suite != first.suite {
+            return Err(Error::invalid(
+                path,
+                "suite",
+                format!("is not the suite of {}", first_path.display()),
+            ));
+        }
+        shards.extend(r.shards.iter().copied());
+        for c in &r.cases {
+            if cases.insert(c.scenario.clone(), c.clone()).is_some() {
+                return Err(Error::invalid(
+                    path,
+                    "cases",
+                    format!("scenario `{}` is in two reports", c.scenario),
+                ));
+            }
+        }
+    }
+    let missing: Vec<&str> = first
+        .suite
+        .iter()
+        .filter(|s| !cases.contains_key(*s))
+        .map(String::as_str)
+        .collect();
+    if !missing.is_empty() {
+        return Err(Error::invalid(
+            first_path,
+            "suite",
+            format!(
+                "the reports do not cover {} (a shard missing?)",
+                missing.join(", ")
+            ),
+        ));
+    }
+    shards.sort_by_key(|s| (s.count, s.index));
+    Ok(SuiteReport {
+        format: REPORT_FORMAT.into(),
+        suite: first.suite.clone(),
+        shards,
+        cases: first.suite.iter().filter_map(|s| cases.remove(s)).collect(),
+    })
+}
+
+/// The report as text: one line per scenario, and for a regression where and how to look.
+pub fn report_text(report: &SuiteReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    for c in &report.cases {
+        match &c.outcome {
+            Outcome::Pass => {
+                let _ = writeln!(
+                    s,
+                    "ok         {} ({} messages, {} bytes)",
+                    c.scenario, c.messages, c.bytes
+                );
+            }
+            Outcome::Regression { difference: d } => {
+                let _ = writeln!(s, "REGRESSION {}", c.scenario);
+                describe(&mut s, d);
+                let _ = writeln!(
+                    s,
+                    "    full diff: mm-replay {} --keep-going --resim   (the golden run recomputed by this build)",
+                    c.golden_file.display()
+                );
+            }
+            Outcome::Blessed { previous } => {
+                let what = if previous.is_some() { "updated" } else { "created" };
+                let _ = writeln!(
+                    s,
+                    "blessed    {} ({what} {})",
+                    c.scenario,
+                    c.golden_file.display()
+                );
+                if let Some(d) = previous {
+                    describe(&mut s, d);
+                }
+            }
+            Outcome::Error { message } => {
+                let _ = writeln!(s, "ERROR      {}: {message}", c.scenario);
+            }
+        }
+    }
+    let passed = report.count(|o| matches!(o, Outcome::Pass));
+    let blessed = report.count(|o| matches!(o, Outcome::Blessed { .. }));
+    let _ = write!(
+        s,
+        "{} scenarios: {passed} passed, {} regressed, {} errors",
+        report.cases.len(),
+        report.regressions(),
+        report.errors()
+    );
+    if blessed > 0 {
+        let _ = write!(s, ", {blessed} blessed");
+    }
+    if !report.shards.is_empty() {
+        let shards: Vec<String> = report
+            .shards
+            .iter()
+            .map(|x| format!("{}/{}", x.index, x.count))
+            .collect();
+        let _ = write!(
+            s,
+            " (shards {} of a suite of {})",
+            shards.join(", "),
+            report.suite.len()
+        );
+    }
+    s.push('\n');
+    s
+}
+
+fn describe(s: &mut String, d: &Difference) {
+    use std::fmt::Write;
+    if d.channel.is_empty() {
+        let _ = writeln!(s, "    {}: golden {}, fresh {}", d.field, d.golden, d.fresh);
+        return;
+    }
+    let mut at = format!("message {} (log_time {})", d.message, d.log_time_nanos);
+    if let Some(step) = d.step {
+        let _ = write!(at, ", step {step}");
+    }
+    if let Some(j) = d.joint {
+        let _ = write!(at, ", joint {j}");
+    }
+    let _ = writeln!(s, "    first difference: {} {at}", d.channel);
+    let _ = writeln!(s, "    field {}: golden {}, fresh {}", d.field, d.golden, d.fresh);
+}
