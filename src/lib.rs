@@ -1,6 +1,7 @@
 //! mm: the soft-computing mobile-manipulator controllers of Abdessemed & Benmahammed's chapter,
 //! simulated deterministically so that every run can be recorded and replayed bit for bit.
 
+pub mod analysis;
 pub mod control;
 pub mod error;
 pub mod evolve;

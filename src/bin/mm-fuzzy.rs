@@ -25,6 +25,15 @@ enum Command {
         #[arg(long)]
         points: Option<PathBuf>,
     },
+    /// Draw a two-input rule base's control surface (its first output) as PNG.
+    Surface {
+        rules: PathBuf,
+        #[arg(long)]
+        png: PathBuf,
+        /// Grid points per input.
+        #[arg(long, default_value_t = 41)]
+        resolution: usize,
+    },
 }
 
 fn run(args: Args) -> mm::Result<()> {
@@ -43,6 +52,16 @@ fn run(args: Args) -> mm::Result<()> {
             };
             let table = fld::parse(&text, &origin, &rule_base.block)?;
             print!("{}", fld::evaluate(&table, &rule_base.block, &rule_base.engine));
+            Ok(())
+        }
+        Command::Surface {
+            rules,
+            png,
+            resolution,
+        } => {
+            let rule_base = RuleBase::read(&rules)?;
+            let written = mm::analysis::plots::control_surface(&rule_base, &png, resolution)?;
+            println!("wrote {}", written.display());
             Ok(())
         }
     }

@@ -1,0 +1,530 @@
+//! Analysis of a recording: the metrics of a run and the chapter's figures, computed from the
+//! file alone (its scenario and rule bases come from its metadata).
+//!
+//! Each metric names the channels it needs; a file without one of them reports that metric
+//! as missing, with the reason, and still computes the others.
+
+pub mod csv;
+pub mod plots;
+
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use prost::Message;
+use serde::Serialize;
+
+use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
+use crate::error::{Error, Result};
+use crate::record::names;
+use crate::scenario::LoadedScenario;
+use crate::wire;
+
+/// The time series of a recording, one entry per arm step (plant samples include the initial
+/// state as entry 0).
+#[derive(Debug, Clone, Default)]
+pub struct Recording {
+    pub path: PathBuf,
+    pub loaded: Option<LoadedScenario>,
+    pub arm_period_s: f64,
+    /// Plant samples: [x, y, z] of the tool in the world.
+    pub tool_m: Vec<[f64; 3]>,
+    pub q_rad: Vec<[f64; 3]>,
+    pub applied_torque_nm: Vec<[f64; 3]>,
+    /// Platform pose: O and the heading.
+    pub platform: Vec<[f64; 3]>,
+    /// The desired tool position for plant samples 1, 2, …
+    pub desired_tool_m: Vec<[f64; 3]>,
+    /// Per controller step: θd and θ per joint.
+    pub joint_desired_rad: Vec<[f64; 3]>,
+    pub joint_measured_rad: Vec<[f64; 3]>,
+    /// Per controller step: the precompensator's e and Δe per joint.
+    pub precompensator_error_rad: Vec<[f64; 3]>,
+    pub precompensator_delta_error_rad: Vec<[f64; 3]>,
+    pub saturated: Vec<[bool; 3]>,
+    /// Per coordinator step: the platform controller's input and output.
+    pub platform_input: Vec<wire::PlatformControlInput>,
+    pub platform_output: Vec<wire::PlatformControlOutput>,
+    /// Why the file stopped being readable, if it did before its end.
+    pub truncated: Option<String>,
+}
+
+fn triples(v: &[f64]) -> impl Iterator<Item = [f64; 3]> + '_ {
+    v.chunks_exact(3).map(|c| [c[0], c[1], c[2]])
+}
+
+impl Recording {
+    /// Reads every channel the analysis uses, streaming the file record by record.
+    pub fn read(path: &Path) -> Result<Recording> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recording> {
+        let loaded = crate::replay::load_embedded(Cursor::new(bytes), path)?;
+        let mut r = Recording {
+            path: path.to_path_buf(),
+            arm_period_s: loaded.scenario.timing.arm_period_nanos as f64 * 1e-9,
+            loaded: Some(loaded),
+            ..Recording::default()
+        };
+        let bad = |topic: &str, e: prost::DecodeError| {
+            Error::invalid(path, topic, format!("undecodable message: {e}"))
+        };
+        let truncated = crate::replay::scan(&mut Cursor::new(bytes), path, &mut |topic, _t, data| {
+            match topic {
+                names::PLANT => {
+                    let m = wire::PlantState::decode(data).map_err(|e| bad(topic, e))?;
+                    r.tool_m.extend(triples(&m.tool_m));
+                    r.q_rad.extend(triples(&m.q_rad));
+                    r.applied_torque_nm.extend(triples(&m.applied_torque_nm));
+                    for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
+                        r.platform.push([m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
+                    }
+                }
+                names::REFERENCE => {
+                    let m = wire::Reference::decode(data).map_err(|e| bad(topic, e))?;
+                    r.desired_tool_m.extend(triples(&m.desired_tool_m));
+                }
+                names::PRECOMPENSATOR_INPUT => {
+                    let m = wire::PrecompensatorInput::decode(data).map_err(|e| bad(topic, e))?;
+                    r.joint_desired_rad.extend(triples(&m.desired_rad));
+                    r.joint_measured_rad.extend(triples(&m.measured_rad));
+                }
+                names::PRECOMPENSATOR_OUTPUT => {
+                    let m = wire::PrecompensatorOutput::decode(data).map_err(|e| bad(topic, e))?;
+                    r.precompensator_error_rad.extend(triples(&m.error_rad));
+                    r.precompensator_delta_error_rad
+                        .extend(triples(&m.delta_error_rad));
+                }
+                names::PID_OUTPUT => {
+                    let m = wire::PidOutput::decode(data).map_err(|e| bad(topic, e))?;
+                    r.saturated
+                        .extend(m.saturated.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+                }
+                names::PLATFORM_INPUT => {
+                    r.platform_input
+                        .push(wire::PlatformControlInput::decode(data).map_err(|e| bad(topic, e))?);
+                }
+                names::PLATFORM_OUTPUT => {
+                    r.platform_output
+                        .push(wire::PlatformControlOutput::decode(data).map_err(|e| bad(topic, e))?);
+                }
+                _ => {}
+            }
+            Ok(true)
+        })?;
+        r.truncated = truncated;
+        Ok(r)
+    }
+
+    pub fn time_s(&self, sample: usize) -> f64 {
+        sample as f64 * self.arm_period_s
+    }
+
+    fn scenario(&self) -> &LoadedScenario {
+        self.loaded.as_ref().expect("read from a file with its scenario")
+    }
+
+    /// B, the platform's control point, per plant sample.
+    pub fn platform_b_m(&self) -> Vec<[f64; 2]> {
+        let params = &self.scenario().scenario.platform;
+        self.platform
+            .iter()
+            .map(|p| {
+                let state = crate::model::PlatformState {
+                    x_o_m: p[0],
+                    y_o_m: p[1],
+                    heading_rad: p[2],
+                    ..Default::default()
+                };
+                let (x, y) = params.control_point_m(&state);
+                [x, y]
+            })
+            .collect()
+    }
+}
+
+/// End-effector error statistics over a window.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ErrorMetrics {
+    pub samples: u64,
+    pub rms_m: f64,
+    pub max_m: f64,
+    pub rms_axis_m: [f64; 3],
+    pub max_axis_m: [f64; 3],
+}
+
+/// How often each rule fired (strength > 0) and its summed strength, in file order.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RuleFiring {
+    pub labels: Vec<String>,
+    /// (first input's term, second input's term) of each rule, for the grid view.
+    pub terms: Vec<(String, String)>,
+    pub input_names: (String, String),
+    pub evaluations: u64,
+    pub fired: Vec<u64>,
+    pub strength: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Missing {
+    pub metric: String,
+    pub reason: String,
+}
+
+/// Everything `mm-analyze` reports. Keys are stable; a metric whose channels are absent is
+/// null and listed in `missing`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Metrics {
+    pub file: PathBuf,
+    pub scenario: String,
+    pub coordination_mode: String,
+    pub duration_s: f64,
+    pub arm_steps: u64,
+    pub settle_s: f64,
+    pub ee_error_rms_m: Option<f64>,
+    pub ee_error_max_m: Option<f64>,
+    pub ee_error_whole_run: Option<ErrorMetrics>,
+    pub ee_error_after_settle: Option<ErrorMetrics>,
+    pub joint_error_rms_rad: Option<[f64; 3]>,
+    pub joint_error_max_rad: Option<[f64; 3]>,
+    /// ∫τ²dt per joint.
+    pub control_effort_nm2s: Option<[f64; 3]>,
+    pub saturated_steps: Option<[u64; 3]>,
+    pub platform_path_length_m: Option<f64>,
+    /// Distance from the final B to the last goal given to the platform controller.
+    pub platform_final_error_m: Option<f64>,
+    /// Distance from the final tool position to its final desired position.
+    pub ee_final_error_m: Option<f64>,
+    pub precompensator_rule_firing: Option<RuleFiring>,
+    pub platform_rule_firing: Option<RuleFiring>,
+    pub truncated: Option<String>,
+    pub missing: Vec<Missing>,
+}
+
+fn error_metrics(errors: impl Iterator<Item = [f64; 3]>) -> ErrorMetrics {
+    let (mut n, mut sum_sq, mut max_axis, mut max) = (0u64, [0.0f64; 3], [0.0f64; 3], 0.0f64);
+    for e in errors {
+        n += 1;
+        for i in 0..3 {
+            sum_sq[i] += e[i] * e[i];
+            max_axis[i] = max_axis[i].max(e[i].abs());
+        }
+        max = max.max(crate::math::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]));
+    }
+    let d = n.max(1) as f64;
+    ErrorMetrics {
+        samples: n,
+        rms_m: crate::math::sqrt(sum_sq.iter().sum::<f64>() / d),
+        max_m: max,
+        rms_axis_m: sum_sq.map(|s| crate::math::sqrt(s / d)),
+        max_axis_m: max_axis,
+    }
+}
+
+/// A rule base's rules with no firings yet: labels and the terms of their two inputs.
+fn no_firings(block: &crate::fuzzy::FunctionBlock) -> RuleFiring {
+    let rules: Vec<&crate::fuzzy::Rule> = block.rule_blocks.iter().flat_map(|b| &b.rules).collect();
+    let term_of = |r: &crate::fuzzy::Rule, input: usize| {
+        r.antecedents.iter().find(|a| a.input == input).map_or_else(
+            || "any".into(),
+            |a| block.inputs[input].terms[a.term].name.clone(),
+        )
+    };
+    let name = |i: usize| block.inputs.get(i).map_or_else(String::new, |v| v.name.clone());
+    RuleFiring {
+        labels: rules.iter().map(|r| format!("RULE {}", r.label)).collect(),
+        terms: rules.iter().map(|r| (term_of(r, 0), term_of(r, 1))).collect(),
+        input_names: (name(0), name(1)),
+        evaluations: 0,
+        fired: vec![0; rules.len()],
+        strength: vec![0.0; rules.len()],
+    }
+}
+
+impl RuleFiring {
+    fn add(&mut self, firing: &[f64]) {
+        self.evaluations += 1;
+        for (k, &f) in firing.iter().enumerate() {
+            self.fired[k] += u64::from(f > 0.0);
+            self.strength[k] += f;
+        }
+    }
+}
+
+/// Computes every metric the recording has the channels for.
+pub fn metrics(r: &Recording) -> Metrics {
+    let loaded = r.scenario();
+    let s = &loaded.scenario;
+    let settle_s = s.metrics.settle_s;
+    let mut missing = Vec::new();
+    let mut need = |metric: &str, channels: &[(&str, bool)]| -> bool {
+        let absent: Vec<&str> = channels
+            .iter()
+            .filter(|(_, have)| !have)
+            .map(|(c, _)| *c)
+            .collect();
+        if absent.is_empty() {
+            return true;
+        }
+        missing.push(Missing {
+            metric: metric.into(),
+            reason: format!(
+                "needs channel {}, which the file does not have",
+                absent.join(" and ")
+            ),
+        });
+        false
+    };
+    let have_plant = !r.tool_m.is_empty();
+    let dt = r.arm_period_s;
+    let mut m = Metrics {
+        file: r.path.clone(),
+        scenario: s.name.clone(),
+        coordination_mode: s.coordination.mode.name().into(),
+        duration_s: r.tool_m.len().saturating_sub(1) as f64 * dt,
+        arm_steps: r.tool_m.len().saturating_sub(1) as u64,
+        settle_s,
+        ee_error_rms_m: None,
+        ee_error_max_m: None,
+        ee_error_whole_run: None,
+        ee_error_after_settle: None,
+        joint_error_rms_rad: None,
+        joint_error_max_rad: None,
+        control_effort_nm2s: None,
+        saturated_steps: None,
+        platform_path_length_m: None,
+        platform_final_error_m: None,
+        ee_final_error_m: None,
+        precompensator_rule_firing: None,
+        platform_rule_firing: None,
+        truncated: r.truncated.clone(),
+        missing: Vec::new(),
+    };
+
+    if need(
+        "end-effector error",
+        &[
+            (names::PLANT, have_plant),
+            (names::REFERENCE, !r.desired_tool_m.is_empty()),
+        ],
+    ) {
+        // Desired entry k belongs to plant sample k + 1 (the state after step k).
+        let errors = || {
+            r.desired_tool_m
+                .iter()
+                .zip(r.tool_m.iter().skip(1))
+                .enumerate()
+                .map(|(k, (d, t))| (k + 1, [t[0] - d[0], t[1] - d[1], t[2] - d[2]]))
+        };
+        let whole = error_metrics(errors().map(|(_, e)| e));
+        let after = error_metrics(errors().filter(|(n, _)| r.time_s(*n) >= settle_s).map(|(_, e)| e));
+        m.ee_error_rms_m = Some(whole.rms_m);
+        m.ee_error_max_m = Some(whole.max_m);
+        m.ee_error_whole_run = Some(whole);
+        m.ee_error_after_settle = Some(after);
+        if let (Some(t), Some(d)) = (r.tool_m.get(r.desired_tool_m.len()), r.desired_tool_m.last()) {
+            m.ee_final_error_m = Some(crate::math::sqrt((0..3).map(|i| (t[i] - d[i]).powi(2)).sum()));
+        }
+    }
+    if need(
+        "joint tracking error",
+        &[(names::PRECOMPENSATOR_INPUT, !r.joint_desired_rad.is_empty())],
+    ) {
+        let (mut sum_sq, mut max) = ([0.0f64; 3], [0.0f64; 3]);
+        for (d, q) in r.joint_desired_rad.iter().zip(&r.joint_measured_rad) {
+            for j in 0..3 {
+                let e = d[j] - q[j];
+                sum_sq[j] += e * e;
+                max[j] = max[j].max(e.abs());
+            }
+        }
+        let n = r.joint_desired_rad.len().max(1) as f64;
+        m.joint_error_rms_rad = Some(sum_sq.map(|s| crate::math::sqrt(s / n)));
+        m.joint_error_max_rad = Some(max);
+    }
+    if need("control effort", &[(names::PLANT, have_plant)]) {
+        let mut effort = [0.0; 3];
+        for tau in r.applied_torque_nm.iter().skip(1) {
+            for j in 0..3 {
+                effort[j] += tau[j] * tau[j] * dt;
+            }
+        }
+        m.control_effort_nm2s = Some(effort);
+    }
+    if need(
+        "torque saturation",
+        &[(names::PID_OUTPUT, !r.saturated.is_empty())],
+    ) {
+        let mut counts = [0u64; 3];
+        for s in &r.saturated {
+            for j in 0..3 {
+                counts[j] += u64::from(s[j]);
+            }
+        }
+        m.saturated_steps = Some(counts);
+    }
+    if need("platform path", &[(names::PLANT, have_plant)]) {
+        let b = r.platform_b_m();
+        let length: f64 = b
+            .windows(2)
+            .map(|w| crate::math::hypot(w[1][0] - w[0][0], w[1][1] - w[0][1]))
+            .sum();
+        m.platform_path_length_m = Some(length);
+        if need(
+            "platform final position error",
+            &[(names::PLATFORM_INPUT, !r.platform_input.is_empty())],
+        ) {
+            let (goal, last) = (r.platform_input.last().unwrap(), b.last().unwrap());
+            m.platform_final_error_m = Some(crate::math::hypot(
+                goal.goal_x_m - last[0],
+                goal.goal_y_m - last[1],
+            ));
+        }
+    }
+    if need(
+        "precompensator rule firing",
+        &[(
+            names::PRECOMPENSATOR_OUTPUT,
+            !r.precompensator_error_rad.is_empty(),
+        )],
+    ) {
+        let rules = &loaded.precompensator_rules;
+        let mut counts = no_firings(&rules.block);
+        let mut firing = vec![0.0; counts.labels.len()];
+        for j in 0..3 {
+            let pre = Precompensator::new(rules.engine.clone(), &s.precompensator, j);
+            for (e, de) in r
+                .precompensator_error_rad
+                .iter()
+                .zip(&r.precompensator_delta_error_rad)
+            {
+                pre.firing(e[j], de[j], &mut firing);
+                counts.add(&firing);
+            }
+        }
+        m.precompensator_rule_firing = Some(counts);
+    }
+    if need(
+        "platform rule firing",
+        &[(names::PLATFORM_OUTPUT, !r.platform_output.is_empty())],
+    ) {
+        let rules = &loaded.platform_rules;
+        let controller = PlatformController::new(
+            rules.engine.clone(),
+            s.platform_controller.clone(),
+            s.platform.clone(),
+        );
+        let mut counts = no_firings(&rules.block);
+        let mut firing = vec![0.0; counts.labels.len()];
+        for o in &r.platform_output {
+            let out = PlatformControlOutput {
+                rho_m: o.rho_m,
+                bearing_deg: o.bearing_deg,
+                ..Default::default()
+            };
+            controller.firing(&out, &mut firing);
+            counts.add(&firing);
+        }
+        m.platform_rule_firing = Some(counts);
+    }
+    m.missing = missing;
+    m
+}
+
+/// The metrics as a text table.
+pub fn metrics_text(m: &Metrics) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let mm = |v: f64| format!("{:.4} mm", v * 1e3);
+    let axes = |v: [f64; 3]| format!("x {:.4}, y {:.4}, z {:.4} mm", v[0] * 1e3, v[1] * 1e3, v[2] * 1e3);
+    let _ = writeln!(
+        s,
+        "{}: scenario {} ({}), {:.3} s, {} arm steps",
+        m.file.display(),
+        m.scenario,
+        m.coordination_mode,
+        m.duration_s,
+        m.arm_steps
+    );
+    if let Some(t) = &m.truncated {
+        let _ = writeln!(s, "  (file cut short: {t})");
+    }
+    let _ = writeln!(s, "end-effector error");
+    for (name, e) in [
+        ("whole run", &m.ee_error_whole_run),
+        (&*format!("after {:.1} s", m.settle_s), &m.ee_error_after_settle),
+    ] {
+        if let Some(e) = e {
+            let _ = writeln!(
+                s,
+                "  {name:<14} RMS {:>12} ({})   max {:>12} ({})",
+                mm(e.rms_m),
+                axes(e.rms_axis_m),
+                mm(e.max_m),
+                axes(e.max_axis_m)
+            );
+        }
+    }
+    if let Some(v) = m.ee_final_error_m {
+        let _ = writeln!(s, "  final          {}", mm(v));
+    }
+    let joints = |v: [f64; 3], unit: &str| format!("{:.4e}, {:.4e}, {:.4e} {unit}", v[0], v[1], v[2]);
+    if let (Some(rms), Some(max)) = (m.joint_error_rms_rad, m.joint_error_max_rad) {
+        let _ = writeln!(
+            s,
+            "joint tracking error θd − θ   RMS {}   max {}",
+            joints(rms, "rad"),
+            joints(max, "rad")
+        );
+    }
+    if let Some(v) = m.control_effort_nm2s {
+        let _ = writeln!(
+            s,
+            "control effort ∫τ²dt         {:.3}, {:.3}, {:.3} N²m²s",
+            v[0], v[1], v[2]
+        );
+    }
+    if let Some(v) = m.saturated_steps {
+        let _ = writeln!(s, "torque-saturated steps       {}, {}, {}", v[0], v[1], v[2]);
+    }
+    if let Some(v) = m.platform_path_length_m {
+        let _ = write!(s, "platform path                {v:.4} m");
+        if let Some(e) = m.platform_final_error_m {
+            let _ = write!(s, ", final distance from its goal {}", mm(e));
+        }
+        s.push('\n');
+    }
+    for (name, f) in [
+        ("precompensator", &m.precompensator_rule_firing),
+        ("platform", &m.platform_rule_firing),
+    ] {
+        if let Some(f) = f {
+            let mut order: Vec<usize> = (0..f.labels.len()).collect();
+            order.sort_by(|&a, &b| f.fired[b].cmp(&f.fired[a]).then(a.cmp(&b)));
+            let active = f.fired.iter().filter(|&&c| c > 0).count();
+            let top: Vec<String> = order
+                .iter()
+                .take(5)
+                .filter(|&&k| f.fired[k] > 0)
+                .map(|&k| {
+                    format!(
+                        "{} ({} IS {}, {} IS {}) {}",
+                        f.labels[k], f.input_names.0, f.terms[k].0, f.input_names.1, f.terms[k].1, f.fired[k]
+                    )
+                })
+                .collect();
+            let _ = writeln!(
+                s,
+                "{name} rules: {active} of {} fired over {} evaluations; most often: {}",
+                f.labels.len(),
+                f.evaluations,
+                top.join("; ")
+            );
+        }
+    }
+    for miss in &m.missing {
+        let _ = writeln!(s, "missing: {} — {}", miss.metric, miss.reason);
+    }
+    s
+}

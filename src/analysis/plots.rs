@@ -1,0 +1,542 @@
+//! `--plots DIR`: the chapter's Figures 12–21 from a recording, plus rule-firing heat maps, as
+//! PNG drawn in Rust (plotters with a bundled DejaVu Sans, so no system fonts are needed).
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::{Metrics, Recording, RuleFiring};
+use crate::error::{Error, Result};
+
+type Draw = std::result::Result<(), Box<dyn std::error::Error>>;
+
+const SIZE: (u32, u32) = (1000, 640);
+const FONT: &str = "sans-serif";
+const DESIRED: RGBColor = RGBColor(0, 90, 200);
+const MEASURED: RGBColor = RGBColor(220, 60, 30);
+const PLATFORM: RGBColor = RGBColor(40, 150, 60);
+
+/// Registers the bundled font once per process.
+pub(crate) fn fonts() {
+    static REGISTER: Once = Once::new();
+    REGISTER.call_once(|| {
+        let _ =
+            plotters::style::register_font(FONT, FontStyle::Normal, include_bytes!("fonts/DejaVuSans.ttf"));
+    });
+}
+
+/// Runs a drawing function into `dir/name`, turning drawing errors into one error naming the file.
+pub(crate) fn png(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Draw,
+) -> Result<PathBuf> {
+    fonts();
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    let result = root
+        .fill(&WHITE)
+        .map_err(|e| e.into())
+        .and_then(|()| draw(&root))
+        .and_then(|()| root.present().map_err(|e| e.into()));
+    result.map_err(|e| Error::invalid(path, "png", e.to_string()))?;
+    Ok(path.to_path_buf())
+}
+
+/// The range of values with a margin, never empty.
+fn span(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    if !lo.is_finite() {
+        return -1.0..1.0;
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-9 * lo.abs().max(1.0)).max(1e-12);
+    (lo - pad)..(hi + pad)
+}
+
+struct Series<'a> {
+    label: &'a str,
+    color: RGBColor,
+    points: Vec<(f64, f64)>,
+}
+
+fn line_chart(
+    area: &DrawingArea<BitMapBackend, Shift>,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[Series],
+    equal: bool,
+) -> Draw {
+    let mut xr = span(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
+    let mut yr = span(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
+    if equal {
+        // Same metres per pixel on both axes, so paths keep their shape.
+        let (w, h) = area.dim_in_pixel();
+        let (sx, sy) = (
+            (xr.end - xr.start) / f64::from(w),
+            (yr.end - yr.start) / f64::from(h),
+        );
+        let s = sx.max(sy);
+        let (cx, cy) = ((xr.start + xr.end) / 2.0, (yr.start + yr.end) / 2.0);
+        xr = (cx - s * f64::from(w) / 2.0)..(cx + s * f64::from(w) / 2.0);
+        yr = (cy - s * f64::from(h) / 2.0)..(cy + s * f64::from(h) / 2.0);
+    }
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, (FONT, 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(80)
+        .build_cartesian_2d(xr, yr)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 16))
+        .draw()?;
+    for s in series {
+        let color = s.color;
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied(), color.stroke_width(2)))?
+            .label(s.label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
+    }
+    if series.len() > 1 {
+        chart
+            .configure_series_labels()
+            .label_font((FONT, 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperLeft)
+            .draw()?;
+    }
+    Ok(())
+}
+
+/// Every figure the recording has the data for; returns the files written.
+pub fn draw_all(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut out = Vec::new();
+    let t = |n: usize| r.time_s(n);
+    let have_tracking = !r.tool_m.is_empty() && !r.desired_tool_m.is_empty();
+    if have_tracking {
+        for (axis, name, fig) in [(0, "x", 12), (1, "y", 13), (2, "z", 14)] {
+            let desired: Vec<(f64, f64)> = r
+                .desired_tool_m
+                .iter()
+                .enumerate()
+                .map(|(k, d)| (t(k + 1), d[axis]))
+                .collect();
+            let measured: Vec<(f64, f64)> = r
+                .tool_m
+                .iter()
+                .enumerate()
+                .map(|(n, p)| (t(n), p[axis]))
+                .collect();
+            let error: Vec<(f64, f64)> = r
+                .desired_tool_m
+                .iter()
+                .zip(r.tool_m.iter().skip(1))
+                .enumerate()
+                .map(|(k, (d, p))| (t(k + 1), (p[axis] - d[axis]) * 1e3))
+                .collect();
+            let path = dir.join(format!("fig{fig}_{name}.png"));
+            out.push(png(&path, (SIZE.0, 820), |root| {
+                let (top, bottom) = root.split_vertically(480);
+                line_chart(
+                    &top,
+                    &format!("Figure {fig}: desired and measured {name} of the end effector"),
+                    "time [s]",
+                    &format!("{name} [m]"),
+                    &[
+                        Series {
+                            label: "desired",
+                            color: DESIRED,
+                            points: desired,
+                        },
+                        Series {
+                            label: "measured",
+                            color: MEASURED,
+                            points: measured,
+                        },
+                    ],
+                    false,
+                )?;
+                line_chart(
+                    &bottom,
+                    &format!("tracking error in {name} (measured − desired)"),
+                    "time [s]",
+                    &format!("error {name} [mm]"),
+                    &[Series {
+                        label: "error",
+                        color: BLACK,
+                        points: error,
+                    }],
+                    false,
+                )
+            })?);
+        }
+    }
+    let b = r.platform_b_m();
+    if !r.tool_m.is_empty() {
+        let path = dir.join("fig15_xy_paths.png");
+        let mut series = vec![
+            Series {
+                label: "end effector",
+                color: MEASURED,
+                points: r.tool_m.iter().map(|p| (p[0], p[1])).collect(),
+            },
+            Series {
+                label: "platform (point B)",
+                color: PLATFORM,
+                points: b.iter().map(|p| (p[0], p[1])).collect(),
+            },
+        ];
+        if have_tracking {
+            series.insert(
+                0,
+                Series {
+                    label: "desired path",
+                    color: DESIRED,
+                    points: r.desired_tool_m.iter().map(|d| (d[0], d[1])).collect(),
+                },
+            );
+        }
+        out.push(png(&path, (900, 900), |root| {
+            line_chart(
+                root,
+                "Figure 15: X–Y paths of the end effector and the platform",
+                "x [m]",
+                "y [m]",
+                &series,
+                true,
+            )
+        })?);
+        let angles = [
+            (16, "theta1", "θ1: arm yaw relative to the platform", 0usize),
+            (17, "theta2", "θ2: shoulder pitch (positive lowers the arm)", 1),
+            (18, "theta3", "θ3: elbow pitch", 2),
+        ];
+        for (fig, file, title, j) in angles {
+            let path = dir.join(format!("fig{fig}_{file}.png"));
+            let points = r.q_rad.iter().enumerate().map(|(n, q)| (t(n), q[j])).collect();
+            out.push(png(&path, SIZE, |root| {
+                line_chart(
+                    root,
+                    &format!("Figure {fig}: {title}"),
+                    "time [s]",
+                    "angle [rad]",
+                    &[Series {
+                        label: file,
+                        color: MEASURED,
+                        points,
+                    }],
+                    false,
+                )
+            })?);
+        }
+        let path = dir.join("fig19_phi.png");
+        let points = r.platform.iter().enumerate().map(|(n, p)| (t(n), p[2])).collect();
+        out.push(png(&path, SIZE, |root| {
+            line_chart(
+                root,
+                "Figure 19: φ, the platform's heading",
+                "time [s]",
+                "angle [rad]",
+                &[Series {
+                    label: "phi",
+                    color: PLATFORM,
+                    points,
+                }],
+                false,
+            )
+        })?);
+        let path = dir.join("fig20_xyz_paths.png");
+        out.push(png(&path, (900, 800), |root| xyz_paths(root, r, &b, false))?);
+        let path = dir.join("fig21_perspective.png");
+        out.push(png(&path, (900, 800), |root| xyz_paths(root, r, &b, true))?);
+    }
+    for (name, f) in [
+        ("precompensator", &m.precompensator_rule_firing),
+        ("platform", &m.platform_rule_firing),
+    ] {
+        if let Some(f) = f {
+            let path = dir.join(format!("rules_{name}.png"));
+            out.push(png(&path, (900, 760), |root| {
+                heat_map(root, &format!("{name} rule firings"), f)
+            })?);
+        }
+    }
+    Ok(out)
+}
+
+/// Figure 20 (the X–Y–Z paths) and, with `robot`, Figure 21: the same in perspective with the
+/// mobile manipulator drawn at a few instants.
+fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64; 2]], robot: bool) -> Draw {
+    let l = r
+        .loaded
+        .as_ref()
+        .map_or([0.3, 0.4, 0.3], |s| s.scenario.arm.link_lengths_m);
+    let all_x = r.tool_m.iter().map(|p| p[0]).chain(b.iter().map(|p| p[0]));
+    let all_y = r.tool_m.iter().map(|p| p[1]).chain(b.iter().map(|p| p[1]));
+    let all_z = r.tool_m.iter().map(|p| p[2]).chain([0.0, l[0]]);
+    let (xr, yr, mut zr) = (span(all_x), span(all_y), span(all_z));
+    if robot {
+        // plotters draws every axis the same length: give height a range a third of the
+        // ground's, so the arm is not stretched tenfold against the floor.
+        let ground = (xr.end - xr.start).max(yr.end - yr.start);
+        zr = 0.0..zr.end.max(ground / 3.0);
+    }
+    let title = if robot {
+        "Figure 21: 3D perspective of the mobile manipulator"
+    } else {
+        "Figure 20: X–Y–Z paths"
+    };
+    // plotters' 3D charts have their second axis vertical: (x, z, y) puts world z up.
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, (FONT, 22))
+        .margin(20)
+        .margin_top(60)
+        .build_cartesian_3d(xr, zr, yr)?;
+    chart.with_projection(|mut p| {
+        p.yaw = if robot { -0.5 } else { 0.6 };
+        p.pitch = if robot { 0.45 } else { 0.3 };
+        p.scale = 0.85;
+        p.into_matrix()
+    });
+    chart
+        .configure_axes()
+        .label_style((FONT, 13))
+        .light_grid_style(BLACK.mix(0.1))
+        .max_light_lines(3)
+        .draw()?;
+    if !r.desired_tool_m.is_empty() {
+        chart
+            .draw_series(LineSeries::new(
+                r.desired_tool_m.iter().map(|d| (d[0], d[2], d[1])),
+                DESIRED.stroke_width(2),
+            ))?
+            .label("desired")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], DESIRED.stroke_width(2)));
+    }
+    chart
+        .draw_series(LineSeries::new(
+            r.tool_m.iter().map(|p| (p[0], p[2], p[1])),
+            MEASURED.stroke_width(2),
+        ))?
+        .label("end effector")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], MEASURED.stroke_width(2)));
+    chart
+        .draw_series(LineSeries::new(
+            b.iter().map(|p| (p[0], 0.0, p[1])),
+            PLATFORM.stroke_width(2),
+        ))?
+        .label("platform (B)")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], PLATFORM.stroke_width(2)));
+    if robot {
+        let n = r
+            .tool_m
+            .len()
+            .min(r.q_rad.len())
+            .min(b.len())
+            .min(r.platform.len());
+        for k in 0..6usize {
+            let i = if n > 1 { k * (n - 1) / 5 } else { 0 };
+            let Some(q) = r.q_rad.get(i) else { break };
+            let (bx, by, phi) = (b[i][0], b[i][1], r.platform[i][2]);
+            // The links of eq. (1)–(2): base column, shoulder to elbow, elbow to tool.
+            let yaw = q[0] + phi;
+            let (s, c) = crate::math::sin_cos(yaw);
+            let elbow_r = l[1] * crate::math::cos(q[1]);
+            let elbow_z = l[0] - l[1] * crate::math::sin(q[1]);
+            let joints = [
+                (bx, 0.0, by),
+                (bx, l[0], by),
+                (bx + c * elbow_r, elbow_z, by + s * elbow_r),
+                (r.tool_m[i][0], r.tool_m[i][2], r.tool_m[i][1]),
+            ];
+            chart.draw_series(LineSeries::new(joints, BLACK.stroke_width(3)))?;
+            chart.draw_series(joints.iter().map(|p| Circle::new(*p, 3, BLACK.filled())))?;
+            // The platform body: a rectangle on the ground around the axle centre O.
+            let (ps, pc) = crate::math::sin_cos(phi);
+            let (ox, oy) = (r.platform[i][0], r.platform[i][1]);
+            let corner = |f: f64, w: f64| (ox + pc * f - ps * w, 0.0, oy + ps * f + pc * w);
+            let body = [
+                corner(-0.2, -0.3),
+                corner(0.45, -0.3),
+                corner(0.45, 0.3),
+                corner(-0.2, 0.3),
+                corner(-0.2, -0.3),
+            ];
+            chart.draw_series(LineSeries::new(body, PLATFORM.stroke_width(2)))?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
+/// A grid of the rules by their two inputs' terms, shaded by how often each fired.
+fn heat_map(root: &DrawingArea<BitMapBackend, Shift>, title: &str, f: &RuleFiring) -> Draw {
+    let mut rows: Vec<String> = Vec::new();
+    let mut cols: Vec<String> = Vec::new();
+    for (a, b) in &f.terms {
+        if !rows.contains(a) {
+            rows.push(a.clone());
+        }
+        if !cols.contains(b) {
+            cols.push(b.clone());
+        }
+    }
+    let most = f.fired.iter().copied().max().unwrap_or(0).max(1) as f64;
+    let (nr, nc) = (rows.len() as f64, cols.len() as f64);
+    let mut chart = ChartBuilder::on(root)
+        .caption(format!("{title} ({} evaluations)", f.evaluations), (FONT, 22))
+        .margin(16)
+        .x_label_area_size(50)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..nc, 0.0..nr)?;
+    let (rows_c, cols_c) = (rows.clone(), cols.clone());
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(cols.len() * 2 + 1)
+        .y_labels(rows.len() * 2 + 1)
+        .x_label_formatter(&move |x| label_at(&cols_c, *x))
+        .y_label_formatter(&move |y| label_at(&rows_c, *y))
+        .x_desc(format!("{} term", f.input_names.1))
+        .y_desc(format!("{} term", f.input_names.0))
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 16))
+        .draw()?;
+    for k in 0..f.labels.len() {
+        let i = rows.iter().position(|r| *r == f.terms[k].0).unwrap_or(0) as f64;
+        let j = cols.iter().position(|c| *c == f.terms[k].1).unwrap_or(0) as f64;
+        // Log shading, so rules that fire rarely still show.
+        let level = if f.fired[k] == 0 {
+            0.0
+        } else {
+            (1.0 + f.fired[k] as f64).ln() / (1.0 + most).ln()
+        };
+        let shade = |c: u8| (255.0 - level * (255.0 - f64::from(c))) as u8;
+        let color = RGBColor(shade(20), shade(60), shade(160));
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(j, i), (j + 1.0, i + 1.0)],
+            color.filled(),
+        )))?;
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(j, i), (j + 1.0, i + 1.0)],
+            BLACK.mix(0.3),
+        )))?;
+        let text_color = if level > 0.6 { WHITE } else { BLACK };
+        chart.draw_series(std::iter::once(Text::new(
+            format!("{}", f.fired[k]),
+            (j + 0.12, i + 0.6),
+            (FONT, 13).into_font().color(&text_color),
+        )))?;
+    }
+    Ok(())
+}
+
+/// The name of the cell whose centre is at `v` (labels fall on half-integers), else nothing.
+fn label_at(names: &[String], v: f64) -> String {
+    let k = v - 0.5;
+    if (k - k.round()).abs() < 1e-6 && k >= 0.0 {
+        names.get(k.round() as usize).cloned().unwrap_or_default()
+    } else {
+        String::new()
+    }
+}
+
+/// A two-input rule base's control surface: its first output over the inputs' ranges (their
+/// RANGE, else the extent of their terms), evaluated on a `resolution`² grid.
+pub fn control_surface(rules: &crate::scenario::RuleBase, path: &Path, resolution: usize) -> Result<PathBuf> {
+    let block = &rules.block;
+    if block.inputs.len() != 2 || block.outputs.is_empty() {
+        return Err(Error::invalid(
+            &rules.origin,
+            "VAR_INPUT",
+            format!(
+                "a control surface needs two inputs and an output; this rule base has {} inputs",
+                block.inputs.len()
+            ),
+        ));
+    }
+    let range = |v: &crate::fuzzy::InputVariable| {
+        v.range.unwrap_or_else(|| {
+            let xs = v.terms.iter().flat_map(|t| match &t.membership {
+                crate::fuzzy::Membership::Points(p) => p.iter().map(|q| q.0).collect::<Vec<_>>(),
+                crate::fuzzy::Membership::Singleton(x) => vec![*x],
+            });
+            xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(x), b.max(x))
+            })
+        })
+    };
+    let (r0, r1) = (range(&block.inputs[0]), range(&block.inputs[1]));
+    let n = resolution.max(2);
+    let grid = |(lo, hi): (f64, f64)| (0..n).map(move |k| lo + (hi - lo) * k as f64 / (n - 1) as f64);
+    let output = &block.outputs[0];
+    let fallback = output.default.unwrap_or(0.0);
+    let eval = |a: f64, b: f64| {
+        let mut out = vec![0.0; block.outputs.len()];
+        rules.engine.eval(&[a, b], &mut out);
+        if out[0].is_finite() {
+            out[0]
+        } else {
+            fallback
+        }
+    };
+    let values: Vec<f64> = grid(r0)
+        .flat_map(|a| grid(r1).map(move |b| (a, b)))
+        .map(|(a, b)| eval(a, b))
+        .collect();
+    let yr = span(values.iter().copied());
+    let (lo, hi) = (yr.start, yr.end);
+    let title = format!("{}: control surface of {}", block.name, output.name);
+    let (in0, in1, out_name) = (
+        block.inputs[0].name.clone(),
+        block.inputs[1].name.clone(),
+        output.name.clone(),
+    );
+    png(path, (900, 800), |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 22))
+            .margin(20)
+            .margin_top(50)
+            .build_cartesian_3d(r0.0..r0.1, yr, r1.0..r1.1)?;
+        chart.with_projection(|mut p| {
+            p.yaw = 0.7;
+            p.pitch = 0.35;
+            p.scale = 0.8;
+            p.into_matrix()
+        });
+        chart
+            .configure_axes()
+            .label_style((FONT, 13))
+            .light_grid_style(BLACK.mix(0.1))
+            .max_light_lines(3)
+            .draw()?;
+        let style = |y: &f64| {
+            let u = ((*y - lo) / (hi - lo)).clamp(0.0, 1.0);
+            HSLColor(0.66 * (1.0 - u), 0.75, 0.5).mix(0.85).filled()
+        };
+        chart.draw_series(SurfaceSeries::xoz(grid(r0), grid(r1), eval).style_func(&style))?;
+        let label = (FONT, 16).into_text_style(root);
+        chart.draw_series([
+            Text::new(format!("{in0} →"), (r0.1, lo, r1.0), label.clone()),
+            Text::new(format!("{in1} →"), (r0.0, lo, r1.1), label.clone()),
+            Text::new(format!("{out_name} ↑"), (r0.0, hi, r1.0), label.clone()),
+        ])?;
+        Ok(())
+    })
+}
