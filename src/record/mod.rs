@@ -25,7 +25,10 @@ use crate::wire;
 pub mod evolution;
 
 /// Revision of the mm.v1 schemas this program writes ([`wire::RunHeader::format_version`]).
-pub const FORMAT_VERSION: u32 = 1;
+/// 2: `/reference` blocks follow the plant samples (entry k is sample `first_step + k`, from
+/// sample 1), written with `/plant/state`; in 1 they rode with the joint blocks, one sample
+/// late, and the last sample's was lost.
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Every file's FileDescriptorSet for `schemas/` (imports included), as MCAP schema data.
 pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_descriptor_set.bin"));
@@ -588,7 +591,6 @@ impl Recorder {
         self.write_block(self.ch.precomp_out, t, |b| &mut b.precomp_out);
         self.write_block(self.ch.pid_in, t, |b| &mut b.pid_in);
         self.write_block(self.ch.pid_out, t, |b| &mut b.pid_out);
-        self.write_block(self.ch.reference, t, |b| &mut b.reference);
     }
 
     fn flush_plant_block(&mut self) {
@@ -598,6 +600,9 @@ impl Recorder {
         }
         let t = self.time_of_step(p.first_step + p.steps as u64 - 1);
         self.write_block(self.ch.plant, t, |b| &mut b.plant);
+        if self.blocks.reference.steps > 0 {
+            self.write_block(self.ch.reference, t, |b| &mut b.reference);
+        }
     }
 
     /// Closes the current chunk: everything up to here survives a crash.
@@ -977,7 +982,6 @@ impl Observer for Recorder {
                     &mut b.pid_in.error_rate_rad_per_s,
                     &mut b.pid_out.torque_nm,
                     &mut b.pid_out.unsaturated_torque_nm,
-                    &mut b.reference.desired_tool_m,
                 ] {
                     v.reserve_exact(n);
                 }
@@ -986,7 +990,6 @@ impl Observer for Recorder {
                 b.precomp_out.first_step = step;
                 b.pid_in.first_step = step;
                 b.pid_out.first_step = step;
-                b.reference.first_step = step;
                 b.pid_in.dt_s = s.pid_input.dt_s;
             }
             for m in [
@@ -997,7 +1000,6 @@ impl Observer for Recorder {
             ] {
                 *m += 1;
             }
-            b.reference.steps += 1;
         }
         b.precomp_in.desired_rad.push(s.precompensator_input.desired_rad);
         b.precomp_in
@@ -1079,10 +1081,17 @@ impl Observer for Recorder {
         p.wheel_right_rad_per_s.push(s.wheels.right_rad_per_s);
         p.wheel_left_rad_per_s.push(s.wheels.left_rad_per_s);
         p.tool_m.extend_from_slice(s.tool_world_m.as_slice());
+        // The desired tool position belongs to the samples after a step (from sample 1),
+        // in blocks alongside the plant's.
         if index > 0 {
-            self.blocks
-                .reference
-                .desired_tool_m
+            let r = &mut self.blocks.reference;
+            if r.steps == 0 {
+                r.first_step = index;
+                r.desired_tool_m
+                    .reserve_exact(3 * self.steps_per_message as usize);
+            }
+            r.steps += 1;
+            r.desired_tool_m
                 .extend_from_slice(s.desired_tool_world_m.as_slice());
         }
         // The initial state alone, then blocks that end with each joint block.

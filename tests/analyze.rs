@@ -1,0 +1,307 @@
+//! mm-analyze and mm-fuzzy surface: metrics against the simulation's own summary and an
+//! independent count of rule firings, figures that contain their data, CSV that round-trips,
+//! a recording without a channel, and bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use mm::analysis::{self, Recording};
+use mm::scenario::LoadedScenario;
+
+fn scratch(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mm-analyze-{}-{test}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn record_default(dir: &Path) -> PathBuf {
+    let path = dir.join("chapter.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-record"))
+        .arg("--out")
+        .arg(&path)
+        .arg("--force")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    path
+}
+
+fn analyze(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mm-analyze"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn close(a: f64, b: f64) -> bool {
+    (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1e-300)
+}
+
+#[test]
+fn metrics_from_the_file_equal_the_simulation_summary() {
+    let dir = scratch("metrics");
+    let path = record_default(&dir);
+    let m = analysis::metrics(&Recording::read(&path).unwrap());
+    assert!(m.missing.is_empty(), "{:?}", m.missing);
+    // The summary is computed inside the simulation; the metrics from the recorded messages.
+    let summary = mm::sim::run(
+        &LoadedScenario::default_scenario().unwrap(),
+        &mut mm::sim::NoObserver,
+    );
+    let whole = m.ee_error_whole_run.as_ref().unwrap();
+    let after = m.ee_error_after_settle.as_ref().unwrap();
+    assert_eq!(whole.samples, summary.whole_run.samples);
+    assert_eq!(after.samples, summary.after_settle.samples);
+    assert!(
+        close(whole.rms_m, summary.whole_run.rms_m()),
+        "{} vs {}",
+        whole.rms_m,
+        summary.whole_run.rms_m()
+    );
+    assert!(close(after.rms_m, summary.after_settle.rms_m()));
+    assert_eq!(whole.max_m, summary.whole_run.max_m);
+    assert_eq!(after.max_axis_m, summary.after_settle.max_axis_m);
+    assert_eq!(m.ee_error_rms_m, Some(whole.rms_m));
+    for j in 0..3 {
+        assert!(close(
+            m.control_effort_nm2s.unwrap()[j],
+            summary.control_effort_nm2s[j]
+        ));
+    }
+    assert_eq!(m.saturated_steps.unwrap(), summary.saturated_steps);
+    assert!(close(
+        m.platform_path_length_m.unwrap(),
+        summary.platform_path_length_m
+    ));
+    let final_tool = summary.final_tool_world_m;
+    let goal = [5.0, 5.0, 0.5];
+    let d = (0..3)
+        .map(|i| (final_tool[i] - goal[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(close(m.ee_final_error_m.unwrap(), d));
+}
+
+#[test]
+fn rule_firings_match_a_count_from_the_normalised_inputs() {
+    // The centre rule (e ZE, de ZE) has triangles vanishing at ±0.33: it fires exactly when
+    // both normalised inputs are strictly inside (−0.33, 0.33). Count that from the recorded
+    // e and Δe directly and compare with the engine's firing counts.
+    let dir = scratch("firing");
+    let r = Recording::read(&record_default(&dir)).unwrap();
+    let m = analysis::metrics(&r);
+    let f = m.precompensator_rule_firing.unwrap();
+    let centre = f.terms.iter().position(|t| t.0 == "ZE" && t.1 == "ZE").unwrap();
+    let s = LoadedScenario::default_scenario()
+        .unwrap()
+        .scenario
+        .precompensator;
+    let mut expected = 0u64;
+    for (e, de) in r
+        .precompensator_error_rad
+        .iter()
+        .zip(&r.precompensator_delta_error_rad)
+    {
+        for j in 0..3 {
+            let en = (e[j] / s.error_scale_rad[j]).clamp(-1.0, 1.0);
+            let dn = (de[j] / s.delta_error_scale_rad[j]).clamp(-1.0, 1.0);
+            expected += u64::from(en.abs() < 0.33 && dn.abs() < 0.33);
+        }
+    }
+    assert_eq!(f.evaluations, 3 * 20_000);
+    assert_eq!(f.fired[centre], expected);
+    // A partition of triangles: one to four rules fire at each evaluation.
+    let total: u64 = f.fired.iter().sum();
+    assert!(total >= f.evaluations && total <= 4 * f.evaluations, "{total}");
+    // The platform rule base is evaluated once per coordinator step.
+    assert_eq!(m.platform_rule_firing.unwrap().evaluations, 1000);
+}
+
+#[test]
+fn plots_show_the_run_and_csv_round_trips() {
+    let dir = scratch("plots");
+    let path = record_default(&dir);
+    let (plots, csv) = (dir.join("plots"), dir.join("csv"));
+    let out = analyze(&[
+        path.to_str().unwrap(),
+        "--plots",
+        plots.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let expected = [
+        "fig12_x",
+        "fig13_y",
+        "fig14_z",
+        "fig15_xy_paths",
+        "fig16_theta1",
+        "fig17_theta2",
+        "fig18_theta3",
+        "fig19_phi",
+        "fig20_xyz_paths",
+        "fig21_perspective",
+        "rules_precompensator",
+        "rules_platform",
+    ];
+    for name in expected {
+        let img = image::open(plots.join(format!("{name}.png"))).unwrap().to_rgb8();
+        assert!(img.width() >= 800 && img.height() >= 600, "{name}");
+        // Not blank: a good share of the pixels carry ink.
+        let ink = img.pixels().filter(|p| p.0 != [255, 255, 255]).count();
+        assert!(
+            ink > (img.width() * img.height()) as usize / 100,
+            "{name}: {ink} inked pixels"
+        );
+    }
+    // Figure 12 draws the measured x in red over the desired in blue.
+    let fig = image::open(plots.join("fig12_x.png")).unwrap().to_rgb8();
+    let red = fig.pixels().filter(|p| p.0 == [220, 60, 30]).count();
+    assert!(red > 500, "{red} red pixels");
+    // The heat map's darkest cell is the centre rule, the one that fires most.
+    let text = std::fs::read_to_string(csv.join("rules_precompensator.csv")).unwrap();
+    let busiest = text
+        .lines()
+        .skip(1)
+        .max_by_key(|l| l.split(',').nth(3).unwrap().parse::<u64>().unwrap())
+        .unwrap();
+    assert!(busiest.starts_with("RULE 25,ZE,ZE,"), "{busiest}");
+
+    let series = std::fs::read_to_string(csv.join("time_series.csv")).unwrap();
+    let lines: Vec<&str> = series.lines().collect();
+    assert_eq!(lines.len(), 1 + 20_001);
+    assert!(lines[0].starts_with("time_s,desired_x_m"));
+    let last: Vec<f64> = lines[20_001].split(',').map(|v| v.parse().unwrap()).collect();
+    let summary = mm::sim::run(
+        &LoadedScenario::default_scenario().unwrap(),
+        &mut mm::sim::NoObserver,
+    );
+    assert_eq!(last[0], 20.0);
+    for i in 0..3 {
+        assert_eq!(
+            last[4 + i].to_bits(),
+            summary.final_tool_world_m[i].to_bits(),
+            "tool {i}"
+        );
+        assert_eq!(
+            last[10 + i].to_bits(),
+            summary.final_arm_q_rad[i].to_bits(),
+            "theta {i}"
+        );
+    }
+}
+
+#[test]
+fn a_recording_without_the_reference_names_the_metric_and_reports_the_rest() {
+    let dir = scratch("missing");
+    let path = record_default(&dir);
+    // Copy the file without its /reference channel.
+    let bytes = std::fs::read(&path).unwrap();
+    let stripped = dir.join("no-reference.mcap");
+    {
+        let mut w = mcap::WriteOptions::new()
+            .create(std::io::BufWriter::new(std::fs::File::create(&stripped).unwrap()))
+            .unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        for m in summary.metadata_indexes.iter() {
+            let meta = mcap::read::metadata(&bytes, m).unwrap();
+            w.write_metadata(&meta).unwrap();
+        }
+        for message in mcap::MessageStream::new(&bytes).unwrap() {
+            let message = message.unwrap();
+            if message.channel.topic != mm::record::names::REFERENCE {
+                w.write(&message).unwrap();
+            }
+        }
+        w.finish().unwrap();
+    }
+    let out = analyze(&[stripped.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        text.contains("missing: end-effector error — needs channel /reference, which the file does not have"),
+        "{text}"
+    );
+    assert!(
+        text.contains("control effort"),
+        "the others are still there: {text}"
+    );
+    let out = analyze(&[stripped.to_str().unwrap(), "--json"]);
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(json["ee_error_rms_m"].is_null());
+    assert!(json["joint_error_rms_rad"].is_array());
+    assert_eq!(json["missing"][0]["metric"], "end-effector error");
+}
+
+#[test]
+fn json_has_the_stable_keys() {
+    let dir = scratch("json");
+    let path = record_default(&dir);
+    let out = analyze(&[path.to_str().unwrap(), "--json"]);
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in [
+        "ee_error_rms_m",
+        "ee_error_max_m",
+        "ee_error_whole_run",
+        "ee_error_after_settle",
+        "joint_error_rms_rad",
+        "control_effort_nm2s",
+        "saturated_steps",
+        "platform_path_length_m",
+        "platform_final_error_m",
+        "precompensator_rule_firing",
+        "platform_rule_firing",
+    ] {
+        assert!(!json[key].is_null(), "{key}");
+    }
+    assert!(json["ee_error_rms_m"].as_f64().unwrap() < 1e-4);
+}
+
+#[test]
+fn bad_input_is_one_line_and_exit_2() {
+    let dir = scratch("bad");
+    let not_mcap = dir.join("not.mcap");
+    std::fs::write(&not_mcap, "hello").unwrap();
+    for args in [vec![not_mcap.to_str().unwrap()], vec!["/nonexistent/x.mcap"]] {
+        let out = analyze(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(!err.contains("panicked"));
+    }
+}
+
+#[test]
+fn mm_fuzzy_draws_a_control_surface_and_refuses_a_one_input_rule_base() {
+    let dir = scratch("surface");
+    let png = dir.join("surface.png");
+    let rules = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/rulebases/precompensator.fcl");
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-fuzzy"))
+        .args(["surface", rules.to_str().unwrap(), "--png", png.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let img = image::open(&png).unwrap().to_rgb8();
+    // The surface is coloured by height: both ends of the hue scale are present.
+    let blue = img.pixels().filter(|p| p.0[2] > 150 && p.0[0] < 100).count();
+    let red = img
+        .pixels()
+        .filter(|p| p.0[0] > 150 && p.0[2] < 100 && p.0[1] < 150)
+        .count();
+    assert!(blue > 1000 && red > 1000, "blue {blue}, red {red}");
+    let one = dir.join("one.fcl");
+    std::fs::write(
+        &one,
+        "FUNCTION_BLOCK f\nVAR_INPUT a : REAL; END_VAR\nVAR_OUTPUT o : REAL; END_VAR\n\
+         FUZZIFY a\nTERM l := (0,1) (1,0);\nEND_FUZZIFY\nDEFUZZIFY o\nTERM l := 0.0;\nMETHOD : COGS;\nEND_DEFUZZIFY\n\
+         RULEBLOCK r\nRULE 1 : IF a IS l THEN o IS l;\nEND_RULEBLOCK\nEND_FUNCTION_BLOCK\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-fuzzy"))
+        .args(["surface", one.to_str().unwrap(), "--png", png.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("one.fcl") && err.contains("two inputs"), "{err}");
+}
