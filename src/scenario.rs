@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::control::{NetworkConfig, PidConfig, PlatformControllerConfig, PrecompensatorConfig};
-use crate::error::{line_column, Error, Result};
+use crate::error::{Error, Result};
 use crate::fuzzy::{fcl, Engine, FunctionBlock};
 use crate::model::{ArmParams, PlatformParams};
 
@@ -415,15 +415,7 @@ impl LoadedScenario {
 
 /// Parses scenario TOML; syntax errors and unknown keys name the line and column.
 pub fn parse_scenario(text: &str, path: &Path) -> Result<Scenario> {
-    toml::from_str::<Scenario>(text).map_err(|e| {
-        let (line, column) = e.span().map_or((1, 1), |s| line_column(text, s.start));
-        Error::Parse {
-            path: path.to_path_buf(),
-            line,
-            column,
-            message: e.message().trim().to_string(),
-        }
-    })
+    crate::error::parse_toml(text, path)
 }
 
 /// Every scenario, with all defaults written out: what a recording stores.

@@ -188,10 +188,11 @@ fn missing_channels_and_newer_schemas_are_errors() {
         }
     });
     let e = verify(&newer).unwrap_err().to_string();
-    assert!(
-        e.contains("schema version 99 is newer than this program's 1"),
-        "{e}"
+    let expected = format!(
+        "schema version 99 is newer than this program's {}",
+        mm::record::FORMAT_VERSION
     );
+    assert!(e.contains(&expected), "{e}");
     assert!(verify(b"definitely not mcap")
         .unwrap_err()
         .to_string()

@@ -304,7 +304,7 @@ fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64;
         .margin_top(60)
         .build_cartesian_3d(xr, zr, yr)?;
     chart.with_projection(|mut p| {
-        p.yaw = if robot { -0.5 } else { 0.6 };
+        p.yaw = -0.5;
         p.pitch = if robot { 0.45 } else { 0.3 };
         p.scale = 0.85;
         p.into_matrix()
@@ -315,29 +315,36 @@ fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64;
         .light_grid_style(BLACK.mix(0.1))
         .max_light_lines(3)
         .draw()?;
-    if !r.desired_tool_m.is_empty() {
+    // World (x, y, z) as plotters' (x, z, y).
+    let paths = [
+        (
+            "desired",
+            DESIRED,
+            r.desired_tool_m
+                .iter()
+                .map(|d| (d[0], d[2], d[1]))
+                .collect::<Vec<_>>(),
+        ),
+        (
+            "end effector",
+            MEASURED,
+            r.tool_m.iter().map(|p| (p[0], p[2], p[1])).collect(),
+        ),
+        (
+            "platform (B)",
+            PLATFORM,
+            b.iter().map(|p| (p[0], 0.0, p[1])).collect(),
+        ),
+    ];
+    for (label, color, points) in paths {
+        if points.is_empty() {
+            continue;
+        }
         chart
-            .draw_series(LineSeries::new(
-                r.desired_tool_m.iter().map(|d| (d[0], d[2], d[1])),
-                DESIRED.stroke_width(2),
-            ))?
-            .label("desired")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], DESIRED.stroke_width(2)));
+            .draw_series(LineSeries::new(points, color.stroke_width(2)))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
     }
-    chart
-        .draw_series(LineSeries::new(
-            r.tool_m.iter().map(|p| (p[0], p[2], p[1])),
-            MEASURED.stroke_width(2),
-        ))?
-        .label("end effector")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], MEASURED.stroke_width(2)));
-    chart
-        .draw_series(LineSeries::new(
-            b.iter().map(|p| (p[0], 0.0, p[1])),
-            PLATFORM.stroke_width(2),
-        ))?
-        .label("platform (B)")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], PLATFORM.stroke_width(2)));
     if robot {
         let n = r
             .tool_m

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{line_column, Error, Result};
+use crate::error::{Error, Result};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -250,15 +250,7 @@ impl EvolveConfig {
     }
 
     pub fn parse(text: &str, path: &Path) -> Result<Self> {
-        toml::from_str::<EvolveConfig>(text).map_err(|e| {
-            let (line, column) = e.span().map_or((1, 1), |s| line_column(text, s.start));
-            Error::Parse {
-                path: path.to_path_buf(),
-                line,
-                column,
-                message: e.message().trim().to_string(),
-            }
-        })
+        crate::error::parse_toml(text, path)
     }
 
     /// Every field with its value, defaults included: what a recording of the run stores.
