@@ -75,12 +75,14 @@ pub fn write_options(scenario: &Scenario) -> mcap::WriteOptions {
 }
 
 /// [`write_options`] for any recording of this program.
-pub fn pinned_write_options(zstd_level: u32) -> mcap::WriteOptions {
+pub fn pinned_write_options(zstd_level: i32) -> mcap::WriteOptions {
     mcap::WriteOptions::new()
         .library(program_version())
         .profile("")
         .compression(Some(mcap::Compression::Zstd))
-        .compression_level(zstd_level)
+        // zstd levels are signed (negative ones are its fast levels); `mcap` takes a u32 and
+        // hands it to zstd `as i32`, so the two's-complement cast round-trips exactly.
+        .compression_level(zstd_level as u32)
         .compression_threads(0)
         // Chunks are closed by simulated time (`recording.chunk_period_nanos`); this byte
         // bound only caps memory if a period holds unusually much.
@@ -194,37 +196,37 @@ pub fn record_to<W: Write + Seek + Send>(
     stop: Option<Arc<AtomicBool>>,
 ) -> std::result::Result<(RunSummary, u64), RecordError> {
     let (mut writer, channels) = open_writer(loaded, out)?;
-    let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Outgoing>>(64);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<Batch>(64);
     let failed = Arc::new(AtomicBool::new(false));
     std::thread::scope(|scope| {
         let writer_failed = failed.clone();
-        let writing = scope.spawn(move || {
-            let mut result: std::result::Result<(), RecordError> = Ok(());
-            let mut buffer = Vec::with_capacity(64 * 1024);
-            for batch in rx {
-                if result.is_err() {
-                    continue; // drain, so the producer never blocks on a dead writer
-                }
-                for item in batch {
-                    let step = match item {
-                        Outgoing::Message { header, payload } => {
-                            buffer.clear();
-                            payload.encode_into(&mut buffer);
-                            writer.write_to_known_channel(&header, &buffer)
+        let writing = std::thread::Builder::new()
+            .name("mm-writer".into())
+            .spawn_scoped(scope, move || {
+                let mut result: std::result::Result<(), RecordError> = Ok(());
+                for batch in rx {
+                    if result.is_err() {
+                        continue; // drain, so the producer never blocks on a dead writer
+                    }
+                    for item in batch.items {
+                        let step = match item {
+                            Outgoing::Message { header, bytes } => {
+                                writer.write_to_known_channel(&header, &batch.bytes[bytes])
+                            }
+                            Outgoing::CloseChunk => writer.flush(),
+                        };
+                        if let Err(e) = step {
+                            result = Err(e.into());
+                            writer_failed.store(true, Ordering::Relaxed);
+                            break;
                         }
-                        Outgoing::CloseChunk => writer.flush(),
-                    };
-                    if let Err(e) = step {
-                        result = Err(e.into());
-                        writer_failed.store(true, Ordering::Relaxed);
-                        break;
                     }
                 }
-            }
-            // After a failure, only what was already flushed is kept: writing a summary
-            // onto a failing device would fail too.
-            result.and_then(|()| writer.finish().map(|_| ()).map_err(RecordError::from))
-        });
+                // After a failure, only what was already flushed is kept: writing a summary
+                // onto a failing device would fail too.
+                result.and_then(|()| writer.finish().map(|_| ()).map_err(RecordError::from))
+            })
+            .map_err(RecordError::Io)?;
         let mut recorder = Recorder::new(loaded, channels, tx, failed.clone(), stop);
         let summary = crate::sim::run(loaded, &mut recorder);
         let messages = recorder.finish(&summary);
@@ -233,39 +235,25 @@ pub fn record_to<W: Write + Seek + Send>(
     })
 }
 
-/// One unit of work for the writer thread. Messages travel unencoded: encoding happens on
-/// the writer thread, beside compression, so the simulation thread only fills them.
+/// One unit of work for the writer thread: a message already encoded into its batch's
+/// bytes, or the end of a chunk.
 enum Outgoing {
     Message {
         header: mcap::records::MessageHeader,
-        payload: Box<dyn Payload>,
+        bytes: std::ops::Range<usize>,
     },
     CloseChunk,
 }
 
-/// A message the writer thread can encode: mm's prost types and Foxglove's.
-trait Payload: Send {
-    fn encode_into(&self, buffer: &mut Vec<u8>);
-}
-
-impl<M: Message> Payload for M {
-    fn encode_into(&self, buffer: &mut Vec<u8>) {
-        self.encode(buffer).expect("a Vec grows as needed");
-    }
-}
-
-/// Foxglove's types implement both prost's `Message` and foxglove's `Encode`; this wrapper
-/// picks `Encode`, the one that matches the schema they publish.
-struct Foxglove<T>(T);
-
-impl<T: Encode + Send> Payload for Foxglove<T> {
-    fn encode_into(&self, buffer: &mut Vec<u8>) {
-        let _ = Encode::encode(&self.0, buffer);
-    }
+/// What the simulation thread hands over at once: messages encoded back to back into one
+/// buffer (one allocation per batch, not per message).
+struct Batch {
+    items: Vec<Outgoing>,
+    bytes: Vec<u8>,
 }
 
 /// Messages are handed to the writer thread in batches of this many.
-const BATCH: usize = 256;
+const BATCH: usize = 1024;
 
 struct Channels {
     run: u16,
@@ -313,9 +301,10 @@ pub struct Recorder {
     geometry: Geometry,
     platform_params: crate::model::PlatformParams,
     ch: Channels,
-    sequence: BTreeMap<u16, u32>,
-    batch: Vec<Outgoing>,
-    tx: Option<std::sync::mpsc::SyncSender<Vec<Outgoing>>>,
+    /// Per channel id, the last sequence number written.
+    sequence: Vec<u32>,
+    batch: Batch,
+    tx: Option<std::sync::mpsc::SyncSender<Batch>>,
     failed: Arc<AtomicBool>,
     blocks: Blocks,
     scenario: Scenario,
@@ -444,7 +433,7 @@ impl Recorder {
     fn new(
         loaded: &LoadedScenario,
         ch: Channels,
-        tx: std::sync::mpsc::SyncSender<Vec<Outgoing>>,
+        tx: std::sync::mpsc::SyncSender<Batch>,
         failed: Arc<AtomicBool>,
         stop: Option<Arc<AtomicBool>>,
     ) -> Self {
@@ -463,8 +452,11 @@ impl Recorder {
             },
             platform_params: s.platform.clone(),
             ch,
-            sequence: BTreeMap::new(),
-            batch: Vec::with_capacity(BATCH),
+            sequence: Vec::new(),
+            batch: Batch {
+                items: Vec::with_capacity(BATCH),
+                bytes: Vec::with_capacity(1 << 20),
+            },
             tx: Some(tx),
             failed,
             blocks: Blocks::default(),
@@ -503,27 +495,35 @@ impl Recorder {
     }
 
     fn sequence(&mut self, channel: u16) -> u32 {
-        let seq = self.sequence.entry(channel).or_insert(0);
-        *seq += 1;
-        *seq
+        let i = usize::from(channel);
+        if self.sequence.len() <= i {
+            self.sequence.resize(i + 1, 0);
+        }
+        self.sequence[i] += 1;
+        self.sequence[i]
     }
 
     fn send(&mut self, item: Outgoing) {
-        self.batch.push(item);
-        if self.batch.len() >= BATCH {
+        self.batch.items.push(item);
+        if self.batch.items.len() >= BATCH {
             self.send_batch();
         }
     }
 
     fn send_batch(&mut self) {
-        let batch = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH));
+        let next = Batch {
+            items: Vec::with_capacity(BATCH),
+            bytes: Vec::with_capacity(self.batch.bytes.capacity()),
+        };
+        let batch = std::mem::replace(&mut self.batch, next);
         if let Some(tx) = &self.tx {
             // A closed channel means the writer failed; `should_stop` ends the run.
             let _ = tx.send(batch);
         }
     }
 
-    fn write_payload(&mut self, channel: u16, time_nanos: u64, payload: Box<dyn Payload>) {
+    /// Queues the message whose encoding ends the batch's bytes, from `start` on.
+    fn queue(&mut self, channel: u16, time_nanos: u64, start: usize) {
         let sequence = self.sequence(channel);
         let log_time = self.epoch_nanos + time_nanos;
         let header = mcap::records::MessageHeader {
@@ -533,15 +533,27 @@ impl Recorder {
             publish_time: log_time,
         };
         self.messages += 1;
-        self.send(Outgoing::Message { header, payload });
+        let end = self.batch.bytes.len();
+        self.send(Outgoing::Message {
+            header,
+            bytes: start..end,
+        });
     }
 
-    fn write_mm<M: Message + 'static>(&mut self, channel: u16, time_nanos: u64, message: M) {
-        self.write_payload(channel, time_nanos, Box::new(message));
+    fn write_mm<M: Message>(&mut self, channel: u16, time_nanos: u64, message: M) {
+        let start = self.batch.bytes.len();
+        message
+            .encode(&mut self.batch.bytes)
+            .expect("a Vec grows as needed");
+        self.queue(channel, time_nanos, start);
     }
 
-    fn write_foxglove<T: Encode + Send + 'static>(&mut self, channel: u16, time_nanos: u64, message: T) {
-        self.write_payload(channel, time_nanos, Box::new(Foxglove(message)));
+    /// Foxglove's types implement both prost's `Message` and foxglove's `Encode`; this takes
+    /// `Encode`, the one that matches the schema they publish.
+    fn write_foxglove<T: Encode>(&mut self, channel: u16, time_nanos: u64, message: T) {
+        let start = self.batch.bytes.len();
+        let _ = Encode::encode(&message, &mut self.batch.bytes);
+        self.queue(channel, time_nanos, start);
     }
 
     fn timestamp(&self, time_nanos: u64) -> Option<fg::Timestamp> {
