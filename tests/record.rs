@@ -480,3 +480,38 @@ fn snapshots_survive_the_wire() {
         Some(first)
     );
 }
+
+#[test]
+fn negative_zstd_levels_reach_zstd_and_decode_to_the_same_messages() {
+    // `mcap` takes the level as u32 and gives it to zstd as i32: a fast level must survive
+    // that round trip (a wrapped value that zstd read as a huge positive level would be
+    // clamped to 22 and make the file smaller, not larger).
+    let at = |level: i32| {
+        let mut s = short();
+        s.recording.zstd_level = level;
+        record(s)
+    };
+    let (fast, one, strong) = (at(-5), at(1), at(9));
+    assert!(
+        fast.len() > one.len() && one.len() > strong.len(),
+        "{} {} {}",
+        fast.len(),
+        one.len(),
+        strong.len()
+    );
+    let data = |bytes: &[u8]| {
+        messages(bytes)
+            .iter()
+            .map(|m| (m.channel.topic.clone(), m.data.to_vec()))
+            .collect::<Vec<_>>()
+    };
+    assert!(data(&fast) == data(&one) && data(&one) == data(&strong));
+    let mut s = short();
+    s.recording.zstd_level = -8;
+    let e = LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("recording.zstd_level: must be -7 to 19, got -8"),
+        "{e}"
+    );
+}
