@@ -412,21 +412,24 @@ fn ctrl_c_finishes_the_file_cleanly() {
 
 /// The shipped Foxglove layout only names topics the recorder writes and fields their
 /// schemas have, so it cannot silently rot when a schema changes.
-#[test]
-fn the_foxglove_layout_matches_the_recording() {
-    let text =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/foxglove-layout.json"))
-            .unwrap();
+/// Every topic and `topic.field` a Foxglove layout in `tools/` names exists in the recording,
+/// checked against the schemas the file embeds. Returns how many references were checked.
+fn check_layout(layout_file: &str, bytes: &[u8]) -> usize {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tools")
+            .join(layout_file),
+    )
+    .unwrap();
     let layout: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let bytes = record(short());
-    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
     let schema_of = |topic: &str| {
         summary
             .channels
             .values()
             .find(|c| c.topic == topic)
             .and_then(|c| c.schema.clone())
-            .unwrap_or_else(|| panic!("layout names {topic}, which the recording lacks"))
+            .unwrap_or_else(|| panic!("{layout_file} names {topic}, which the recording lacks"))
     };
     let mut checked = 0;
     for (panel, config) in layout["configById"].as_object().unwrap() {
@@ -458,8 +461,45 @@ fn the_foxglove_layout_matches_the_recording() {
                 checked += 1;
             }
         }
+        if let Some(topic) = config["topicPath"].as_str() {
+            schema_of(topic);
+            checked += 1;
+        }
     }
+    checked
+}
+
+#[test]
+fn the_foxglove_layouts_match_their_recordings() {
+    let checked = check_layout("foxglove-layout.json", &record(short()));
     assert!(checked >= 15, "checked {checked} references");
+    // The evolution layout against a small GA run's recording.
+    let dir = scratch("evolution-layout");
+    std::fs::write(
+        dir.join("small.toml"),
+        "[ga]\npopulation = 4\ngenerations = 2\n[[ga.fitness.trajectories]]\nkind = \"move\"\noffset_rad = [0.1, 0.1, 0.1]\nmove_s = 0.2\nhold_s = 0.0\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-evolve"))
+        .args([
+            "ga",
+            "--config",
+            "small.toml",
+            "--out",
+            "ga.fcl",
+            "--record",
+            "ga.mcap",
+            "--force",
+        ])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let checked = check_layout(
+        "foxglove-evolution-layout.json",
+        &std::fs::read(dir.join("ga.mcap")).unwrap(),
+    );
+    assert!(checked >= 6, "checked {checked} references");
 }
 
 #[test]
