@@ -72,33 +72,9 @@ fn python_mcap_decodes_an_evolution_recording() {
         return;
     };
     let dir = std::env::temp_dir().join(format!("mm-python-evolve-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(
-        dir.join("small.toml"),
-        "[ga]\npopulation = 6\ngenerations = 3\n[[ga.fitness.trajectories]]\nkind = \"move\"\noffset_rad = [0.1, 0.1, 0.1]\nmove_s = 0.2\nhold_s = 0.1\n",
-    )
-    .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_mm-evolve"))
-        .args([
-            "ga",
-            "--config",
-            "small.toml",
-            "--out",
-            "ga.fcl",
-            "--record",
-            "ga.mcap",
-            "--force",
-        ])
-        .current_dir(&dir)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let file = common::record_small_ga(env!("CARGO_BIN_EXE_mm-evolve"), &dir);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/read_mcap.py");
-    let out = Command::new(&python)
-        .arg(&script)
-        .arg(dir.join("ga.mcap"))
-        .output()
-        .unwrap();
+    let out = Command::new(&python).arg(&script).arg(&file).output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
@@ -117,7 +93,7 @@ fn python_mcap_decodes_an_evolution_recording() {
         .parse()
         .unwrap();
     // The same number the FCL header states and Rust decodes.
-    let bytes = std::fs::read(dir.join("ga.mcap")).unwrap();
+    let bytes = std::fs::read(&file).unwrap();
     let last = mcap::MessageStream::new(&bytes).unwrap().last().unwrap().unwrap();
     let rust = <mm::wire::EvolutionGeneration as prost::Message>::decode(&last.data[..]).unwrap();
     assert_eq!(best.to_bits(), rust.best_fitness.to_bits());

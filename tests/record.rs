@@ -1,5 +1,7 @@
 //! Recordings: pinned bytes, self-containment, what every channel holds, crash safety.
 
+mod common;
+
 use std::io::{Cursor, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -474,31 +476,8 @@ fn the_foxglove_layouts_match_their_recordings() {
     let checked = check_layout("foxglove-layout.json", &record(short()));
     assert!(checked >= 15, "checked {checked} references");
     // The evolution layout against a small GA run's recording.
-    let dir = scratch("evolution-layout");
-    std::fs::write(
-        dir.join("small.toml"),
-        "[ga]\npopulation = 4\ngenerations = 2\n[[ga.fitness.trajectories]]\nkind = \"move\"\noffset_rad = [0.1, 0.1, 0.1]\nmove_s = 0.2\nhold_s = 0.0\n",
-    )
-    .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_mm-evolve"))
-        .args([
-            "ga",
-            "--config",
-            "small.toml",
-            "--out",
-            "ga.fcl",
-            "--record",
-            "ga.mcap",
-            "--force",
-        ])
-        .current_dir(&dir)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let checked = check_layout(
-        "foxglove-evolution-layout.json",
-        &std::fs::read(dir.join("ga.mcap")).unwrap(),
-    );
+    let file = common::record_small_ga(env!("CARGO_BIN_EXE_mm-evolve"), &scratch("evolution-layout"));
+    let checked = check_layout("foxglove-evolution-layout.json", &std::fs::read(&file).unwrap());
     assert!(checked >= 6, "checked {checked} references");
 }
 
