@@ -11,7 +11,8 @@ use mm::scenario::LoadedScenario;
 fn population_evaluation(c: &mut Criterion) {
     let loaded = LoadedScenario::default_scenario().unwrap();
     let config = EvolveConfig::default();
-    let ga_problem = ga::GaProblem::new(&loaded, &config.ga.fitness).unwrap();
+    let ga_problem =
+        ga::GaProblem::new(&loaded, &config.ga.fitness, std::path::Path::new("<default>")).unwrap();
     let ep_problem = ep::EpProblem::new(&loaded, &config.ep.fitness).unwrap();
     // Random individuals, as in a first generation.
     let genes: Vec<ga::Genes> = (0..48)

@@ -391,7 +391,7 @@ impl LoadedScenario {
             DEFAULT_PLATFORM_FCL,
             "fixtures/rulebases/platform.fcl",
         )?;
-        Self::from_parts(scenario, origin, precompensator_rules, platform_rules)
+        Self::assemble(scenario, origin, precompensator_rules, platform_rules)
     }
 
     /// A scenario with rule bases already in hand (a recording's own): its rule-base paths
@@ -403,6 +403,17 @@ impl LoadedScenario {
         platform_rules: RuleBase,
     ) -> Result<Self> {
         validate(&scenario, &origin)?;
+        Self::assemble(scenario, origin, precompensator_rules, platform_rules)
+    }
+
+    /// A validated scenario with its rule bases, once they have the variables the
+    /// controllers read.
+    fn assemble(
+        scenario: Scenario,
+        origin: PathBuf,
+        precompensator_rules: RuleBase,
+        platform_rules: RuleBase,
+    ) -> Result<Self> {
         precompensator_rules.expect_signature(&["e", "de"], &["m"], "precompensator")?;
         platform_rules.expect_signature(&["rho", "theta"], &["gamma"], "platform")?;
         Ok(LoadedScenario {

@@ -442,20 +442,9 @@ impl Simulation {
     /// references keep its start posture relative to the platform (the yaw reference turns
     /// with the platform, so θ1's reference stays put).
     fn drive_platform_to_goal(&mut self, observer: &mut dyn Observer) {
-        let t_nanos = self.time_nanos();
-        let (b_x, b_y) = self.platform_params.control_point_m(&self.platform);
         let heading = self.platform.heading_rad;
         let goal = self.scenario.task.goal_m;
-        let pin = PlatformControlInput {
-            goal_x_m: goal[0],
-            goal_y_m: goal[1],
-            b_x_m: b_x,
-            b_y_m: b_y,
-            heading_rad: heading,
-        };
-        let pout = self.controllers.platform.step(&pin);
-        observer.platform_control(t_nanos, &pin, &pout);
-        self.wheels = pout.wheels;
+        self.steer_platform_to(goal[0], goal[1], observer);
         let q0 = self.start_q_rad;
         self.arm_reference_from_rad = [q0[0] + heading, q0[1], q0[2]];
         self.arm_reference_rate_rad_per_s = [self.platform_params.yaw_rate_rad_per_s(&self.wheels), 0.0, 0.0];
@@ -498,17 +487,23 @@ impl Simulation {
         self.last_reference = Some(r);
 
         if self.scenario.coordination.mode == CoordinationMode::ClosedLoop {
-            let pin = PlatformControlInput {
-                goal_x_m: r.b_x_m,
-                goal_y_m: r.b_y_m,
-                b_x_m: b_x,
-                b_y_m: b_y,
-                heading_rad: heading,
-            };
-            let pout = self.controllers.platform.step(&pin);
-            observer.platform_control(t_nanos, &pin, &pout);
-            self.wheels = pout.wheels;
+            self.steer_platform_to(r.b_x_m, r.b_y_m, observer);
         }
+    }
+
+    /// One platform-controller step towards the goal; its wheel speeds hold until the next.
+    fn steer_platform_to(&mut self, goal_x_m: f64, goal_y_m: f64, observer: &mut dyn Observer) {
+        let (b_x_m, b_y_m) = self.platform_params.control_point_m(&self.platform);
+        let input = PlatformControlInput {
+            goal_x_m,
+            goal_y_m,
+            b_x_m,
+            b_y_m,
+            heading_rad: self.platform.heading_rad,
+        };
+        let output = self.controllers.platform.step(&input);
+        observer.platform_control(self.time_nanos(), &input, &output);
+        self.wheels = output.wheels;
     }
 
     /// Seconds since the last coordinator tick at arm tick `tick`.

@@ -179,7 +179,7 @@ fn the_recording_tells_the_run_and_its_best_is_the_rule_base_written() {
     // its consequents are the recorded chromosome.
     let (config, loaded) = mm::evolve::job::load(Some(&config_path)).unwrap();
     let written = RuleBase::read(&dir.join("ga.fcl")).unwrap();
-    let problem = ga::GaProblem::new(&loaded, &config.ga.fitness).unwrap();
+    let problem = ga::GaProblem::new(&loaded, &config.ga.fitness, &config_path).unwrap();
     let last = gens.last().unwrap();
     assert_eq!(problem.fitness.cost(&written.engine).total, last.best_fitness);
     let terms = &written.block.outputs[0].terms;
@@ -242,7 +242,7 @@ fn a_rule_base_that_never_corrects_scores_exactly_one() {
     // Φ_F is ISE with the rule base / ISE of the PID alone: all-ZE consequents give m = 0, so
     // the two runs are the same computation and the ratio is exactly 1.
     let loaded = LoadedScenario::default_scenario().unwrap();
-    let problem = ga::GaProblem::new(&loaded, &ArmFitnessConfig::default()).unwrap();
+    let problem = ga::GaProblem::new(&loaded, &ArmFitnessConfig::default(), Path::new("<default>")).unwrap();
     let ze = problem.alleles().iter().position(|&v| v == 0.0).unwrap() as u8;
     let cost = problem.cost(&vec![ze; problem.length()]);
     assert_eq!(cost.ise_ratio, vec![1.0, 1.0]);
@@ -263,7 +263,7 @@ fn the_move_trajectory_is_minimum_jerk_with_consistent_rates() {
             hold_s: 0.5,
         }],
     };
-    let problem = ga::GaProblem::new(&loaded, &config).unwrap();
+    let problem = ga::GaProblem::new(&loaded, &config, Path::new("<test>")).unwrap();
     let t = &problem.fitness.trajectories()[0];
     assert_eq!(t.q_rad.len(), 1501);
     let dt = 1e-3;
@@ -335,7 +335,7 @@ fn the_shipped_evolved_rule_bases_beat_the_hand_designed_ones() {
     .unwrap();
     let config = EvolveConfig::default();
     // On the GA's fitness.
-    let arm = mm::evolve::arm::ArmFitness::new(&hand, &config.ga.fitness).unwrap();
+    let arm = mm::evolve::arm::ArmFitness::new(&hand, &config.ga.fitness, Path::new("<default>")).unwrap();
     let (hand_phi, evolved_phi) = (
         arm.cost(&hand.precompensator_rules.engine).total,
         arm.cost(&evolved.precompensator_rules.engine).total,

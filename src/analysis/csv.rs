@@ -16,40 +16,21 @@ pub fn write(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
          theta1_rad,theta2_rad,theta3_rad,phi_rad,b_x_m,b_y_m,torque1_nm,torque2_nm,torque3_nm\n",
     );
     let b = r.platform_b_m();
-    let empty = String::new;
     for n in 0..r.tool_m.len() {
         let t = r.tool_m[n];
         let _ = write!(s, "{}", r.time_s(n));
+        // Sample 0 (the initial state) has no desired position: its cells stay empty.
         match n.checked_sub(1).and_then(|k| r.desired_tool_m.get(k)) {
             Some(d) => {
+                let e = [t[0] - d[0], t[1] - d[1], t[2] - d[2]];
                 let _ = write!(
                     s,
                     ",{},{},{},{},{},{},{},{},{}",
-                    d[0],
-                    d[1],
-                    d[2],
-                    t[0],
-                    t[1],
-                    t[2],
-                    t[0] - d[0],
-                    t[1] - d[1],
-                    t[2] - d[2]
+                    d[0], d[1], d[2], t[0], t[1], t[2], e[0], e[1], e[2]
                 );
             }
             None => {
-                let _ = write!(
-                    s,
-                    ",{},{},{},{},{},{},{},{},{}",
-                    empty(),
-                    empty(),
-                    empty(),
-                    t[0],
-                    t[1],
-                    t[2],
-                    empty(),
-                    empty(),
-                    empty()
-                );
+                let _ = write!(s, ",,,,{},{},{},,,", t[0], t[1], t[2]);
             }
         }
         let q = r.q_rad.get(n).copied().unwrap_or_default();

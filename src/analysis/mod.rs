@@ -7,7 +7,7 @@
 pub mod csv;
 pub mod plots;
 
-use std::io::Cursor;
+use std::io::{Cursor, Read};
 use std::path::{Path, PathBuf};
 
 use prost::Message;
@@ -21,10 +21,11 @@ use crate::wire;
 
 /// The time series of a recording, one entry per arm step (plant samples include the initial
 /// state as entry 0).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Recording {
     pub path: PathBuf,
-    pub loaded: Option<LoadedScenario>,
+    /// The scenario and rule bases the file carries.
+    pub loaded: LoadedScenario,
     pub arm_period_s: f64,
     /// Plant samples: [x, y, z] of the tool in the world.
     pub tool_m: Vec<[f64; 3]>,
@@ -53,24 +54,46 @@ fn triples(v: &[f64]) -> impl Iterator<Item = [f64; 3]> + '_ {
 }
 
 impl Recording {
-    /// Reads every channel the analysis uses, streaming the file record by record.
+    /// Reads every channel the analysis uses, streaming the file record by record (its
+    /// metadata first, then its messages).
     pub fn read(path: &Path) -> Result<Recording> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        Self::from_bytes(&bytes, path)
+        let open = || {
+            std::fs::File::open(path)
+                .map(|f| std::io::BufReader::with_capacity(1 << 20, f))
+                .map_err(|e| Error::io(path, e))
+        };
+        Self::from_source(open()?, open()?, path)
     }
 
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recording> {
-        let loaded = crate::replay::load_embedded(Cursor::new(bytes), path)?;
+        Self::from_source(Cursor::new(bytes), Cursor::new(bytes), path)
+    }
+
+    /// `metadata` and `messages` are two readers of the same file from its start.
+    fn from_source(metadata: impl Read, mut messages: impl Read, path: &Path) -> Result<Recording> {
+        let loaded = crate::replay::load_embedded(metadata, path)?;
         let mut r = Recording {
             path: path.to_path_buf(),
             arm_period_s: loaded.scenario.timing.arm_period_nanos as f64 * 1e-9,
-            loaded: Some(loaded),
-            ..Recording::default()
+            loaded,
+            tool_m: Vec::new(),
+            q_rad: Vec::new(),
+            applied_torque_nm: Vec::new(),
+            platform: Vec::new(),
+            desired_tool_m: Vec::new(),
+            joint_desired_rad: Vec::new(),
+            joint_measured_rad: Vec::new(),
+            precompensator_error_rad: Vec::new(),
+            precompensator_delta_error_rad: Vec::new(),
+            saturated: Vec::new(),
+            platform_input: Vec::new(),
+            platform_output: Vec::new(),
+            truncated: None,
         };
         let bad = |topic: &str, e: prost::DecodeError| {
             Error::invalid(path, topic, format!("undecodable message: {e}"))
         };
-        let truncated = crate::replay::scan(&mut Cursor::new(bytes), path, &mut |topic, _t, data| {
+        let truncated = crate::replay::scan(&mut messages, path, &mut |topic, _t, data| {
             match topic {
                 names::PLANT => {
                     let m = wire::PlantState::decode(data).map_err(|e| bad(topic, e))?;
@@ -121,13 +144,9 @@ impl Recording {
         sample as f64 * self.arm_period_s
     }
 
-    fn scenario(&self) -> &LoadedScenario {
-        self.loaded.as_ref().expect("read from a file with its scenario")
-    }
-
     /// B, the platform's control point, per plant sample.
     pub fn platform_b_m(&self) -> Vec<[f64; 2]> {
-        let params = &self.scenario().scenario.platform;
+        let params = &self.loaded.scenario.platform;
         self.platform
             .iter()
             .map(|p| {
@@ -254,7 +273,7 @@ impl RuleFiring {
 
 /// Computes every metric the recording has the channels for.
 pub fn metrics(r: &Recording) -> Metrics {
-    let loaded = r.scenario();
+    let loaded = &r.loaded;
     let s = &loaded.scenario;
     let settle_s = s.metrics.settle_s;
     let mut missing = Vec::new();

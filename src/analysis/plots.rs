@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
+use plotters::coord::cartesian::Cartesian3d;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
@@ -275,13 +277,30 @@ pub fn draw_all(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> 
     Ok(out)
 }
 
+type Chart3d<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian3d<RangedCoordf64, RangedCoordf64, RangedCoordf64>>;
+
+/// Sets a 3D chart's view (angles in radians) and draws its axes and grid.
+fn axes_3d(chart: &mut Chart3d, yaw_rad: f64, pitch_rad: f64, scale: f64) -> Draw {
+    chart.with_projection(|mut p| {
+        p.yaw = yaw_rad;
+        p.pitch = pitch_rad;
+        p.scale = scale;
+        p.into_matrix()
+    });
+    chart
+        .configure_axes()
+        .label_style((FONT, 13))
+        .light_grid_style(BLACK.mix(0.1))
+        .max_light_lines(3)
+        .draw()?;
+    Ok(())
+}
+
 /// Figure 20 (the X–Y–Z paths) and, with `robot`, Figure 21: the same in perspective with the
 /// mobile manipulator drawn at a few instants.
 fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64; 2]], robot: bool) -> Draw {
-    let l = r
-        .loaded
-        .as_ref()
-        .map_or([0.3, 0.4, 0.3], |s| s.scenario.arm.link_lengths_m);
+    let l = r.loaded.scenario.arm.link_lengths_m;
     let all_x = r.tool_m.iter().map(|p| p[0]).chain(b.iter().map(|p| p[0]));
     let all_y = r.tool_m.iter().map(|p| p[1]).chain(b.iter().map(|p| p[1]));
     let all_z = r.tool_m.iter().map(|p| p[2]).chain([0.0, l[0]]);
@@ -303,18 +322,7 @@ fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64;
         .margin(20)
         .margin_top(60)
         .build_cartesian_3d(xr, zr, yr)?;
-    chart.with_projection(|mut p| {
-        p.yaw = -0.5;
-        p.pitch = if robot { 0.45 } else { 0.3 };
-        p.scale = 0.85;
-        p.into_matrix()
-    });
-    chart
-        .configure_axes()
-        .label_style((FONT, 13))
-        .light_grid_style(BLACK.mix(0.1))
-        .max_light_lines(3)
-        .draw()?;
+    axes_3d(&mut chart, -0.5, if robot { 0.45 } else { 0.3 }, 0.85)?;
     // World (x, y, z) as plotters' (x, z, y).
     let paths = [
         (
@@ -521,18 +529,7 @@ pub fn control_surface(rules: &crate::scenario::RuleBase, path: &Path, resolutio
             .margin(20)
             .margin_top(50)
             .build_cartesian_3d(r0.0..r0.1, yr, r1.0..r1.1)?;
-        chart.with_projection(|mut p| {
-            p.yaw = 0.7;
-            p.pitch = 0.35;
-            p.scale = 0.8;
-            p.into_matrix()
-        });
-        chart
-            .configure_axes()
-            .label_style((FONT, 13))
-            .light_grid_style(BLACK.mix(0.1))
-            .max_light_lines(3)
-            .draw()?;
+        axes_3d(&mut chart, 0.7, 0.35, 0.8)?;
         let style = |y: &f64| {
             let u = ((*y - lo) / (hi - lo)).clamp(0.0, 1.0);
             HSLColor(0.66 * (1.0 - u), 0.75, 0.5).mix(0.85).filled()

@@ -55,7 +55,12 @@ impl Observer for Collect {
 }
 
 impl ArmFitness {
-    pub fn new(loaded: &LoadedScenario, config: &ArmFitnessConfig) -> Result<Self> {
+    /// `config_origin` is the config file the test set came from, named in its errors.
+    pub fn new(
+        loaded: &LoadedScenario,
+        config: &ArmFitnessConfig,
+        config_origin: &std::path::Path,
+    ) -> Result<Self> {
         let s = &loaded.scenario;
         let dt_s = s.timing.arm_period_nanos as f64 * 1e-9;
         let start = initial_state(s).0.q_rad;
@@ -84,7 +89,7 @@ impl ArmFitness {
             let (ise, _) = fitness.run(engine, k, false);
             if !(ise.is_finite() && ise > 0.0) {
                 return Err(Error::invalid(
-                    &loaded.origin,
+                    config_origin,
                     format!("ga.fitness.trajectories[{k}]"),
                     format!("the PID alone gives an ISE of {ise} on it; a test trajectory must move the arm"),
                 ));

@@ -124,14 +124,15 @@ pub fn run(
     let mut costs = evaluate(&population);
     let mut evaluations = population.len() as u64;
     on_generation(&summarise(0, evaluations, &population, &costs));
+    // Parents stay in rank order from here on (the survivors below are taken in rank order);
+    // offspring k descends from parent k mod μ.
+    let order = ranking(&costs);
+    population = order.iter().map(|&i| population[i].clone()).collect();
+    costs = order.iter().map(|&i| costs[i]).collect();
 
     let tau = 1.0 / crate::math::sqrt(2.0 * crate::math::sqrt(l as f64));
     let tau_prime = 1.0 / crate::math::sqrt(2.0 * l as f64);
     for generation in 1..=config.generations as u32 {
-        // Parents in rank order; offspring k descends from parent k mod μ.
-        let order = ranking(&costs);
-        population = order.iter().map(|&i| population[i].clone()).collect();
-        costs = order.iter().map(|&i| costs[i]).collect();
         let offspring: Vec<Individual> = (0..config.lambda)
             .map(|k| {
                 let parent = &population[k % config.mu];

@@ -33,7 +33,12 @@ pub struct GaOutcome {
 impl GaProblem {
     /// The base is the scenario's precompensator rule base: its antecedents are kept and its
     /// output terms are S_m. It must have one rule block whose rules each have one consequent.
-    pub fn new(loaded: &LoadedScenario, config: &ArmFitnessConfig) -> Result<Self> {
+    /// `config_origin` is the config file the test set came from, named in its errors.
+    pub fn new(
+        loaded: &LoadedScenario,
+        config: &ArmFitnessConfig,
+        config_origin: &std::path::Path,
+    ) -> Result<Self> {
         let rules = &loaded.precompensator_rules;
         check_evolvable(&rules.block, &rules.origin)?;
         let alleles = rules.block.outputs[0]
@@ -44,7 +49,7 @@ impl GaProblem {
         Ok(GaProblem {
             base: rules.block.clone(),
             alleles,
-            fitness: ArmFitness::new(loaded, config)?,
+            fitness: ArmFitness::new(loaded, config, config_origin)?,
         })
     }
 

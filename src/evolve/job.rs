@@ -82,9 +82,25 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         .config
         .clone()
         .unwrap_or_else(|| PathBuf::from("<default>"));
-    let base = match options.algorithm {
-        Algorithm::Ga => &loaded.precompensator_rules,
-        Algorithm::Ep => &loaded.platform_rules,
+    // The problem is built (and the test set checked) before any output is opened, so a
+    // config the fitness cannot use leaves no empty files behind.
+    enum Problem {
+        Ga(Box<ga::GaProblem>),
+        Ep(Box<ep::EpProblem>),
+    }
+    let (problem, base) = match options.algorithm {
+        Algorithm::Ga => (
+            Problem::Ga(Box::new(ga::GaProblem::new(
+                &loaded,
+                &config.ga.fitness,
+                &config_origin,
+            )?)),
+            &loaded.precompensator_rules,
+        ),
+        Algorithm::Ep => (
+            Problem::Ep(Box::new(ep::EpProblem::new(&loaded, &config.ep.fitness)?)),
+            &loaded.platform_rules,
+        ),
     };
     // Outputs are opened before the run, so a bad path fails now rather than after it.
     let mut out = create_output(&options.out, options.force, "--out")?;
@@ -117,12 +133,10 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         progress(g);
     };
     let threads = options.threads.max(1);
-    let (block, base_fitness, best_fitness, evaluations, describe) = match options.algorithm {
-        Algorithm::Ga => {
-            let problem = ga::GaProblem::new(&loaded, &config.ga.fitness)
-                .map_err(|e| with_origin(e, &config_origin))?;
-            let base_fitness = problem.cost(&problem.base_genes()).total;
-            let outcome = ga::run(&problem, &config.ga, config.seed, threads, &mut on_generation);
+    let (block, base_fitness, best_fitness, evaluations, describe) = match &problem {
+        Problem::Ga(problem) => {
+            let base_fitness = problem.fitness.cost(&base.engine).total;
+            let outcome = ga::run(problem, &config.ga, config.seed, threads, &mut on_generation);
             let c = &config.ga;
             let describe = format!(
                 "GA, eq. (28): D = {}, {} generations, {:?} selection, {:?} crossover (p = {}), mutation p = {}, elite {}",
@@ -136,10 +150,9 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
                 describe,
             )
         }
-        Algorithm::Ep => {
-            let problem = ep::EpProblem::new(&loaded, &config.ep.fitness)?;
+        Problem::Ep(problem) => {
             let base_fitness = problem.fitness.cost(&base.engine);
-            let outcome = ep::run(&problem, &config.ep, config.seed, threads, &mut on_generation);
+            let outcome = ep::run(problem, &config.ep, config.seed, threads, &mut on_generation);
             let c = &config.ep;
             let describe = format!(
                 "(mu+lambda)-EP, eq. (33): mu = {}, lambda = {}, {} generations, initial sigma {} deg",
@@ -181,14 +194,4 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         best_fitness,
         base_origin: base.origin.clone(),
     })
-}
-
-/// Errors about the test set found while building the problem belong to the config file.
-fn with_origin(e: Error, config: &Path) -> Error {
-    match e {
-        Error::Invalid { field, message, .. } if field.starts_with("ga.") => {
-            Error::invalid(config, field, message)
-        }
-        other => other,
-    }
 }

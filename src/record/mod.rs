@@ -582,7 +582,7 @@ impl Recorder {
     }
 
     /// Hands a full block to the writer and starts an empty one.
-    fn write_block<M: Message + Default + 'static>(
+    fn write_block<M: Message + Default>(
         &mut self,
         channel: u16,
         time_nanos: u64,

@@ -61,12 +61,16 @@ impl Schemas {
 
     /// The first field (in field-number order) whose values differ; `None` if the messages
     /// decode to the same values. Bytes that do not parse are compared as bytes.
-    pub fn first_difference(&self, message: &str, golden: &[u8], fresh: &[u8]) -> Option<FieldDifference> {
-        let d = self.diff(message, golden, fresh, "")?;
-        Some(d)
-    }
-
-    fn diff(&self, message: &str, a: &[u8], b: &[u8], prefix: &str) -> Option<FieldDifference> {
+    /// The first field (in field-number order) whose values differ between two encodings of
+    /// `message` (fully qualified), inside the field path `prefix`; `None` if they decode to
+    /// the same values. Bytes that do not parse are compared as bytes.
+    pub fn first_difference(
+        &self,
+        message: &str,
+        a: &[u8],
+        b: &[u8],
+        prefix: &str,
+    ) -> Option<FieldDifference> {
         let (Some(fa), Some(fb)) = (parse(a), parse(b)) else {
             return (a != b).then(|| FieldDifference {
                 field: if prefix.is_empty() {
@@ -122,7 +126,7 @@ impl Schemas {
                     };
                     match (va.get(i), vb.get(i)) {
                         (Some(Value::Bytes(x)), Some(Value::Bytes(y))) => {
-                            if let Some(mut d) = self.diff(&type_name, x, y, &item) {
+                            if let Some(mut d) = self.first_difference(&type_name, x, y, &item) {
                                 if top && repeated {
                                     d.top_index = Some(i);
                                 }

@@ -368,8 +368,9 @@ pub fn compare(golden_path: &Path, golden: &[u8], fresh: &[u8]) -> Difference {
     }
     let mut per_channel: BTreeMap<&str, u64> = BTreeMap::new();
     for (a, b) in old.iter().zip(&new) {
-        let index = *per_channel.entry(b.topic.as_str()).or_default();
-        *per_channel.get_mut(b.topic.as_str()).unwrap() += 1;
+        let counter = per_channel.entry(b.topic.as_str()).or_default();
+        let index = *counter;
+        *counter += 1;
         let mut d = Difference {
             channel: b.topic.clone(),
             message: index,
@@ -391,7 +392,7 @@ pub fn compare(golden_path: &Path, golden: &[u8], fresh: &[u8]) -> Difference {
         }
         let name = schema_of.get(&b.topic).cloned().unwrap_or_default();
         let f = schemas
-            .first_difference(&name, &a.data, &b.data)
+            .first_difference(&name, &a.data, &b.data, "")
             .unwrap_or(diff::FieldDifference {
                 field: "(encoding)".into(),
                 top_index: None,
