@@ -3,36 +3,49 @@
 
 use std::path::PathBuf;
 
+/// The library's result, [`Error`] by default.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 #[derive(Debug, thiserror::Error)]
+/// Every way the library fails; each names the file it concerns.
 pub enum Error {
     #[error("{}: {source}", path.display())]
+    /// Reading or writing a file failed.
     Io {
+        /// The file.
         path: PathBuf,
         #[source]
+        /// What the operating system said.
         source: std::io::Error,
     },
 
     /// A syntax error in a text file (FCL, TOML, FLD points), with a 1-based line and column.
     #[error("{}:{line}:{column}: {message}", path.display())]
     Parse {
+        /// The file.
         path: PathBuf,
+        /// 1-based line.
         line: usize,
+        /// 1-based column, in characters.
         column: usize,
+        /// What is wrong there.
         message: String,
     },
 
     /// A value that parses but is out of range or inconsistent; `field` is a dotted path.
     #[error("{}: {field}: {message}", path.display())]
     Invalid {
+        /// The file (or `file:attachment` inside a recording).
         path: PathBuf,
+        /// The dotted field, section or channel concerned.
         field: String,
+        /// What is wrong with it.
         message: String,
     },
 }
 
 impl Error {
+    /// An IO failure on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
@@ -40,6 +53,7 @@ impl Error {
         }
     }
 
+    /// A value in `path` at `field` that parses but is out of range or inconsistent.
     pub fn invalid(path: impl Into<PathBuf>, field: impl Into<String>, message: impl Into<String>) -> Self {
         Error::Invalid {
             path: path.into(),

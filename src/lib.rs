@@ -1,13 +1,35 @@
 //! mm: the soft-computing mobile-manipulator controllers of Abdessemed & Benmahammed's chapter,
 //! simulated deterministically so that every run can be recorded and replayed bit for bit.
+//!
+//! The crate map follows the data path (ARCHITECTURE.md, "The data path"):
+//!
+//! ```text
+//! scenario → sim ─Observer→ record → MCAP file → read → replay / analysis / regress
+//!                                        ↑
+//!                 format (names, version, schemas, model ↔ wire, block layout)
+//! ```
+//!
+//! * [`model`], [`fuzzy`], [`control`]: the plant and the chapter's controllers, pure steps.
+//! * [`scenario`], [`sim`]: what to run and the multi-rate loop that runs it, with
+//!   [`sim::Observer`] hooks for whoever watches.
+//! * [`format`]: the file contract shared by writers and readers.
+//! * [`record`]: the recorder (an observer) and the writer thread.
+//! * [`read`]: the streaming chunk walker and the embedded scenario, for every reader.
+//! * [`replay`], [`analysis`], [`regress`]: the tools that read files.
+//! * [`evolve`]: the GA and EP that find rule bases, and their recordings.
+
+#![warn(missing_docs)]
 
 pub mod analysis;
 pub mod control;
 pub mod error;
 pub mod evolve;
+pub mod format;
+pub mod fsutil;
 pub mod fuzzy;
 pub mod math;
 pub mod model;
+pub mod read;
 pub mod record;
 pub mod regress;
 pub mod replay;
@@ -17,9 +39,10 @@ pub mod sim;
 
 pub use error::{Error, Result};
 
-/// The `mm.v1` wire types generated from `schemas/` (kept apart from the model types; the
-/// recorder converts between them).
-#[allow(clippy::all)]
+/// The `mm.v1` wire types generated from `schemas/` (kept apart from the model types;
+/// [`format::convert`] converts between them). Generated code: its fields are documented in
+/// the `.proto` files, not here.
+#[allow(clippy::all, missing_docs)]
 pub mod wire {
     include!(concat!(env!("OUT_DIR"), "/mm.v1.rs"));
 }

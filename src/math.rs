@@ -2,18 +2,20 @@
 //!
 //! `std`'s `sin`, `cos`, ... call the platform's libm, whose last-bit results differ between
 //! operating systems and CPUs. A recording made on one machine must replay bit for bit on
-//! another (DESIGN.md §4), so everything that is recorded or replayed goes through the pure-Rust
+//! another (ARCHITECTURE.md, "Determinism"), so everything that is recorded or replayed goes through the pure-Rust
 //! `libm` crate instead. `sqrt` is exempt: IEEE 754 requires it to be correctly rounded, so every
 //! conforming platform gives the same bits.
 
 use std::f64::consts::PI;
 
 #[inline]
+/// sin, by libm.
 pub fn sin(x: f64) -> f64 {
     libm::sin(x)
 }
 
 #[inline]
+/// cos, by libm.
 pub fn cos(x: f64) -> f64 {
     libm::cos(x)
 }
@@ -25,21 +27,25 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 }
 
 #[inline]
+/// arccos, by libm.
 pub fn acos(x: f64) -> f64 {
     libm::acos(x)
 }
 
 #[inline]
+/// atan2(y, x), by libm.
 pub fn atan2(y: f64, x: f64) -> f64 {
     libm::atan2(y, x)
 }
 
 #[inline]
+/// tanh, by libm.
 pub fn tanh(x: f64) -> f64 {
     libm::tanh(x)
 }
 
 #[inline]
+/// eˣ, by libm.
 pub fn exp(x: f64) -> f64 {
     libm::exp(x)
 }
@@ -51,11 +57,13 @@ pub fn ln(x: f64) -> f64 {
 }
 
 #[inline]
+/// √x: IEEE 754 requires it correctly rounded, so the hardware instruction is exact everywhere.
 pub fn sqrt(x: f64) -> f64 {
     x.sqrt()
 }
 
 #[inline]
+/// √(x² + y²) without overflow, by libm.
 pub fn hypot(x: f64, y: f64) -> f64 {
     libm::hypot(x, y)
 }
@@ -71,13 +79,30 @@ pub fn wrap_angle_rad(angle_rad: f64) -> f64 {
 }
 
 #[inline]
+/// Degrees from radians.
 pub fn deg_from_rad(angle_rad: f64) -> f64 {
     angle_rad * (180.0 / PI)
 }
 
 #[inline]
+/// Radians from degrees.
 pub fn rad_from_deg(angle_deg: f64) -> f64 {
     angle_deg * (PI / 180.0)
+}
+
+/// Distance between two doubles in units in the last place, ordered by bit pattern across
+/// the sign (0 for identical values; +0 and −0 count as one place). Replay reports it for every
+/// mismatch, so "1 ULP" reads as rounding and "10¹⁸" as a different value.
+pub fn ulps(a: f64, b: f64) -> u64 {
+    let key = |x: f64| {
+        let bits = x.to_bits() as i64;
+        if bits < 0 {
+            i64::MIN - bits
+        } else {
+            bits
+        }
+    };
+    key(a).abs_diff(key(b))
 }
 
 #[cfg(test)]
@@ -95,5 +120,16 @@ mod tests {
         }
         assert_eq!(wrap_angle_rad(PI), PI);
         assert_eq!(wrap_angle_rad(-PI), PI);
+    }
+
+    #[test]
+    fn ulps_counts_representable_doubles_between() {
+        assert_eq!(ulps(1.0, 1.0), 0);
+        assert_eq!(ulps(1.0, f64::from_bits(1.0f64.to_bits() + 1)), 1);
+        assert_eq!(ulps(1.0, f64::from_bits(1.0f64.to_bits() + 3)), 3);
+        // Across zero: −0 and +0 share a place, the smallest subnormals are one either side.
+        assert_eq!(ulps(0.0, -0.0), 0);
+        assert_eq!(ulps(f64::from_bits(1), -f64::from_bits(1)), 2);
+        assert_eq!(ulps(2.0, 1.0), ulps(1.0, 2.0));
     }
 }

@@ -14,23 +14,38 @@ use crate::model::{ArmParams, PlatformParams};
 /// The shipped hand-designed rule bases, compiled in so that the default scenario needs no
 /// files.
 pub const DEFAULT_PRECOMPENSATOR_FCL: &str = include_str!("../fixtures/rulebases/precompensator.fcl");
+/// The shipped hand-designed platform rule base (the default).
 pub const DEFAULT_PLATFORM_FCL: &str = include_str!("../fixtures/rulebases/platform.fcl");
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// A scenario: everything a run depends on (every field has a default; unknown keys are errors).
 pub struct Scenario {
+    /// Its name (the default output file's stem).
     pub name: String,
+    /// Durations, periods, epoch.
     pub timing: Timing,
+    /// The line P1 → P2.
     pub task: Task,
+    /// The start pose.
     pub initial: Initial,
+    /// How the network, arm and platform work together.
     pub coordination: Coordination,
+    /// The arm's physical parameters.
     pub arm: ArmParams,
+    /// The platform's geometry and limits.
     pub platform: PlatformParams,
+    /// The joint PIDs.
     pub pid: PidConfig,
+    /// The precompensators' scale factors.
     pub precompensator: PrecompensatorConfig,
+    /// The platform controller's mapping to wheel speeds.
     pub platform_controller: PlatformControllerConfig,
+    /// The network's training.
     pub network: NetworkConfig,
+    /// What the summary measures.
     pub metrics: MetricsConfig,
+    /// What shapes the recording.
     pub recording: RecordingConfig,
 }
 
@@ -56,6 +71,7 @@ impl Default for Scenario {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// Simulated time: durations and periods in integer nanoseconds.
 pub struct Timing {
     /// Simulated time; the run has duration / arm period arm steps.
     pub duration_s: f64,
@@ -63,7 +79,7 @@ pub struct Timing {
     pub arm_period_nanos: u64,
     /// The network and the platform controller run at this period, a multiple of the arm's.
     pub coordinator_period_nanos: u64,
-    /// log_time = epoch + simulation time (DESIGN.md §4): a fixed, non-zero instant.
+    /// log_time = epoch + simulation time (ARCHITECTURE.md, "Determinism"): a fixed, non-zero instant.
     pub epoch_nanos: u64,
 }
 
@@ -83,8 +99,11 @@ impl Default for Timing {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Task {
+    /// P1, the line's start (world frame).
     pub start_m: [f64; 3],
+    /// P2, the line's end.
     pub goal_m: [f64; 3],
+    /// Time to travel it at uniform speed.
     pub move_duration_s: f64,
 }
 
@@ -120,6 +139,7 @@ pub struct Initial {
     pub arm_yaw_rad: f64,
     /// Platform heading φ; unset: along the task's line.
     pub heading_rad: Option<f64>,
+    /// Start elbow up (θ3 > 0, the README's start posture); false for elbow down.
     pub elbow_up: bool,
 }
 
@@ -136,6 +156,7 @@ impl Default for Initial {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
+/// Which loops run.
 pub enum CoordinationMode {
     /// The full loop: network → references → precompensator + PID on the arm dynamics, fuzzy
     /// controller on the platform; the network reads the measured state.
@@ -152,6 +173,7 @@ pub enum CoordinationMode {
 }
 
 impl CoordinationMode {
+    /// The name as the scenario file spells it.
     pub fn name(self) -> &'static str {
         match self {
             CoordinationMode::ClosedLoop => "closed-loop",
@@ -182,7 +204,9 @@ impl CoordinationMode {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// How the network, arm and platform work together.
 pub struct Coordination {
+    /// Which loops run.
     pub mode: CoordinationMode,
     /// `arm-only`: the step added to the start posture's joint references.
     pub arm_step_rad: [f64; 3],
@@ -202,6 +226,7 @@ impl Default for Coordination {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// What the run summary measures.
 pub struct MetricsConfig {
     /// Errors are also reported from this time on, past the start-up transient.
     pub settle_s: f64,
@@ -258,13 +283,18 @@ impl Default for RecordingConfig {
 /// parsed block and its compiled engine.
 #[derive(Debug, Clone)]
 pub struct RuleBase {
+    /// Where it came from (a file, or `file:attachment` inside a recording).
     pub origin: PathBuf,
+    /// The FCL text as read.
     pub text: String,
+    /// It parsed.
     pub block: FunctionBlock,
+    /// It compiled.
     pub engine: Engine,
 }
 
 impl RuleBase {
+    /// Parses and compiles FCL text; `origin` names it in errors.
     pub fn parse(text: String, origin: PathBuf) -> Result<Self> {
         let block = fcl::parse(&text, &origin)?;
         let engine = Engine::new(&block, &origin)?;
@@ -276,6 +306,7 @@ impl RuleBase {
         })
     }
 
+    /// Reads, parses and compiles an FCL file.
     pub fn read(path: &Path) -> Result<Self> {
         let text = crate::error::read_text(path)?;
         Self::parse(text, path.to_path_buf())
@@ -311,15 +342,20 @@ impl RuleBase {
 pub struct LoadedScenario {
     /// The file it came from; `<default>` for the built-in scenario.
     pub origin: PathBuf,
+    /// The validated scenario.
     pub scenario: Scenario,
+    /// The precompensator's rule base.
     pub precompensator_rules: RuleBase,
+    /// The platform controller's rule base.
     pub platform_rules: RuleBase,
 }
 
 /// Which rule bases to use instead of the scenario's (command-line overrides).
 #[derive(Debug, Clone, Default)]
 pub struct RuleOverrides {
+    /// `--rules-arm`: another precompensator rule base.
     pub precompensator: Option<PathBuf>,
+    /// `--rules-platform`: another platform rule base.
     pub platform: Option<PathBuf>,
 }
 
@@ -342,6 +378,7 @@ impl LoadedScenario {
         Self::from_scenario(scenario, path.to_path_buf(), path.parent(), overrides)
     }
 
+    /// Validates a scenario and loads its rule bases (relative to `base_dir`, unless overridden).
     pub fn from_scenario(
         scenario: Scenario,
         origin: PathBuf,
@@ -480,27 +517,46 @@ impl Checker<'_> {
         Ok(())
     }
 
+    /// A period the simulation can keep exactly: a positive multiple of the arm period.
+    fn multiple_of_arm_period(&self, field: &str, period_nanos: u64, arm_period_nanos: u64) -> Result<()> {
+        if period_nanos == 0 || period_nanos % arm_period_nanos != 0 {
+            return Err(self.err(
+                field,
+                format!("must be a positive multiple of timing.arm_period_nanos ({arm_period_nanos})"),
+            ));
+        }
+        Ok(())
+    }
+
     fn finite_each<const N: usize>(&self, field: &str, v: &[f64; N]) -> Result<()> {
         self.each(field, v, |c, f, x| c.finite(f, x).map(|_| ()))
     }
 }
 
+/// Every field in a physically meaningful range, in file order: the first problem is the
+/// one reported.
 fn validate(s: &Scenario, origin: &Path) -> Result<()> {
     let c = Checker { origin };
+    validate_timing(&c, s)?;
+    validate_task(&c, s)?;
+    validate_plant(&c, s)?;
+    validate_controllers(&c, s)?;
+    validate_recording(&c, s)?;
+    validate_reach(&c, s)
+}
+
+/// Periods, duration and epoch.
+fn validate_timing(c: &Checker, s: &Scenario) -> Result<()> {
     let t = &s.timing;
     c.positive("timing.duration_s", t.duration_s)?;
     if t.arm_period_nanos == 0 {
         return Err(c.err("timing.arm_period_nanos", "must be positive".into()));
     }
-    if t.coordinator_period_nanos == 0 || t.coordinator_period_nanos % t.arm_period_nanos != 0 {
-        return Err(c.err(
-            "timing.coordinator_period_nanos",
-            format!(
-                "must be a positive multiple of timing.arm_period_nanos ({})",
-                t.arm_period_nanos
-            ),
-        ));
-    }
+    c.multiple_of_arm_period(
+        "timing.coordinator_period_nanos",
+        t.coordinator_period_nanos,
+        t.arm_period_nanos,
+    )?;
     if t.epoch_nanos == 0 {
         return Err(c.err(
             "timing.epoch_nanos",
@@ -510,6 +566,11 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
     if t.duration_s * 1e9 / t.arm_period_nanos as f64 > 1e10 {
         return Err(c.err("timing.duration_s", "more than 1e10 arm steps".into()));
     }
+    Ok(())
+}
+
+/// The line and the start pose.
+fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
     c.finite_each("task.start_m", &s.task.start_m)?;
     c.finite_each("task.goal_m", &s.task.goal_m)?;
     c.non_negative("task.move_duration_s", s.task.move_duration_s)?;
@@ -518,6 +579,11 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
     if let Some(h) = s.initial.heading_rad {
         c.finite("initial.heading_rad", h)?;
     }
+    Ok(())
+}
+
+/// The arm's and the platform's physical parameters.
+fn validate_plant(c: &Checker, s: &Scenario) -> Result<()> {
     let a = &s.arm;
     c.each("arm.link_lengths_m", &a.link_lengths_m, Checker::positive)?;
     c.each("arm.link_masses_kg", &a.link_masses_kg, Checker::positive)?;
@@ -542,6 +608,11 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
         "platform.wheel_speed_limit_rad_per_s",
         p.wheel_speed_limit_rad_per_s,
     )?;
+    Ok(())
+}
+
+/// PID, precompensator, platform controller, network, metrics, coordination.
+fn validate_controllers(c: &Checker, s: &Scenario) -> Result<()> {
     c.positive("pid.beta_rad_per_s", s.pid.beta_rad_per_s)?;
     if c.finite("pid.pole_ratio", s.pid.pole_ratio)? <= 1.0 {
         return Err(c.err(
@@ -567,15 +638,19 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
         Checker::non_negative,
     )?;
     let pl = &s.platform_controller;
-    c.positive("platform_controller.reach_time_s", pl.reach_time_s)?;
-    c.positive("platform_controller.steering_time_s", pl.steering_time_s)?;
-    c.positive("platform_controller.max_speed_mps", pl.max_speed_mps)?;
     let n = &s.network;
-    c.positive("network.learning_rate", n.learning_rate)?;
-    c.positive("network.rate_increase", n.rate_increase)?;
-    c.positive("network.rate_decrease", n.rate_decrease)?;
-    c.positive("network.rate_min", n.rate_min)?;
-    c.positive("network.rate_max", n.rate_max)?;
+    for (field, v) in [
+        ("platform_controller.reach_time_s", pl.reach_time_s),
+        ("platform_controller.steering_time_s", pl.steering_time_s),
+        ("platform_controller.max_speed_mps", pl.max_speed_mps),
+        ("network.learning_rate", n.learning_rate),
+        ("network.rate_increase", n.rate_increase),
+        ("network.rate_decrease", n.rate_decrease),
+        ("network.rate_min", n.rate_min),
+        ("network.rate_max", n.rate_max),
+    ] {
+        c.positive(field, v)?;
+    }
     if n.rate_min > n.rate_max {
         return Err(c.err(
             "network.rate_min",
@@ -587,6 +662,11 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
     c.non_negative("metrics.settle_s", s.metrics.settle_s)?;
     c.finite_each("coordination.arm_step_rad", &s.coordination.arm_step_rad)?;
     c.non_negative("coordination.arm_step_time_s", s.coordination.arm_step_time_s)?;
+    Ok(())
+}
+
+/// What shapes the file's bytes.
+fn validate_recording(c: &Checker, s: &Scenario) -> Result<()> {
     let r = &s.recording;
     if r.arm_steps_per_message == 0 || r.arm_steps_per_message > 100_000 {
         return Err(c.err(
@@ -601,15 +681,7 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
         ("recording.snapshot_period_nanos", r.snapshot_period_nanos),
         ("recording.chunk_period_nanos", r.chunk_period_nanos),
     ] {
-        if v == 0 || v % t.arm_period_nanos != 0 {
-            return Err(c.err(
-                field,
-                format!(
-                    "must be a positive multiple of timing.arm_period_nanos ({})",
-                    t.arm_period_nanos
-                ),
-            ));
-        }
+        c.multiple_of_arm_period(field, v, s.timing.arm_period_nanos)?;
     }
     if r.path_max_poses == 0 {
         return Err(c.err("recording.path_max_poses", "must be at least 1".into()));
@@ -620,9 +692,14 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
             format!("must be -7 to 19, got {}", r.zstd_level),
         ));
     }
+    Ok(())
+}
+
+/// The start posture exists: the arm reaches P1 at the start reach.
+fn validate_reach(c: &Checker, s: &Scenario) -> Result<()> {
     let height = s.task.start_m[2];
     if crate::model::kinematics::arm_pitch_for(
-        &a.link_lengths_m,
+        &s.arm.link_lengths_m,
         s.initial.reach_m,
         height,
         s.initial.elbow_up,
@@ -633,7 +710,7 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
             "initial.reach_m",
             format!(
                 "the arm cannot reach {} m out at height {height} m with links {:?}",
-                s.initial.reach_m, a.link_lengths_m
+                s.initial.reach_m, s.arm.link_lengths_m
             ),
         ));
     }

@@ -1,5 +1,5 @@
 //! The multi-rate simulation of a scenario: plant and joint controllers at the arm period,
-//! network and platform controller at the coordinator period (DESIGN.md §3).
+//! network and platform controller at the coordinator period (ARCHITECTURE.md, "The data path").
 //!
 //! Per arm tick n (time t = n·dt):
 //! 1. on coordinator ticks, the network reads the measured state and the desired end-effector
@@ -10,7 +10,7 @@
 //! 3. per joint, the precompensator makes θc and the PID the torque;
 //! 4. the arm is integrated by RK4 and the platform by its odometry over dt.
 //!
-//! Time is integer nanoseconds (DESIGN.md §4); seconds are derived from it, never summed.
+//! Time is integer nanoseconds (ARCHITECTURE.md, "Determinism"); seconds are derived from it, never summed.
 
 use nalgebra::Vector3;
 
@@ -28,25 +28,40 @@ use crate::scenario::{CoordinationMode, LoadedScenario, Scenario};
 /// dynamics can be checked from the record alone.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PlantSample {
+    /// Simulation time of the sample.
     pub time_nanos: u64,
+    /// Joint angles and rates.
     pub arm: ArmState,
+    /// Joint accelerations θ̈ from the forward dynamics.
     pub qdd_rad_per_s2: Vector3<f64>,
+    /// Torque applied over the step that led here.
     pub applied_torque_nm: Vector3<f64>,
+    /// Friction torque F(θ̇) at this state.
     pub friction_torque_nm: Vector3<f64>,
+    /// The platform's pose and wheel angles.
     pub platform: PlatformState,
+    /// Wheel speeds over the step that led here.
     pub wheels: WheelSpeeds,
+    /// Tool position in the world, from the forward kinematics.
     pub tool_world_m: Vector3<f64>,
+    /// Where the tool should be now (the task's line).
     pub desired_tool_world_m: Vector3<f64>,
 }
 
 /// One joint's controller step: precompensator then PID.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct JointStep {
+    /// 0, 1 or 2.
     pub joint: usize,
+    /// θ̇d, the reference's slope, for ė.
     pub desired_rate_rad_per_s: f64,
+    /// The precompensator's input.
     pub precompensator_input: PrecompensatorInput,
+    /// The precompensator's output.
     pub precompensator_output: PrecompensatorOutput,
+    /// The PID's input.
     pub pid_input: PidInput,
+    /// The PID's output.
     pub pid_output: PidOutput,
 }
 
@@ -84,7 +99,9 @@ pub fn control_joint(
 
 /// Hooks called as the run proceeds, in simulation order; the recorder implements them.
 pub trait Observer {
+    /// A coordinator tick: the network's input and output.
     fn coordinator(&mut self, _time_nanos: u64, _input: &NetworkInput, _output: &NetworkOutput) {}
+    /// A coordinator tick: the platform controller's input and output.
     fn platform_control(
         &mut self,
         _time_nanos: u64,
@@ -92,6 +109,7 @@ pub trait Observer {
         _output: &PlatformControlOutput,
     ) {
     }
+    /// One joint's controller step.
     fn joint(&mut self, _time_nanos: u64, _step: &JointStep) {}
     /// The plant after a tick; also called once for the initial state.
     fn plant(&mut self, _sample: &PlantSample) {}
@@ -99,6 +117,7 @@ pub trait Observer {
     fn wants_snapshot(&self, _tick: u64) -> bool {
         false
     }
+    /// The state at a tick it asked for with [`Observer::wants_snapshot`].
     fn snapshot(&mut self, _snapshot: &Snapshot) {}
     /// Checked before each arm tick: `true` ends the run there (Ctrl-C, a failed write).
     fn should_stop(&self) -> bool {
@@ -110,18 +129,31 @@ pub trait Observer {
 /// a simulation of the same scenario continues the run bit for bit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Snapshot {
+    /// The arm tick the state belongs to (before that tick's step).
     pub tick: u64,
+    /// The arm's state.
     pub arm: ArmState,
+    /// The platform's state.
     pub platform: PlatformState,
+    /// The wheel speeds being applied.
     pub wheels: WheelSpeeds,
+    /// Each PID's integrator.
     pub pid_integral_rad_s: [f64; 3],
+    /// Each precompensator's e(k−1).
     pub precompensator_previous_error_rad: [Option<f64>; 3],
+    /// The network's learning rate.
     pub network_learning_rate: f64,
+    /// Joint references at the last coordinator tick.
     pub arm_reference_from_rad: [f64; 3],
+    /// Their slope towards the next tick.
     pub arm_reference_rate_rad_per_s: [f64; 3],
+    /// B's reference at the last coordinator tick.
     pub b_reference_from_m: [f64; 2],
+    /// Its slope.
     pub b_reference_rate_mps: [f64; 2],
+    /// The network's last output, if it has run.
     pub last_reference: Option<CoordinatedReference>,
+    /// The torque of the last step.
     pub last_applied_torque_nm: Vector3<f64>,
 }
 
@@ -132,9 +164,12 @@ impl Observer for NoObserver {}
 /// End-effector tracking error statistics over a window of samples.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ErrorStats {
+    /// Samples in the window.
     pub samples: u64,
     sum_sq_axis_m2: [f64; 3],
+    /// Largest |error| per world axis.
     pub max_axis_m: [f64; 3],
+    /// Largest error norm.
     pub max_m: f64,
 }
 
@@ -148,6 +183,7 @@ impl ErrorStats {
         self.max_m = self.max_m.max(error_m.norm());
     }
 
+    /// RMS error per world axis.
     pub fn rms_axis_m(&self) -> [f64; 3] {
         let n = self.samples.max(1) as f64;
         self.sum_sq_axis_m2.map(|s| (s / n).sqrt())
@@ -161,26 +197,41 @@ impl ErrorStats {
 }
 
 #[derive(Debug, Clone, PartialEq, Default)]
+/// What a run measured, as `mm-record` prints it and the tests check it.
 pub struct RunSummary {
+    /// Arm steps simulated.
     pub arm_steps: u64,
     /// The run ended before its duration because an observer asked it to.
     pub stopped_early: bool,
+    /// Coordinator ticks run.
     pub coordinator_steps: u64,
+    /// Simulated time.
     pub duration_s: f64,
+    /// Tool error over the whole run.
     pub whole_run: ErrorStats,
+    /// Tool error from the settle time on.
     pub after_settle: ErrorStats,
+    /// The settle time (`metrics.settle_s`).
     pub settle_s: f64,
     /// ∫τ²dt per joint.
     pub control_effort_nm2s: [f64; 3],
+    /// Torque-saturated steps per joint.
     pub saturated_steps: [u64; 3],
+    /// Network training iterations in all.
     pub network_iterations: u64,
+    /// The network's worst residual √E_p after training.
     pub network_max_residual_m: f64,
+    /// Length of B's path.
     pub platform_path_length_m: f64,
+    /// Where the tool ended.
     pub final_tool_world_m: [f64; 3],
+    /// Where B ended.
     pub final_platform_b_m: [f64; 2],
+    /// The arm's final posture.
     pub final_arm_q_rad: [f64; 3],
     /// Extremes of θ2, θ3 over the run: how far the arm was driven from its start posture.
     pub arm_q_min_rad: [f64; 3],
+    /// Largest θ per joint over the run.
     pub arm_q_max_rad: [f64; 3],
 }
 
@@ -188,9 +239,13 @@ pub struct RunSummary {
 /// them, replay rebuilds them to recompute recorded outputs.
 #[derive(Debug, Clone)]
 pub struct Controllers {
+    /// One per joint.
     pub precompensators: [Precompensator; 3],
+    /// One per joint.
     pub pids: [Pid; 3],
+    /// The platform's fuzzy controller.
     pub platform: PlatformController,
+    /// The coordinator.
     pub network: Network,
 }
 
@@ -248,11 +303,15 @@ struct NetworkTotals {
 /// The running system: plant, controllers and the references between coordinator ticks.
 #[derive(Debug, Clone)]
 pub struct Simulation {
+    /// The scenario being run.
     pub scenario: Scenario,
     dynamics: ArmDynamics,
     platform_params: PlatformParams,
+    /// The arm's state now.
     pub arm: ArmState,
+    /// The platform's state now.
     pub platform: PlatformState,
+    /// The controllers and their state.
     pub controllers: Controllers,
     wheels: WheelSpeeds,
     /// Joint references at the last coordinator tick and the slope towards the next one;
@@ -297,6 +356,7 @@ pub fn initial_state(s: &Scenario) -> (ArmState, PlatformState) {
 }
 
 impl Simulation {
+    /// The scenario's start: the arm at its start posture, PIDs holding it against gravity.
     pub fn new(loaded: &LoadedScenario) -> Self {
         let s = loaded.scenario.clone();
         let dynamics = ArmDynamics::new(s.arm.clone());
@@ -325,6 +385,7 @@ impl Simulation {
         }
     }
 
+    /// Everything a replay needs to resume from this tick.
     pub fn snapshot(&self) -> Snapshot {
         Snapshot {
             tick: self.tick,
@@ -360,14 +421,17 @@ impl Simulation {
         self.last_applied_torque_nm = s.last_applied_torque_nm;
     }
 
+    /// The next arm tick to run.
     pub fn tick(&self) -> u64 {
         self.tick
     }
 
+    /// Simulation time now.
     pub fn time_nanos(&self) -> u64 {
         self.tick * self.scenario.timing.arm_period_nanos
     }
 
+    /// Arm ticks in the whole run.
     pub fn total_ticks(&self) -> u64 {
         total_ticks(&self.scenario.timing)
     }
@@ -376,6 +440,7 @@ impl Simulation {
         nanos as f64 * 1e-9
     }
 
+    /// Tool position in the world now.
     pub fn tool_world_m(&self) -> Vector3<f64> {
         let (b_x, b_y) = self.platform_params.control_point_m(&self.platform);
         world_from_tool_m(

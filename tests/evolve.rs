@@ -138,7 +138,7 @@ fn generations(bytes: &[u8]) -> Vec<mm::wire::EvolutionGeneration> {
         .unwrap()
         .map(|m| {
             let m = m.unwrap();
-            assert_eq!(m.channel.topic, mm::record::evolution::GENERATION);
+            assert_eq!(m.channel.topic, mm::format::names::GENERATION);
             mm::wire::EvolutionGeneration::decode(&m.data[..]).unwrap()
         })
         .collect()
@@ -194,7 +194,7 @@ fn the_recording_tells_the_run_and_its_best_is_the_rule_base_written() {
     assert!(summary
         .metadata_indexes
         .iter()
-        .any(|m| m.name == mm::record::evolution::META_EVOLUTION));
+        .any(|m| m.name == mm::format::names::META_EVOLUTION));
 }
 
 #[test]

@@ -71,7 +71,7 @@ fn closed_loop_meets_the_chapter_bounds_with_every_network_update() {
 
 #[test]
 fn default_closed_loop_is_sub_millimetre() {
-    // DESIGN.md §3: aim for sub-millimetre, not merely the bound. Guard the margin.
+    // ARCHITECTURE.md ("The neural-like network"): aim for sub-millimetre, not merely the bound. Guard the margin.
     let r = run(Scenario::default());
     assert!(r.after_settle.rms_m() < 1e-4, "RMS {} m", r.after_settle.rms_m());
     assert!(r.after_settle.max_m < 5e-4, "max {} m", r.after_settle.max_m);

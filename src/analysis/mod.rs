@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
 use crate::error::{Error, Result};
-use crate::record::names;
+use crate::format::names;
 use crate::scenario::LoadedScenario;
 use crate::wire;
 
@@ -23,13 +23,17 @@ use crate::wire;
 /// state as entry 0).
 #[derive(Debug, Clone)]
 pub struct Recording {
+    /// The file read.
     pub path: PathBuf,
     /// The scenario and rule bases the file carries.
     pub loaded: LoadedScenario,
+    /// The arm period, for sample times.
     pub arm_period_s: f64,
     /// Plant samples: [x, y, z] of the tool in the world.
     pub tool_m: Vec<[f64; 3]>,
+    /// Joint angles per plant sample.
     pub q_rad: Vec<[f64; 3]>,
+    /// Applied torque per plant sample.
     pub applied_torque_nm: Vec<[f64; 3]>,
     /// Platform pose: O and the heading.
     pub platform: Vec<[f64; 3]>,
@@ -37,13 +41,17 @@ pub struct Recording {
     pub desired_tool_m: Vec<[f64; 3]>,
     /// Per controller step: θd and θ per joint.
     pub joint_desired_rad: Vec<[f64; 3]>,
+    /// Measured joint angles per controller step.
     pub joint_measured_rad: Vec<[f64; 3]>,
     /// Per controller step: the precompensator's e and Δe per joint.
     pub precompensator_error_rad: Vec<[f64; 3]>,
+    /// The precompensator's Δe per controller step.
     pub precompensator_delta_error_rad: Vec<[f64; 3]>,
+    /// Whether each joint's torque saturated, per controller step.
     pub saturated: Vec<[bool; 3]>,
     /// Per coordinator step: the platform controller's input and output.
     pub platform_input: Vec<wire::PlatformControlInput>,
+    /// Platform controller outputs per coordinator step.
     pub platform_output: Vec<wire::PlatformControlOutput>,
     /// Why the file stopped being readable, if it did before its end.
     pub truncated: Option<String>,
@@ -65,13 +73,14 @@ impl Recording {
         Self::from_source(open()?, open()?, path)
     }
 
+    /// [`Recording::read`] from a file in memory.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recording> {
         Self::from_source(Cursor::new(bytes), Cursor::new(bytes), path)
     }
 
     /// `metadata` and `messages` are two readers of the same file from its start.
     fn from_source(metadata: impl Read, mut messages: impl Read, path: &Path) -> Result<Recording> {
-        let loaded = crate::replay::load_embedded(metadata, path)?;
+        let loaded = crate::read::load_embedded(metadata, path)?;
         let mut r = Recording {
             path: path.to_path_buf(),
             arm_period_s: loaded.scenario.timing.arm_period_nanos as f64 * 1e-9,
@@ -93,7 +102,7 @@ impl Recording {
         let bad = |topic: &str, e: prost::DecodeError| {
             Error::invalid(path, topic, format!("undecodable message: {e}"))
         };
-        let truncated = crate::replay::scan(&mut messages, path, &mut |topic, _t, data| {
+        let truncated = crate::read::scan(&mut messages, path, &mut |topic, _t, data| {
             match topic {
                 names::PLANT => {
                     let m = wire::PlantState::decode(data).map_err(|e| bad(topic, e))?;
@@ -134,12 +143,13 @@ impl Recording {
                 }
                 _ => {}
             }
-            Ok(true)
+            Ok(crate::read::Walk::Continue(()))
         })?;
-        r.truncated = truncated;
+        r.truncated = truncated.map(|d| d.to_string());
         Ok(r)
     }
 
+    /// Time of plant sample `sample`.
     pub fn time_s(&self, sample: usize) -> f64 {
         sample as f64 * self.arm_period_s
     }
@@ -166,28 +176,41 @@ impl Recording {
 /// End-effector error statistics over a window.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ErrorMetrics {
+    /// Samples in the window.
     pub samples: u64,
+    /// RMS error norm.
     pub rms_m: f64,
+    /// Largest error norm.
     pub max_m: f64,
+    /// RMS error per world axis.
     pub rms_axis_m: [f64; 3],
+    /// Largest |error| per world axis.
     pub max_axis_m: [f64; 3],
 }
 
 /// How often each rule fired (strength > 0) and its summed strength, in file order.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RuleFiring {
+    /// Rule labels, in file order.
     pub labels: Vec<String>,
     /// (first input's term, second input's term) of each rule, for the grid view.
     pub terms: Vec<(String, String)>,
+    /// The two inputs' names.
     pub input_names: (String, String),
+    /// Rule-base evaluations counted.
     pub evaluations: u64,
+    /// Per rule: evaluations in which it fired.
     pub fired: Vec<u64>,
+    /// Per rule: the sum of its firing strengths.
     pub strength: Vec<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
+/// A metric that could not be computed.
 pub struct Missing {
+    /// Its name.
     pub metric: String,
+    /// Why: the channels it needs that the file lacks.
     pub reason: String,
 }
 
@@ -195,29 +218,47 @@ pub struct Missing {
 /// null and listed in `missing`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Metrics {
+    /// The file analysed.
     pub file: PathBuf,
+    /// Its scenario's name.
     pub scenario: String,
+    /// The coordination mode it ran in.
     pub coordination_mode: String,
+    /// Recorded time.
     pub duration_s: f64,
+    /// Plant steps recorded.
     pub arm_steps: u64,
+    /// The settle time of the "after settle" metrics.
     pub settle_s: f64,
+    /// Tool error RMS over the run.
     pub ee_error_rms_m: Option<f64>,
+    /// Tool error max over the run.
     pub ee_error_max_m: Option<f64>,
+    /// Tool error statistics over the run.
     pub ee_error_whole_run: Option<ErrorMetrics>,
+    /// Tool error statistics after the settle time.
     pub ee_error_after_settle: Option<ErrorMetrics>,
+    /// Joint tracking error θd − θ, RMS per joint.
     pub joint_error_rms_rad: Option<[f64; 3]>,
+    /// Joint tracking error, max per joint.
     pub joint_error_max_rad: Option<[f64; 3]>,
     /// ∫τ²dt per joint.
     pub control_effort_nm2s: Option<[f64; 3]>,
+    /// Torque-saturated steps per joint.
     pub saturated_steps: Option<[u64; 3]>,
+    /// Length of B's path.
     pub platform_path_length_m: Option<f64>,
     /// Distance from the final B to the last goal given to the platform controller.
     pub platform_final_error_m: Option<f64>,
     /// Distance from the final tool position to its final desired position.
     pub ee_final_error_m: Option<f64>,
+    /// Precompensator rule firings over the recorded (e, Δe).
     pub precompensator_rule_firing: Option<RuleFiring>,
+    /// Platform rule firings over the recorded (ρ, θ).
     pub platform_rule_firing: Option<RuleFiring>,
+    /// Where a damaged file stops, if it does.
     pub truncated: Option<String>,
+    /// Metrics that could not be computed, and why.
     pub missing: Vec<Missing>,
 }
 
@@ -276,26 +317,7 @@ pub fn metrics(r: &Recording) -> Metrics {
     let loaded = &r.loaded;
     let s = &loaded.scenario;
     let settle_s = s.metrics.settle_s;
-    let mut missing = Vec::new();
-    let mut need = |metric: &str, channels: &[(&str, bool)]| -> bool {
-        let absent: Vec<&str> = channels
-            .iter()
-            .filter(|(_, have)| !have)
-            .map(|(c, _)| *c)
-            .collect();
-        if absent.is_empty() {
-            return true;
-        }
-        missing.push(Missing {
-            metric: metric.into(),
-            reason: format!(
-                "needs channel {}, which the file does not have",
-                absent.join(" and ")
-            ),
-        });
-        false
-    };
-    let have_plant = !r.tool_m.is_empty();
+    let mut need = Needs::default();
     let dt = r.arm_period_s;
     let mut m = Metrics {
         file: r.path.clone(),
@@ -321,10 +343,51 @@ pub fn metrics(r: &Recording) -> Metrics {
         missing: Vec::new(),
     };
 
-    if need(
+    end_effector_metrics(r, &mut need, &mut m);
+    joint_metrics(r, &mut need, &mut m);
+    effort_metrics(r, &mut need, &mut m);
+    saturation_metrics(r, &mut need, &mut m);
+    platform_metrics(r, &mut need, &mut m);
+    precompensator_firing_metrics(r, &mut need, &mut m);
+    platform_firing_metrics(r, &mut need, &mut m);
+    m.missing = need.missing;
+    m
+}
+
+/// The metrics whose channels are absent, with the reason, in the order they were asked for.
+#[derive(Default)]
+struct Needs {
+    missing: Vec<Missing>,
+}
+
+impl Needs {
+    /// Whether every channel the metric needs is there; otherwise notes it as missing.
+    fn need(&mut self, metric: &str, channels: &[(&str, bool)]) -> bool {
+        let absent: Vec<&str> = channels
+            .iter()
+            .filter(|(_, have)| !have)
+            .map(|(c, _)| *c)
+            .collect();
+        if absent.is_empty() {
+            return true;
+        }
+        self.missing.push(Missing {
+            metric: metric.into(),
+            reason: format!(
+                "needs channel {}, which the file does not have",
+                absent.join(" and ")
+            ),
+        });
+        false
+    }
+}
+
+/// Tool error over the run and after the settle time.
+fn end_effector_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
+    if need.need(
         "end-effector error",
         &[
-            (names::PLANT, have_plant),
+            (names::PLANT, !r.tool_m.is_empty()),
             (names::REFERENCE, !r.desired_tool_m.is_empty()),
         ],
     ) {
@@ -337,7 +400,11 @@ pub fn metrics(r: &Recording) -> Metrics {
                 .map(|(k, (d, t))| (k + 1, [t[0] - d[0], t[1] - d[1], t[2] - d[2]]))
         };
         let whole = error_metrics(errors().map(|(_, e)| e));
-        let after = error_metrics(errors().filter(|(n, _)| r.time_s(*n) >= settle_s).map(|(_, e)| e));
+        let after = error_metrics(
+            errors()
+                .filter(|(n, _)| r.time_s(*n) >= m.settle_s)
+                .map(|(_, e)| e),
+        );
         m.ee_error_rms_m = Some(whole.rms_m);
         m.ee_error_max_m = Some(whole.max_m);
         m.ee_error_whole_run = Some(whole);
@@ -346,7 +413,11 @@ pub fn metrics(r: &Recording) -> Metrics {
             m.ee_final_error_m = Some(crate::math::sqrt((0..3).map(|i| (t[i] - d[i]).powi(2)).sum()));
         }
     }
-    if need(
+}
+
+/// Joint tracking error θd − θ per joint.
+fn joint_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
+    if need.need(
         "joint tracking error",
         &[(names::PRECOMPENSATOR_INPUT, !r.joint_desired_rad.is_empty())],
     ) {
@@ -362,16 +433,24 @@ pub fn metrics(r: &Recording) -> Metrics {
         m.joint_error_rms_rad = Some(sum_sq.map(|s| crate::math::sqrt(s / n)));
         m.joint_error_max_rad = Some(max);
     }
-    if need("control effort", &[(names::PLANT, have_plant)]) {
+}
+
+/// ∫τ² dt per joint.
+fn effort_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
+    if need.need("control effort", &[(names::PLANT, !r.tool_m.is_empty())]) {
         let mut effort = [0.0; 3];
         for tau in r.applied_torque_nm.iter().skip(1) {
             for j in 0..3 {
-                effort[j] += tau[j] * tau[j] * dt;
+                effort[j] += tau[j] * tau[j] * r.arm_period_s;
             }
         }
         m.control_effort_nm2s = Some(effort);
     }
-    if need(
+}
+
+/// Torque-saturated steps per joint.
+fn saturation_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
+    if need.need(
         "torque saturation",
         &[(names::PID_OUTPUT, !r.saturated.is_empty())],
     ) {
@@ -383,14 +462,18 @@ pub fn metrics(r: &Recording) -> Metrics {
         }
         m.saturated_steps = Some(counts);
     }
-    if need("platform path", &[(names::PLANT, have_plant)]) {
+}
+
+/// The platform's path length and final position error.
+fn platform_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
+    if need.need("platform path", &[(names::PLANT, !r.tool_m.is_empty())]) {
         let b = r.platform_b_m();
         let length: f64 = b
             .windows(2)
             .map(|w| crate::math::hypot(w[1][0] - w[0][0], w[1][1] - w[0][1]))
             .sum();
         m.platform_path_length_m = Some(length);
-        if need(
+        if need.need(
             "platform final position error",
             &[(names::PLATFORM_INPUT, !r.platform_input.is_empty())],
         ) {
@@ -401,14 +484,19 @@ pub fn metrics(r: &Recording) -> Metrics {
             ));
         }
     }
-    if need(
+}
+
+/// How often each precompensator rule fires on the recorded (e, Δe).
+fn precompensator_firing_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
+    let s = &r.loaded.scenario;
+    if need.need(
         "precompensator rule firing",
         &[(
             names::PRECOMPENSATOR_OUTPUT,
             !r.precompensator_error_rad.is_empty(),
         )],
     ) {
-        let rules = &loaded.precompensator_rules;
+        let rules = &r.loaded.precompensator_rules;
         let mut counts = no_firings(&rules.block);
         let mut firing = vec![0.0; counts.labels.len()];
         for j in 0..3 {
@@ -424,11 +512,16 @@ pub fn metrics(r: &Recording) -> Metrics {
         }
         m.precompensator_rule_firing = Some(counts);
     }
-    if need(
+}
+
+/// How often each platform rule fires on the recorded (ρ, θ).
+fn platform_firing_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
+    let s = &r.loaded.scenario;
+    if need.need(
         "platform rule firing",
         &[(names::PLATFORM_OUTPUT, !r.platform_output.is_empty())],
     ) {
-        let rules = &loaded.platform_rules;
+        let rules = &r.loaded.platform_rules;
         let controller = PlatformController::new(
             rules.engine.clone(),
             s.platform_controller.clone(),
@@ -447,103 +540,111 @@ pub fn metrics(r: &Recording) -> Metrics {
         }
         m.platform_rule_firing = Some(counts);
     }
-    m.missing = missing;
-    m
 }
 
-/// The metrics as a text table.
+/// The metrics as a text table: their `Display`.
 pub fn metrics_text(m: &Metrics) -> String {
-    use std::fmt::Write;
-    let mut s = String::new();
-    let mm = |v: f64| format!("{:.4} mm", v * 1e3);
-    let axes = |v: [f64; 3]| format!("x {:.4}, y {:.4}, z {:.4} mm", v[0] * 1e3, v[1] * 1e3, v[2] * 1e3);
-    let _ = writeln!(
-        s,
-        "{}: scenario {} ({}), {:.3} s, {} arm steps",
-        m.file.display(),
-        m.scenario,
-        m.coordination_mode,
-        m.duration_s,
-        m.arm_steps
-    );
-    if let Some(t) = &m.truncated {
-        let _ = writeln!(s, "  (file cut short: {t})");
-    }
-    let _ = writeln!(s, "end-effector error");
-    for (name, e) in [
-        ("whole run", &m.ee_error_whole_run),
-        (&*format!("after {:.1} s", m.settle_s), &m.ee_error_after_settle),
-    ] {
-        if let Some(e) = e {
-            let _ = writeln!(
-                s,
-                "  {name:<14} RMS {:>12} ({})   max {:>12} ({})",
-                mm(e.rms_m),
-                axes(e.rms_axis_m),
-                mm(e.max_m),
-                axes(e.max_axis_m)
-            );
+    m.to_string()
+}
+
+impl std::fmt::Display for Metrics {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let m = self;
+        let mm = |v: f64| format!("{:.4} mm", v * 1e3);
+        let axes = |v: [f64; 3]| format!("x {:.4}, y {:.4}, z {:.4} mm", v[0] * 1e3, v[1] * 1e3, v[2] * 1e3);
+        writeln!(
+            f,
+            "{}: scenario {} ({}), {:.3} s, {} arm steps",
+            m.file.display(),
+            m.scenario,
+            m.coordination_mode,
+            m.duration_s,
+            m.arm_steps
+        )?;
+        if let Some(t) = &m.truncated {
+            writeln!(f, "  (file cut short: {t})")?;
         }
-    }
-    if let Some(v) = m.ee_final_error_m {
-        let _ = writeln!(s, "  final          {}", mm(v));
-    }
-    let joints = |v: [f64; 3], unit: &str| format!("{:.4e}, {:.4e}, {:.4e} {unit}", v[0], v[1], v[2]);
-    if let (Some(rms), Some(max)) = (m.joint_error_rms_rad, m.joint_error_max_rad) {
-        let _ = writeln!(
-            s,
-            "joint tracking error θd − θ   RMS {}   max {}",
-            joints(rms, "rad"),
-            joints(max, "rad")
-        );
-    }
-    if let Some(v) = m.control_effort_nm2s {
-        let _ = writeln!(
-            s,
-            "control effort ∫τ²dt         {:.3}, {:.3}, {:.3} N²m²s",
-            v[0], v[1], v[2]
-        );
-    }
-    if let Some(v) = m.saturated_steps {
-        let _ = writeln!(s, "torque-saturated steps       {}, {}, {}", v[0], v[1], v[2]);
-    }
-    if let Some(v) = m.platform_path_length_m {
-        let _ = write!(s, "platform path                {v:.4} m");
-        if let Some(e) = m.platform_final_error_m {
-            let _ = write!(s, ", final distance from its goal {}", mm(e));
+        writeln!(f, "end-effector error")?;
+        for (name, e) in [
+            ("whole run", &m.ee_error_whole_run),
+            (&*format!("after {:.1} s", m.settle_s), &m.ee_error_after_settle),
+        ] {
+            if let Some(e) = e {
+                writeln!(
+                    f,
+                    "  {name:<14} RMS {:>12} ({})   max {:>12} ({})",
+                    mm(e.rms_m),
+                    axes(e.rms_axis_m),
+                    mm(e.max_m),
+                    axes(e.max_axis_m)
+                )?;
+            }
         }
-        s.push('\n');
-    }
-    for (name, f) in [
-        ("precompensator", &m.precompensator_rule_firing),
-        ("platform", &m.platform_rule_firing),
-    ] {
-        if let Some(f) = f {
-            let mut order: Vec<usize> = (0..f.labels.len()).collect();
-            order.sort_by(|&a, &b| f.fired[b].cmp(&f.fired[a]).then(a.cmp(&b)));
-            let active = f.fired.iter().filter(|&&c| c > 0).count();
-            let top: Vec<String> = order
-                .iter()
-                .take(5)
-                .filter(|&&k| f.fired[k] > 0)
-                .map(|&k| {
-                    format!(
-                        "{} ({} IS {}, {} IS {}) {}",
-                        f.labels[k], f.input_names.0, f.terms[k].0, f.input_names.1, f.terms[k].1, f.fired[k]
-                    )
-                })
-                .collect();
-            let _ = writeln!(
-                s,
-                "{name} rules: {active} of {} fired over {} evaluations; most often: {}",
-                f.labels.len(),
-                f.evaluations,
-                top.join("; ")
-            );
+        if let Some(v) = m.ee_final_error_m {
+            writeln!(f, "  final          {}", mm(v))?;
         }
+        let joints = |v: [f64; 3], unit: &str| format!("{:.4e}, {:.4e}, {:.4e} {unit}", v[0], v[1], v[2]);
+        if let (Some(rms), Some(max)) = (m.joint_error_rms_rad, m.joint_error_max_rad) {
+            writeln!(
+                f,
+                "joint tracking error θd − θ   RMS {}   max {}",
+                joints(rms, "rad"),
+                joints(max, "rad")
+            )?;
+        }
+        if let Some(v) = m.control_effort_nm2s {
+            writeln!(
+                f,
+                "control effort ∫τ²dt         {:.3}, {:.3}, {:.3} N²m²s",
+                v[0], v[1], v[2]
+            )?;
+        }
+        if let Some(v) = m.saturated_steps {
+            writeln!(f, "torque-saturated steps       {}, {}, {}", v[0], v[1], v[2])?;
+        }
+        if let Some(v) = m.platform_path_length_m {
+            write!(f, "platform path                {v:.4} m")?;
+            if let Some(e) = m.platform_final_error_m {
+                write!(f, ", final distance from its goal {}", mm(e))?;
+            }
+            f.write_str("\n")?;
+        }
+        for (name, rule_firing) in [
+            ("precompensator", &m.precompensator_rule_firing),
+            ("platform", &m.platform_rule_firing),
+        ] {
+            if let Some(rf) = rule_firing {
+                let mut order: Vec<usize> = (0..rf.labels.len()).collect();
+                order.sort_by(|&a, &b| rf.fired[b].cmp(&rf.fired[a]).then(a.cmp(&b)));
+                let active = rf.fired.iter().filter(|&&c| c > 0).count();
+                let top: Vec<String> = order
+                    .iter()
+                    .take(5)
+                    .filter(|&&k| rf.fired[k] > 0)
+                    .map(|&k| {
+                        format!(
+                            "{} ({} IS {}, {} IS {}) {}",
+                            rf.labels[k],
+                            rf.input_names.0,
+                            rf.terms[k].0,
+                            rf.input_names.1,
+                            rf.terms[k].1,
+                            rf.fired[k]
+                        )
+                    })
+                    .collect();
+                writeln!(
+                    f,
+                    "{name} rules: {active} of {} fired over {} evaluations; most often: {}",
+                    rf.labels.len(),
+                    rf.evaluations,
+                    top.join("; ")
+                )?;
+            }
+        }
+        for miss in &m.missing {
+            writeln!(f, "missing: {} — {}", miss.metric, miss.reason)?;
+        }
+        Ok(())
     }
-    for miss in &m.missing {
-        let _ = writeln!(s, "missing: {} — {}", miss.metric, miss.reason);
-    }
-    s
 }

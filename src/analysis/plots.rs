@@ -124,140 +124,14 @@ fn line_chart(
 pub fn draw_all(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut out = Vec::new();
-    let t = |n: usize| r.time_s(n);
     let have_tracking = !r.tool_m.is_empty() && !r.desired_tool_m.is_empty();
     if have_tracking {
-        for (axis, name, fig) in [(0, "x", 12), (1, "y", 13), (2, "z", 14)] {
-            let desired: Vec<(f64, f64)> = r
-                .desired_tool_m
-                .iter()
-                .enumerate()
-                .map(|(k, d)| (t(k + 1), d[axis]))
-                .collect();
-            let measured: Vec<(f64, f64)> = r
-                .tool_m
-                .iter()
-                .enumerate()
-                .map(|(n, p)| (t(n), p[axis]))
-                .collect();
-            let error: Vec<(f64, f64)> = r
-                .desired_tool_m
-                .iter()
-                .zip(r.tool_m.iter().skip(1))
-                .enumerate()
-                .map(|(k, (d, p))| (t(k + 1), (p[axis] - d[axis]) * 1e3))
-                .collect();
-            let path = dir.join(format!("fig{fig}_{name}.png"));
-            out.push(png(&path, (SIZE.0, 820), |root| {
-                let (top, bottom) = root.split_vertically(480);
-                line_chart(
-                    &top,
-                    &format!("Figure {fig}: desired and measured {name} of the end effector"),
-                    "time [s]",
-                    &format!("{name} [m]"),
-                    &[
-                        Series {
-                            label: "desired",
-                            color: DESIRED,
-                            points: desired,
-                        },
-                        Series {
-                            label: "measured",
-                            color: MEASURED,
-                            points: measured,
-                        },
-                    ],
-                    false,
-                )?;
-                line_chart(
-                    &bottom,
-                    &format!("tracking error in {name} (measured − desired)"),
-                    "time [s]",
-                    &format!("error {name} [mm]"),
-                    &[Series {
-                        label: "error",
-                        color: BLACK,
-                        points: error,
-                    }],
-                    false,
-                )
-            })?);
-        }
+        tracking_figures(r, dir, &mut out)?;
     }
     let b = r.platform_b_m();
     if !r.tool_m.is_empty() {
-        let path = dir.join("fig15_xy_paths.png");
-        let mut series = vec![
-            Series {
-                label: "end effector",
-                color: MEASURED,
-                points: r.tool_m.iter().map(|p| (p[0], p[1])).collect(),
-            },
-            Series {
-                label: "platform (point B)",
-                color: PLATFORM,
-                points: b.iter().map(|p| (p[0], p[1])).collect(),
-            },
-        ];
-        if have_tracking {
-            series.insert(
-                0,
-                Series {
-                    label: "desired path",
-                    color: DESIRED,
-                    points: r.desired_tool_m.iter().map(|d| (d[0], d[1])).collect(),
-                },
-            );
-        }
-        out.push(png(&path, (900, 900), |root| {
-            line_chart(
-                root,
-                "Figure 15: X–Y paths of the end effector and the platform",
-                "x [m]",
-                "y [m]",
-                &series,
-                true,
-            )
-        })?);
-        let angles = [
-            (16, "theta1", "θ1: arm yaw relative to the platform", 0usize),
-            (17, "theta2", "θ2: shoulder pitch (positive lowers the arm)", 1),
-            (18, "theta3", "θ3: elbow pitch", 2),
-        ];
-        for (fig, file, title, j) in angles {
-            let path = dir.join(format!("fig{fig}_{file}.png"));
-            let points = r.q_rad.iter().enumerate().map(|(n, q)| (t(n), q[j])).collect();
-            out.push(png(&path, SIZE, |root| {
-                line_chart(
-                    root,
-                    &format!("Figure {fig}: {title}"),
-                    "time [s]",
-                    "angle [rad]",
-                    &[Series {
-                        label: file,
-                        color: MEASURED,
-                        points,
-                    }],
-                    false,
-                )
-            })?);
-        }
-        let path = dir.join("fig19_phi.png");
-        let points = r.platform.iter().enumerate().map(|(n, p)| (t(n), p[2])).collect();
-        out.push(png(&path, SIZE, |root| {
-            line_chart(
-                root,
-                "Figure 19: φ, the platform's heading",
-                "time [s]",
-                "angle [rad]",
-                &[Series {
-                    label: "phi",
-                    color: PLATFORM,
-                    points,
-                }],
-                false,
-            )
-        })?);
+        path_figure(r, &b, have_tracking, dir, &mut out)?;
+        angle_figures(r, dir, &mut out)?;
         let path = dir.join("fig20_xyz_paths.png");
         out.push(png(&path, (900, 800), |root| xyz_paths(root, r, &b, false))?);
         let path = dir.join("fig21_perspective.png");
@@ -275,6 +149,157 @@ pub fn draw_all(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> 
         }
     }
     Ok(out)
+}
+
+/// Figures 12–14: desired and measured x, y, z of the tool, with the error below.
+fn tracking_figures(r: &Recording, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let t = |n: usize| r.time_s(n);
+    for (axis, name, fig) in [(0, "x", 12), (1, "y", 13), (2, "z", 14)] {
+        let desired: Vec<(f64, f64)> = r
+            .desired_tool_m
+            .iter()
+            .enumerate()
+            .map(|(k, d)| (t(k + 1), d[axis]))
+            .collect();
+        let measured: Vec<(f64, f64)> = r
+            .tool_m
+            .iter()
+            .enumerate()
+            .map(|(n, p)| (t(n), p[axis]))
+            .collect();
+        let error: Vec<(f64, f64)> = r
+            .desired_tool_m
+            .iter()
+            .zip(r.tool_m.iter().skip(1))
+            .enumerate()
+            .map(|(k, (d, p))| (t(k + 1), (p[axis] - d[axis]) * 1e3))
+            .collect();
+        let path = dir.join(format!("fig{fig}_{name}.png"));
+        out.push(png(&path, (SIZE.0, 820), |root| {
+            let (top, bottom) = root.split_vertically(480);
+            line_chart(
+                &top,
+                &format!("Figure {fig}: desired and measured {name} of the end effector"),
+                "time [s]",
+                &format!("{name} [m]"),
+                &[
+                    Series {
+                        label: "desired",
+                        color: DESIRED,
+                        points: desired,
+                    },
+                    Series {
+                        label: "measured",
+                        color: MEASURED,
+                        points: measured,
+                    },
+                ],
+                false,
+            )?;
+            line_chart(
+                &bottom,
+                &format!("tracking error in {name} (measured − desired)"),
+                "time [s]",
+                &format!("error {name} [mm]"),
+                &[Series {
+                    label: "error",
+                    color: BLACK,
+                    points: error,
+                }],
+                false,
+            )
+        })?);
+    }
+    Ok(())
+}
+
+/// Figure 15: the X–Y paths of the tool, the platform's point B and the desired line.
+fn path_figure(
+    r: &Recording,
+    b: &[[f64; 2]],
+    have_tracking: bool,
+    dir: &Path,
+    out: &mut Vec<PathBuf>,
+) -> Result<()> {
+    let path = dir.join("fig15_xy_paths.png");
+    let mut series = vec![
+        Series {
+            label: "end effector",
+            color: MEASURED,
+            points: r.tool_m.iter().map(|p| (p[0], p[1])).collect(),
+        },
+        Series {
+            label: "platform (point B)",
+            color: PLATFORM,
+            points: b.iter().map(|p| (p[0], p[1])).collect(),
+        },
+    ];
+    if have_tracking {
+        series.insert(
+            0,
+            Series {
+                label: "desired path",
+                color: DESIRED,
+                points: r.desired_tool_m.iter().map(|d| (d[0], d[1])).collect(),
+            },
+        );
+    }
+    out.push(png(&path, (900, 900), |root| {
+        line_chart(
+            root,
+            "Figure 15: X–Y paths of the end effector and the platform",
+            "x [m]",
+            "y [m]",
+            &series,
+            true,
+        )
+    })?);
+    Ok(())
+}
+
+/// Figures 16–19: θ1, θ2, θ3 and φ over time.
+fn angle_figures(r: &Recording, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let t = |n: usize| r.time_s(n);
+    let angles = [
+        (16, "theta1", "θ1: arm yaw relative to the platform", 0usize),
+        (17, "theta2", "θ2: shoulder pitch (positive lowers the arm)", 1),
+        (18, "theta3", "θ3: elbow pitch", 2),
+    ];
+    for (fig, file, title, j) in angles {
+        let path = dir.join(format!("fig{fig}_{file}.png"));
+        let points = r.q_rad.iter().enumerate().map(|(n, q)| (t(n), q[j])).collect();
+        out.push(png(&path, SIZE, |root| {
+            line_chart(
+                root,
+                &format!("Figure {fig}: {title}"),
+                "time [s]",
+                "angle [rad]",
+                &[Series {
+                    label: file,
+                    color: MEASURED,
+                    points,
+                }],
+                false,
+            )
+        })?);
+    }
+    let path = dir.join("fig19_phi.png");
+    let points = r.platform.iter().enumerate().map(|(n, p)| (t(n), p[2])).collect();
+    out.push(png(&path, SIZE, |root| {
+        line_chart(
+            root,
+            "Figure 19: φ, the platform's heading",
+            "time [s]",
+            "angle [rad]",
+            &[Series {
+                label: "phi",
+                color: PLATFORM,
+                points,
+            }],
+            false,
+        )
+    })?);
+    Ok(())
 }
 
 type Chart3d<'a, 'b> =

@@ -1,5 +1,5 @@
 //! The controllers of chapter §4–6. Each is a value with explicit state and a pure
-//! `step(&mut self, &Input) -> Output` (DESIGN.md §4): nothing it reads comes from elsewhere,
+//! `step(&mut self, &Input) -> Output` (ARCHITECTURE.md, "Determinism"): nothing it reads comes from elsewhere,
 //! so replay can rebuild it from recorded inputs.
 
 pub mod network;

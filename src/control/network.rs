@@ -1,5 +1,5 @@
 //! The "neural-like network" coordinator of chapter §5–6, eq. (34)–(56), as reconstructed in
-//! DESIGN.md §3.
+//! ARCHITECTURE.md ("The neural-like network").
 //!
 //! The network is the forward kinematics, eq. (1), written as a graph whose inputs are scaled
 //! by weights W = (w11, w22, w33, b1, b2):
@@ -11,7 +11,7 @@
 //! ```
 //!
 //! Two departures from the printed text, both because the derivative of the graph wins over a
-//! printed equation (DESIGN.md §3): x21 is sin(w11 θ), not √(1 − x11²) = |sin|, so that negative
+//! printed equation (ARCHITECTURE.md, "The neural-like network"): x21 is sin(w11 θ), not √(1 − x11²) = |sin|, so that negative
 //! headings work; and x13 is w22 θ2 itself rather than arccos(cos(w22 θ2)) = |w22 θ2|, which has
 //! the same value for θ2 ≥ 0 but the wrong sign for a raised arm and an infinite derivative at
 //! θ2 = 0 (eq. (43)'s 1/√(1 − x12²)). Each control step the weights start at 1, are trained to
@@ -25,6 +25,7 @@ use crate::math::sin_cos;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
+/// Which of the chapter's update rules trains the network (ARCHITECTURE.md, "The neural-like network").
 pub enum NetworkUpdate {
     /// Back-propagation with steepest descent, eq. (46)–(52).
     SteepestDescent,
@@ -38,14 +39,19 @@ pub enum NetworkUpdate {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// The network's training parameters.
 pub struct NetworkConfig {
+    /// The update rule.
     pub update: NetworkUpdate,
     /// μ of §7: the step scale, 0.05 at the start of a run.
     pub learning_rate: f64,
     /// ×μ_inc after an iteration that lowered E_p, ×μ_dec after one that did not (§7).
     pub rate_increase: f64,
+    /// ×μ_dec after an iteration that did not lower E_p (the step is undone).
     pub rate_decrease: f64,
+    /// Lower bound of the learning rate.
     pub rate_min: f64,
+    /// Upper bound of the learning rate (1.0: at most a full Gauss–Newton step).
     pub rate_max: f64,
     /// Iteration budget per control step.
     pub max_iterations: u32,
@@ -80,16 +86,27 @@ pub type NetworkWeights = [f64; 5];
 /// Every node of the graph, kept so that back-propagation can reuse them.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct NetworkNodes {
+    /// cos(w11 θ).
     pub x11: f64,
+    /// cos(w22 θ2).
     pub x12: f64,
+    /// w22 θ2.
     pub x13: f64,
+    /// x13 + w33 θ3.
     pub x14: f64,
+    /// sin(w11 θ).
     pub x21: f64,
+    /// l2 x12 + l3 cos x14: the arm's horizontal reach.
     pub x22: f64,
+    /// l2 sin x13.
     pub x23: f64,
+    /// l3 sin x14.
     pub x24: f64,
+    /// End-effector x: b1 x_B + x11 x22.
     pub x31: f64,
+    /// End-effector y: b2 y_B + x21 x22.
     pub x32: f64,
+    /// End-effector z: l1 − x23 − x24.
     pub x33: f64,
     /// sin x13 and sin x14, cos x14: by-products of layer 2 that the derivatives need.
     s13: f64,
@@ -99,6 +116,7 @@ pub struct NetworkNodes {
 }
 
 impl NetworkNodes {
+    /// The network's outputs [x31, x32, x33]: the end-effector position.
     pub fn outputs(&self) -> [f64; 3] {
         [self.x31, self.x32, self.x33]
     }
@@ -199,13 +217,16 @@ pub fn jacobian(link_lengths_m: &[f64; 3], q: &NetworkQ, nodes: &NetworkNodes) -
 /// The adaptive learning rate: the network's only state carried from step to step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NetworkState {
+    /// The learning rate μ, carried from step to step.
     pub learning_rate: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The network's input at one coordinator step.
 pub struct NetworkInput {
     /// Measured q = [θ1 + φ, θ2, θ3, x_B, y_B].
     pub q: NetworkQ,
+    /// Measured heading φ, for θ1 = θ − φ in eq. (56).
     pub heading_rad: f64,
     /// Desired end-effector position at the next coordinator step.
     pub target_m: [f64; 3],
@@ -220,29 +241,41 @@ pub struct CoordinatedReference {
     /// with the heading of the moment, so that the platform turning between coordinator
     /// steps does not swing the tool.
     pub arm_heading_world_rad: f64,
+    /// B's reference, world x: b1 x_B.
     pub b_x_m: f64,
+    /// B's reference, world y: b2 y_B.
     pub b_y_m: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The network's output at one coordinator step.
 pub struct NetworkOutput {
+    /// The trained weights W.
     pub weights: NetworkWeights,
+    /// The references for the low-level controllers, eq. (56).
     pub reference: CoordinatedReference,
     /// √E_p before and after training: the end-effector miss of q and of W ∘ q.
     pub initial_error_m: f64,
+    /// √E_p after training.
     pub final_error_m: f64,
+    /// Training iterations used.
     pub iterations: u32,
+    /// Iterations whose step was kept (E_p went down).
     pub accepted: u32,
 }
 
 #[derive(Debug, Clone)]
+/// The neural-like network coordinator with its adaptive learning rate.
 pub struct Network {
+    /// Its training parameters.
     pub config: NetworkConfig,
     link_lengths_m: [f64; 3],
+    /// The learning rate carried between steps.
     pub state: NetworkState,
 }
 
 impl Network {
+    /// A network for an arm with these link lengths; the learning rate starts at the config's.
     pub fn new(config: NetworkConfig, link_lengths_m: [f64; 3]) -> Self {
         Network {
             state: NetworkState {

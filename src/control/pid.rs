@@ -15,6 +15,7 @@ pub enum AntiWindup {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// The PID's tuning, eq. (26)–(27): pole-placement parameters, torque limits and anti-windup.
 pub struct PidConfig {
     /// β of eq. (26): the double closed-loop pole sits at −β.
     pub beta_rad_per_s: f64,
@@ -22,6 +23,7 @@ pub struct PidConfig {
     pub pole_ratio: f64,
     /// |τ| never exceeds this, per joint.
     pub torque_limit_nm: [f64; 3],
+    /// How the integrator behaves while the output is clipped.
     pub anti_windup: AntiWindup,
 }
 
@@ -37,9 +39,13 @@ impl Default for PidConfig {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+/// k_P, k_I, k_D of eq. (22), from pole placement, eq. (27).
 pub struct PidGains {
+    /// Proportional gain k_P = J(2n+1)β².
     pub kp_nm_per_rad: f64,
+    /// Integral gain k_I = Jnβ³.
     pub ki_nm_per_rad_s: f64,
+    /// Derivative gain k_D = J(2+n)β.
     pub kd_nms_per_rad: f64,
 }
 
@@ -58,6 +64,7 @@ impl PidGains {
 /// The integrator: the PID's only state.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct PidState {
+    /// ∫e′ dt so far.
     pub integral_rad_s: f64,
 }
 
@@ -68,26 +75,36 @@ pub struct PidInput {
     pub error_rad: f64,
     /// ė = θ̇d − θ̇.
     pub error_rate_rad_per_s: f64,
+    /// The arm period, for the integral.
     pub dt_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// One PID step's result.
 pub struct PidOutput {
+    /// The torque applied: eq. (22) clipped to the limit.
     pub torque_nm: f64,
     /// What eq. (22) asked for before the limit.
     pub unsaturated_torque_nm: f64,
+    /// Whether the limit clipped it.
     pub saturated: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// One joint's PID, eq. (22), with its integrator.
 pub struct Pid {
+    /// The gains.
     pub gains: PidGains,
+    /// |τ| limit.
     pub torque_limit_nm: f64,
+    /// How the integrator behaves at the limit.
     pub anti_windup: AntiWindup,
+    /// The integrator.
     pub state: PidState,
 }
 
 impl Pid {
+    /// A PID with an empty integrator.
     pub fn new(gains: PidGains, torque_limit_nm: f64, anti_windup: AntiWindup) -> Self {
         Pid {
             gains,
@@ -97,6 +114,7 @@ impl Pid {
         }
     }
 
+    /// τ = k_P e′ + k_I ∫e′ + k_D ė, clipped; the integral advances by e′ dt unless anti-windup freezes it.
     pub fn step(&mut self, input: &PidInput) -> PidOutput {
         let g = &self.gains;
         let law = |integral: f64| {

@@ -17,12 +17,16 @@ use crate::model::{PlatformParams, WheelSpeeds};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// The mapping from the fuzzy controller's steering γ and the distance ρ to wheel speeds (ARCHITECTURE.md, "The platform controller").
 pub struct PlatformControllerConfig {
     /// FCL file with inputs `rho` [m] and `theta` [deg] and output `gamma` [deg]; relative to
     /// the scenario file. Unset: the shipped `fixtures/rulebases/platform.fcl`.
     pub rules: Option<PathBuf>,
+    /// T_reach: the forward speed is ρ cos θ / T_reach, so B reaches the reference in that time.
     pub reach_time_s: f64,
+    /// T_steer: the yaw rate is γ / T_steer.
     pub steering_time_s: f64,
+    /// v_max, the forward speed limit.
     pub max_speed_mps: f64,
 }
 
@@ -38,24 +42,34 @@ impl Default for PlatformControllerConfig {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The platform controller's input: the goal for B and the measured pose.
 pub struct PlatformControlInput {
+    /// Goal for B, world x.
     pub goal_x_m: f64,
+    /// Goal for B, world y.
     pub goal_y_m: f64,
     /// Measured control point B and heading φ.
     pub b_x_m: f64,
+    /// Measured B, world y.
     pub b_y_m: f64,
+    /// Measured heading φ.
     pub heading_rad: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The platform controller's output: the fuzzy inputs, γ, and the wheel commands.
 pub struct PlatformControlOutput {
+    /// ρ of eq. (31): the distance from B to the goal.
     pub rho_m: f64,
     /// θ of eq. (32): angle from the platform's axis to the line B → goal, positive left.
     pub bearing_deg: f64,
     /// γ of eq. (32), in [−90°, 90°].
     pub steering_deg: f64,
+    /// Forward speed commanded.
     pub speed_mps: f64,
+    /// Yaw rate commanded.
     pub yaw_rate_rad_per_s: f64,
+    /// The wheel speeds that realise them, eq. (8)–(9) inverted and limited.
     pub wheels: WheelSpeeds,
 }
 
@@ -84,10 +98,12 @@ impl PlatformController {
             .eval_with_firing(&[output.rho_m, output.bearing_deg], &mut gamma, firing);
     }
 
+    /// How many rules its rule base has.
     pub fn rule_count(&self) -> usize {
         self.engine.rule_count()
     }
 
+    /// (ρ, θ) → γ by the fuzzy rules, then γ and ρ → wheel speeds.
     pub fn step(&self, input: &PlatformControlInput) -> PlatformControlOutput {
         let dx = input.goal_x_m - input.b_x_m;
         let dy = input.goal_y_m - input.b_y_m;

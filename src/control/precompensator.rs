@@ -8,6 +8,7 @@ use crate::fuzzy::Engine;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// The precompensator's scale factors per joint (normalising e and Δe to [−1, 1], scaling m back).
 pub struct PrecompensatorConfig {
     /// Off: θc = θd, the PID alone.
     pub enabled: bool,
@@ -37,18 +38,25 @@ impl Default for PrecompensatorConfig {
 /// e(k−1): the one thing Δe needs from the past. `None` before the first step, when Δe is 0.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct PrecompensatorState {
+    /// e(k−1), `None` before the first step.
     pub previous_error_rad: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// One joint's precompensator input.
 pub struct PrecompensatorInput {
+    /// θd, the reference.
     pub desired_rad: f64,
+    /// θ, as measured.
     pub measured_rad: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// One joint's precompensator output.
 pub struct PrecompensatorOutput {
+    /// e = θd − θ, eq. (16).
     pub error_rad: f64,
+    /// Δe = e(k) − e(k−1), eq. (17).
     pub delta_error_rad: f64,
     /// m of eq. (18), in radians.
     pub correction_rad: f64,
@@ -57,12 +65,14 @@ pub struct PrecompensatorOutput {
 }
 
 #[derive(Debug, Clone)]
+/// One joint's fuzzy precompensator, eq. (16)–(21): θc = θd + m(e, Δe).
 pub struct Precompensator {
     engine: Engine,
     enabled: bool,
     error_scale_rad: f64,
     delta_error_scale_rad: f64,
     output_scale_rad: f64,
+    /// e(k−1).
     pub state: PrecompensatorState,
 }
 
@@ -97,10 +107,12 @@ impl Precompensator {
         );
     }
 
+    /// How many rules its table has.
     pub fn rule_count(&self) -> usize {
         self.engine.rule_count()
     }
 
+    /// θd, θ → e, Δe → (normalised) 7×7 rules → m → θc.
     pub fn step(&mut self, input: &PrecompensatorInput) -> PrecompensatorOutput {
         let error_rad = input.desired_rad - input.measured_rad;
         let delta_error_rad = self.state.previous_error_rad.map_or(0.0, |p| error_rad - p);

@@ -23,7 +23,9 @@ pub const DIVERGED_COST: f64 = 1e6;
 /// A joint reference sampled at every arm tick: position and rate.
 #[derive(Debug, Clone)]
 pub struct JointTrajectory {
+    /// θd per tick.
     pub q_rad: Vec<[f64; 3]>,
+    /// θ̇d per tick.
     pub qd_rad_per_s: Vec<[f64; 3]>,
 }
 
@@ -41,9 +43,11 @@ pub struct ArmFitness {
 /// One rule base's score, with its parts.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ArmCost {
+    /// Φ_F: the mean ISE ratio plus the saturation penalty.
     pub total: f64,
     /// ISE with the rule base / ISE of the PID alone, per trajectory.
     pub ise_ratio: Vec<f64>,
+    /// Fraction of joint steps whose torque saturated.
     pub saturated_fraction: f64,
 }
 
@@ -99,10 +103,12 @@ impl ArmFitness {
         Ok(fitness)
     }
 
+    /// The test set.
     pub fn trajectories(&self) -> &[JointTrajectory] {
         &self.trajectories
     }
 
+    /// ISE of the PID alone, per trajectory.
     pub fn baseline_ise(&self) -> &[f64] {
         &self.baseline_ise
     }

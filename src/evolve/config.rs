@@ -9,13 +9,16 @@ use crate::error::{Error, Result};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// Everything `mm-evolve` can be told (`fixtures/defaults/evolve.toml` writes out every default).
 pub struct EvolveConfig {
     /// The scenario that supplies the plant, the controllers' settings and the rule bases whose
     /// antecedents are kept (relative to the config file). Unset: the default scenario.
     pub scenario: Option<PathBuf>,
     /// Every random draw derives from (seed, generation, index); `--seed` overrides it.
     pub seed: u64,
+    /// The GA for the precompensator.
     pub ga: GaConfig,
+    /// The EP for the platform controller.
     pub ep: EpConfig,
 }
 
@@ -32,6 +35,7 @@ impl Default for EvolveConfig {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
+/// How the GA picks parents.
 pub enum Selection {
     /// The best of `tournament_size` individuals drawn with replacement.
     Tournament,
@@ -41,8 +45,11 @@ pub enum Selection {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
+/// How two parents make a child.
 pub enum Crossover {
+    /// One cut: the first parent's genes up to it, the second's after.
     OnePoint,
+    /// Each gene from either parent with probability ½.
     Uniform,
 }
 
@@ -53,9 +60,13 @@ pub enum Crossover {
 pub struct GaConfig {
     /// D.
     pub population: usize,
+    /// Generations after the initial population.
     pub generations: usize,
+    /// Tournament or roulette.
     pub selection: Selection,
+    /// Contestants per tournament.
     pub tournament_size: usize,
+    /// One-point or uniform.
     pub crossover: Crossover,
     /// pcross: the chance that a child is a crossover of its two parents (else a copy of the
     /// first).
@@ -64,6 +75,7 @@ pub struct GaConfig {
     pub mutation_probability: f64,
     /// The best this many pass unchanged to the next generation.
     pub elite: usize,
+    /// Φ_F: the test set and its weights.
     pub fitness: ArmFitnessConfig,
 }
 
@@ -90,6 +102,7 @@ impl Default for GaConfig {
 pub struct ArmFitnessConfig {
     /// Added per unit of the fraction of joint steps whose torque hit its limit.
     pub saturation_penalty: f64,
+    /// The test set.
     pub trajectories: Vec<ArmTrajectory>,
 }
 
@@ -116,11 +129,17 @@ impl Default for ArmFitnessConfig {
 pub enum ArmTrajectory {
     /// The joint references the scenario's task produces (the network in kinematic
     /// coordination) over its first `duration_s`: the motion the controller must serve.
-    Scenario { duration_s: f64 },
+    Scenario {
+        /// How much of the scenario's references.
+        duration_s: f64,
+    },
     /// A minimum-jerk (quintic) move by `offset_rad` in `move_s`, then `hold_s` at rest.
     Move {
+        /// The move per joint.
         offset_rad: [f64; 3],
+        /// Duration of the move.
         move_s: f64,
+        /// Time at rest after it.
         hold_s: f64,
     },
 }
@@ -129,8 +148,11 @@ pub enum ArmTrajectory {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EpConfig {
+    /// μ, the parents kept.
     pub mu: usize,
+    /// λ, the offspring per generation.
     pub lambda: usize,
+    /// Generations after the initial population.
     pub generations: usize,
     /// σ of every consequent in the first population.
     pub initial_sigma_deg: f64,
@@ -139,6 +161,7 @@ pub struct EpConfig {
     /// The first population holds the base rule base's consequents (its terms' values) as
     /// one individual, beside μ − 1 random ones: evolution refines the expert's rules.
     pub include_base: bool,
+    /// f: the test set and its weights.
     pub fitness: PlatformFitnessConfig,
 }
 
@@ -160,15 +183,21 @@ impl Default for EpConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StartPose {
+    /// B's start, world x.
     pub x_m: f64,
+    /// B's start, world y.
     pub y_m: f64,
+    /// The start heading.
     pub heading_deg: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// A goal for B.
 pub struct Goal {
+    /// World x.
     pub x_m: f64,
+    /// World y.
     pub y_m: f64,
 }
 
@@ -177,8 +206,11 @@ pub struct Goal {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Track {
+    /// Where the goal starts.
     pub from: Goal,
+    /// Where it stops.
     pub to: Goal,
+    /// How fast it moves.
     pub speed_mps: f64,
 }
 
@@ -187,7 +219,9 @@ pub struct Track {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlatformFitnessConfig {
+    /// Start poses of the reaching runs.
     pub starts: Vec<StartPose>,
+    /// Goals of the reaching runs (every start to every goal).
     pub goals: Vec<Goal>,
     /// In the chapter's task the platform chases the network's reference a few millimetres
     /// ahead, where reaching runs (which end at `tolerance_m`) never test the rules.
@@ -202,6 +236,7 @@ pub struct PlatformFitnessConfig {
     pub scenario_weight_per_mm: f64,
     /// A run that has not come within `tolerance_m` of its goal by then failed.
     pub max_time_s: f64,
+    /// "Reached" means B within this of the goal.
     pub tolerance_m: f64,
     /// Weight of the path's excess length over the straight line (relative).
     pub path_weight: f64,
@@ -249,6 +284,7 @@ impl EvolveConfig {
         Ok(config)
     }
 
+    /// Parses a config; syntax errors and unknown keys name the line, bad values the field.
     pub fn parse(text: &str, path: &Path) -> Result<Self> {
         crate::error::parse_toml(text, path)
     }
@@ -258,50 +294,20 @@ impl EvolveConfig {
         toml::to_string(self).expect("a config always serialises")
     }
 
+    /// Every field in range; the first problem is reported, naming its dotted field.
     pub fn validate(&self, origin: &Path) -> Result<()> {
-        let err = |field: &str, message: String| Err(Error::invalid(origin, field, message));
-        let probability = |field: &str, p: f64| {
-            if (0.0..=1.0).contains(&p) {
-                Ok(())
-            } else {
-                err(field, format!("must be a probability in [0, 1], got {p}"))
-            }
-        };
-        let positive = |field: &str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                err(field, format!("must be a positive number, got {v}"))
-            }
-        };
-        let non_negative = |field: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                err(field, format!("must be a non-negative number, got {v}"))
-            }
-        };
-        let at_least = |field: &str, v: usize, min: usize| {
-            if v >= min {
-                Ok(())
-            } else {
-                err(field, format!("must be at least {min}, got {v}"))
-            }
-        };
-        let finite = |field: &str, v: f64| {
-            if v.is_finite() {
-                Ok(())
-            } else {
-                err(field, format!("must be a finite number, got {v}"))
-            }
-        };
+        let c = Check { origin };
+        self.validate_ga(&c)?;
+        self.validate_ep(&c)
+    }
 
+    fn validate_ga(&self, c: &Check) -> Result<()> {
         let ga = &self.ga;
-        at_least("ga.population", ga.population, 2)?;
-        at_least("ga.generations", ga.generations, 1)?;
-        at_least("ga.tournament_size", ga.tournament_size, 1)?;
+        c.at_least("ga.population", ga.population, 2)?;
+        c.at_least("ga.generations", ga.generations, 1)?;
+        c.at_least("ga.tournament_size", ga.tournament_size, 1)?;
         if ga.tournament_size > ga.population {
-            err(
+            c.err(
                 "ga.tournament_size",
                 format!(
                     "must not exceed ga.population ({}), got {}",
@@ -309,10 +315,10 @@ impl EvolveConfig {
                 ),
             )?;
         }
-        probability("ga.crossover_probability", ga.crossover_probability)?;
-        probability("ga.mutation_probability", ga.mutation_probability)?;
+        c.probability("ga.crossover_probability", ga.crossover_probability)?;
+        c.probability("ga.mutation_probability", ga.mutation_probability)?;
         if ga.elite >= ga.population {
-            err(
+            c.err(
                 "ga.elite",
                 format!(
                     "must be below ga.population ({}), got {}",
@@ -320,9 +326,9 @@ impl EvolveConfig {
                 ),
             )?;
         }
-        non_negative("ga.fitness.saturation_penalty", ga.fitness.saturation_penalty)?;
+        c.non_negative("ga.fitness.saturation_penalty", ga.fitness.saturation_penalty)?;
         if ga.fitness.trajectories.is_empty() {
-            err(
+            c.err(
                 "ga.fitness.trajectories",
                 "the test set is empty: give at least one trajectory".into(),
             )?;
@@ -330,54 +336,58 @@ impl EvolveConfig {
         for (k, t) in ga.fitness.trajectories.iter().enumerate() {
             let field = |name: &str| format!("ga.fitness.trajectories[{k}].{name}");
             match t {
-                ArmTrajectory::Scenario { duration_s } => positive(&field("duration_s"), *duration_s)?,
+                ArmTrajectory::Scenario { duration_s } => c.positive(&field("duration_s"), *duration_s)?,
                 ArmTrajectory::Move {
                     offset_rad,
                     move_s,
                     hold_s,
                 } => {
                     for v in offset_rad {
-                        finite(&field("offset_rad"), *v)?;
+                        c.finite(&field("offset_rad"), *v)?;
                     }
                     if offset_rad.iter().all(|v| *v == 0.0) {
-                        err(
+                        c.err(
                             &field("offset_rad"),
                             "is all zero: the move would not move the arm".into(),
                         )?;
                     }
-                    positive(&field("move_s"), *move_s)?;
-                    non_negative(&field("hold_s"), *hold_s)?;
+                    c.positive(&field("move_s"), *move_s)?;
+                    c.non_negative(&field("hold_s"), *hold_s)?;
                 }
             }
         }
 
+        Ok(())
+    }
+
+    fn validate_ep(&self, c: &Check) -> Result<()> {
         let ep = &self.ep;
-        at_least("ep.mu", ep.mu, 1)?;
-        at_least("ep.lambda", ep.lambda, 1)?;
-        at_least("ep.generations", ep.generations, 1)?;
-        positive("ep.initial_sigma_deg", ep.initial_sigma_deg)?;
-        positive("ep.min_sigma_deg", ep.min_sigma_deg)?;
+        c.at_least("ep.mu", ep.mu, 1)?;
+        c.at_least("ep.lambda", ep.lambda, 1)?;
+        c.at_least("ep.generations", ep.generations, 1)?;
+        c.positive("ep.initial_sigma_deg", ep.initial_sigma_deg)?;
+        c.positive("ep.min_sigma_deg", ep.min_sigma_deg)?;
         let f = &ep.fitness;
         if f.starts.is_empty() {
-            err(
+            c.err(
                 "ep.fitness.starts",
                 "the test set is empty: give at least one start pose".into(),
             )?;
         }
         if f.goals.is_empty() {
-            err(
+            c.err(
                 "ep.fitness.goals",
                 "the test set is empty: give at least one goal".into(),
             )?;
         }
         for (k, s) in f.starts.iter().enumerate() {
             for (name, v) in [("x_m", s.x_m), ("y_m", s.y_m), ("heading_deg", s.heading_deg)] {
-                finite(&format!("ep.fitness.starts[{k}].{name}"), v)?;
+                c.finite(&format!("ep.fitness.starts[{k}].{name}"), v)?;
             }
         }
         for (k, g) in f.goals.iter().enumerate() {
             for (name, v) in [("x_m", g.x_m), ("y_m", g.y_m)] {
-                finite(&format!("ep.fitness.goals[{k}].{name}"), v)?;
+                c.finite(&format!("ep.fitness.goals[{k}].{name}"), v)?;
             }
         }
         for (k, t) in f.tracks.iter().enumerate() {
@@ -388,20 +398,71 @@ impl EvolveConfig {
                 ("to.x_m", t.to.x_m),
                 ("to.y_m", t.to.y_m),
             ] {
-                finite(&field(name), v)?;
+                c.finite(&field(name), v)?;
             }
-            positive(&field("speed_mps"), t.speed_mps)?;
+            c.positive(&field("speed_mps"), t.speed_mps)?;
             if t.from == t.to {
-                err(&field("to"), "equals from: the goal would not move".into())?;
+                c.err(&field("to"), "equals from: the goal would not move".into())?;
             }
         }
-        non_negative("ep.fitness.track_weight", f.track_weight)?;
-        non_negative("ep.fitness.scenario_duration_s", f.scenario_duration_s)?;
-        non_negative("ep.fitness.scenario_weight_per_mm", f.scenario_weight_per_mm)?;
-        positive("ep.fitness.max_time_s", f.max_time_s)?;
-        positive("ep.fitness.tolerance_m", f.tolerance_m)?;
-        non_negative("ep.fitness.path_weight", f.path_weight)?;
-        non_negative("ep.fitness.failure_penalty", f.failure_penalty)?;
+        c.non_negative("ep.fitness.track_weight", f.track_weight)?;
+        c.non_negative("ep.fitness.scenario_duration_s", f.scenario_duration_s)?;
+        c.non_negative("ep.fitness.scenario_weight_per_mm", f.scenario_weight_per_mm)?;
+        c.positive("ep.fitness.max_time_s", f.max_time_s)?;
+        c.positive("ep.fitness.tolerance_m", f.tolerance_m)?;
+        c.non_negative("ep.fitness.path_weight", f.path_weight)?;
+        c.non_negative("ep.fitness.failure_penalty", f.failure_penalty)?;
         Ok(())
+    }
+}
+
+/// The range checks of [`EvolveConfig::validate`], each an error naming the field.
+struct Check<'a> {
+    origin: &'a Path,
+}
+
+impl Check<'_> {
+    fn err(&self, field: &str, message: String) -> Result<()> {
+        Err(Error::invalid(self.origin, field, message))
+    }
+
+    fn probability(&self, field: &str, p: f64) -> Result<()> {
+        if (0.0..=1.0).contains(&p) {
+            Ok(())
+        } else {
+            self.err(field, format!("must be a probability in [0, 1], got {p}"))
+        }
+    }
+
+    fn positive(&self, field: &str, v: f64) -> Result<()> {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            self.err(field, format!("must be a positive number, got {v}"))
+        }
+    }
+
+    fn non_negative(&self, field: &str, v: f64) -> Result<()> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(())
+        } else {
+            self.err(field, format!("must be a non-negative number, got {v}"))
+        }
+    }
+
+    fn at_least(&self, field: &str, v: usize, min: usize) -> Result<()> {
+        if v >= min {
+            Ok(())
+        } else {
+            self.err(field, format!("must be at least {min}, got {v}"))
+        }
+    }
+
+    fn finite(&self, field: &str, v: f64) -> Result<()> {
+        if v.is_finite() {
+            Ok(())
+        } else {
+            self.err(field, format!("must be a finite number, got {v}"))
+        }
     }
 }

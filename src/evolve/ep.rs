@@ -22,22 +22,32 @@ use crate::scenario::LoadedScenario;
 pub const CONSEQUENT_RANGE_DEG: (f64, f64) = (-90.0, 90.0);
 
 #[derive(Debug, Clone, PartialEq)]
+/// An EP individual: L consequents and their L standard deviations.
 pub struct Individual {
+    /// γ per rule, in [−90°, 90°].
     pub consequents_deg: Vec<f64>,
+    /// σ per rule, self-adapted.
     pub sigmas_deg: Vec<f64>,
 }
 
 #[derive(Debug, Clone)]
+/// The platform rule base to evolve and its fitness.
 pub struct EpProblem {
     base: FunctionBlock,
+    /// f.
     pub fitness: PlatformFitness,
 }
 
 #[derive(Debug, Clone)]
+/// The best rule base found and how the run went.
 pub struct EpOutcome {
+    /// The best individual.
     pub best: Individual,
+    /// Its cost.
     pub best_cost: f64,
+    /// It as a function block.
     pub block: FunctionBlock,
+    /// Fitness evaluations in all.
     pub evaluations: u64,
 }
 
@@ -88,16 +98,19 @@ impl EpProblem {
         block
     }
 
+    /// The rule base with these consequents, compiled.
     pub fn engine(&self, consequents_deg: &[f64]) -> Engine {
         Engine::new(&self.block(consequents_deg), std::path::Path::new("<ep>"))
             .expect("singleton consequents of a compiled rule base always compile")
     }
 
+    /// f of the rule base with these consequents.
     pub fn cost(&self, consequents_deg: &[f64]) -> f64 {
         self.fitness.cost(&self.engine(consequents_deg))
     }
 }
 
+/// Runs the (μ+λ)-EP of eq. (33); `on_generation` sees each generation.
 pub fn run(
     problem: &EpProblem,
     config: &EpConfig,

@@ -18,15 +18,20 @@ pub struct GaProblem {
     base: FunctionBlock,
     /// S_m: each output term's peak, in term order.
     alleles: Vec<f64>,
+    /// Φ_F.
     pub fitness: ArmFitness,
 }
 
 /// The best rule base found and how the run went.
 #[derive(Debug, Clone)]
 pub struct GaOutcome {
+    /// The best chromosome (indices into S_m).
     pub best_genes: Genes,
+    /// Its cost.
     pub best_cost: f64,
+    /// It as a function block.
     pub block: FunctionBlock,
+    /// Fitness evaluations in all.
     pub evaluations: u64,
 }
 
@@ -58,6 +63,7 @@ impl GaProblem {
         self.base.rule_blocks[0].rules.len()
     }
 
+    /// S_m: the values a gene can take.
     pub fn alleles(&self) -> &[f64] {
         &self.alleles
     }
@@ -68,6 +74,7 @@ impl GaProblem {
         rules.iter().map(|r| r.consequents[0].term as u8).collect()
     }
 
+    /// The rule base a chromosome encodes.
     pub fn block(&self, genes: &[u8]) -> FunctionBlock {
         let mut block = self.base.clone();
         for (rule, &g) in block.rule_blocks[0].rules.iter_mut().zip(genes) {
@@ -76,15 +83,18 @@ impl GaProblem {
         block
     }
 
+    /// That rule base, compiled.
     pub fn engine(&self, genes: &[u8]) -> Engine {
         Engine::new(&self.block(genes), std::path::Path::new("<ga>"))
             .expect("only consequent terms of a compiled rule base changed, to existing terms")
     }
 
+    /// Φ_F of a chromosome.
     pub fn cost(&self, genes: &[u8]) -> ArmCost {
         self.fitness.cost(&self.engine(genes))
     }
 
+    /// A chromosome's consequent values (for the recording).
     pub fn values(&self, genes: &[u8]) -> Vec<f64> {
         genes.iter().map(|&g| self.alleles[usize::from(g)]).collect()
     }

@@ -4,13 +4,14 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::config::EvolveConfig;
+use super::record::{EvolutionHeader, EvolutionRecorder};
 use super::{ep, ga, Generation};
 use crate::error::{Error, Result};
-use crate::record::create_output;
-use crate::record::evolution::{EvolutionHeader, EvolutionRecorder};
+use crate::fsutil::create_output;
 use crate::scenario::{LoadedScenario, RuleOverrides};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which rule base to evolve, and how.
 pub enum Algorithm {
     /// The GA for the arm precompensator.
     Ga,
@@ -19,6 +20,7 @@ pub enum Algorithm {
 }
 
 impl Algorithm {
+    /// "ga" or "ep", as the command line and the recording name it.
     pub fn name(self) -> &'static str {
         match self {
             Algorithm::Ga => "ga",
@@ -28,12 +30,17 @@ impl Algorithm {
 }
 
 #[derive(Debug, Clone)]
+/// What `mm-evolve` was asked to do.
 pub struct JobOptions {
+    /// GA or EP.
     pub algorithm: Algorithm,
     /// Unset: every default.
     pub config: Option<PathBuf>,
+    /// The evolved rule base's FCL file.
     pub out: PathBuf,
+    /// The MCAP recording of the generations, if wanted.
     pub record: Option<PathBuf>,
+    /// Fitness evaluations in parallel on this many threads (the result does not depend on it).
     pub threads: usize,
     /// Overrides the config's seed.
     pub seed: Option<u64>,
@@ -42,14 +49,21 @@ pub struct JobOptions {
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// What a run found.
 pub struct JobReport {
+    /// GA or EP.
     pub algorithm: Algorithm,
+    /// The seed used.
     pub seed: u64,
+    /// The last generation.
     pub generations: u32,
+    /// Fitness evaluations in all.
     pub evaluations: u64,
     /// Fitness (a cost) of the scenario's rule base and of the evolved one.
     pub base_fitness: f64,
+    /// The best cost found.
     pub best_fitness: f64,
+    /// The base rule base's file.
     pub base_origin: PathBuf,
 }
 
@@ -84,10 +98,6 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         .unwrap_or_else(|| PathBuf::from("<default>"));
     // The problem is built (and the test set checked) before any output is opened, so a
     // config the fitness cannot use leaves no empty files behind.
-    enum Problem {
-        Ga(Box<ga::GaProblem>),
-        Ep(Box<ep::EpProblem>),
-    }
     let (problem, base) = match options.algorithm {
         Algorithm::Ga => (
             Problem::Ga(Box::new(ga::GaProblem::new(
@@ -133,43 +143,16 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         progress(g);
     };
     let threads = options.threads.max(1);
-    let (block, base_fitness, best_fitness, evaluations, describe) = match &problem {
-        Problem::Ga(problem) => {
-            let base_fitness = problem.fitness.cost(&base.engine).total;
-            let outcome = ga::run(problem, &config.ga, config.seed, threads, &mut on_generation);
-            let c = &config.ga;
-            let describe = format!(
-                "GA, eq. (28): D = {}, {} generations, {:?} selection, {:?} crossover (p = {}), mutation p = {}, elite {}",
-                c.population, c.generations, c.selection, c.crossover, c.crossover_probability, c.mutation_probability, c.elite
-            );
-            (
-                outcome.block,
-                base_fitness,
-                outcome.best_cost,
-                outcome.evaluations,
-                describe,
-            )
-        }
-        Problem::Ep(problem) => {
-            let base_fitness = problem.fitness.cost(&base.engine);
-            let outcome = ep::run(problem, &config.ep, config.seed, threads, &mut on_generation);
-            let c = &config.ep;
-            let describe = format!(
-                "(mu+lambda)-EP, eq. (33): mu = {}, lambda = {}, {} generations, initial sigma {} deg",
-                c.mu, c.lambda, c.generations, c.initial_sigma_deg
-            );
-            (
-                outcome.block,
-                base_fitness,
-                outcome.best_cost,
-                outcome.evaluations,
-                describe,
-            )
-        }
-    };
+    let Evolved {
+        block,
+        base_fitness,
+        best_fitness,
+        evaluations,
+        describe,
+    } = evolve(&problem, &config, &base.engine, threads, &mut on_generation);
     let text = format!(
         "(* Evolved by {} {}: {describe}; seed {}.\n   Fitness (a cost, lower is better) {best_fitness:.6}; the base rule base {} has {base_fitness:.6}.\n   Antecedents and terms are the base's. *)\n{}",
-        crate::record::program_version(),
+        crate::format::program_version(),
         options.algorithm.name(),
         config.seed,
         base.origin.display(),
@@ -194,4 +177,60 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         best_fitness,
         base_origin: base.origin.clone(),
     })
+}
+
+/// The problem, built (and its test set checked) before any output is opened, so a config
+/// the fitness cannot use leaves no empty files behind.
+enum Problem {
+    Ga(Box<ga::GaProblem>),
+    Ep(Box<ep::EpProblem>),
+}
+
+/// What a run found, and how it was run, for the FCL header.
+struct Evolved {
+    block: crate::fuzzy::FunctionBlock,
+    base_fitness: f64,
+    best_fitness: f64,
+    evaluations: u64,
+    describe: String,
+}
+
+/// Runs the GA or the EP; `base` is the rule base the problem starts from, scored too.
+fn evolve(
+    problem: &Problem,
+    config: &EvolveConfig,
+    base: &crate::fuzzy::Engine,
+    threads: usize,
+    on_generation: &mut dyn FnMut(&Generation),
+) -> Evolved {
+    // Each arm: the base's cost first, then the run, then how it was run.
+    let (base_fitness, (block, best_fitness, evaluations), describe) = match problem {
+        Problem::Ga(problem) => {
+            let base_fitness = problem.fitness.cost(base).total;
+            let o = ga::run(problem, &config.ga, config.seed, threads, on_generation);
+            let c = &config.ga;
+            let describe = format!(
+                "GA, eq. (28): D = {}, {} generations, {:?} selection, {:?} crossover (p = {}), mutation p = {}, elite {}",
+                c.population, c.generations, c.selection, c.crossover, c.crossover_probability, c.mutation_probability, c.elite
+            );
+            (base_fitness, (o.block, o.best_cost, o.evaluations), describe)
+        }
+        Problem::Ep(problem) => {
+            let base_fitness = problem.fitness.cost(base);
+            let o = ep::run(problem, &config.ep, config.seed, threads, on_generation);
+            let c = &config.ep;
+            let describe = format!(
+                "(mu+lambda)-EP, eq. (33): mu = {}, lambda = {}, {} generations, initial sigma {} deg",
+                c.mu, c.lambda, c.generations, c.initial_sigma_deg
+            );
+            (base_fitness, (o.block, o.best_cost, o.evaluations), describe)
+        }
+    };
+    Evolved {
+        block,
+        base_fitness,
+        best_fitness,
+        evaluations,
+        describe,
+    }
 }

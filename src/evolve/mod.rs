@@ -14,6 +14,7 @@ pub mod job;
 pub mod parallel;
 pub mod platform;
 pub mod random;
+pub mod record;
 
 pub use config::EvolveConfig;
 
@@ -24,8 +25,11 @@ pub struct Generation {
     pub generation: u32,
     /// Fitness evaluations so far, this generation's included.
     pub evaluations: u64,
+    /// Lowest cost of the generation.
     pub best: f64,
+    /// Mean cost, summed in index order.
     pub mean: f64,
+    /// Highest cost.
     pub worst: f64,
     /// GA: mean pairwise Hamming distance / l; EP: mean per-consequent standard deviation
     /// across the population [deg].

@@ -20,6 +20,7 @@ use crate::model::PlatformParams;
 use crate::scenario::LoadedScenario;
 
 #[derive(Debug, Clone)]
+/// f, the platform controller's fitness: reaching, tracking and closed-loop runs.
 pub struct PlatformFitness {
     loaded: LoadedScenario,
     runs: Vec<Run>,
@@ -40,13 +41,18 @@ struct Run {
 pub struct Reach {
     /// Time of arrival; `None` when the run failed.
     pub reached_s: Option<f64>,
+    /// Length of B's path.
     pub path_length_m: f64,
+    /// The straight-line distance.
     pub straight_m: f64,
+    /// Distance left at the end.
     pub final_distance_m: f64,
+    /// The run's cost.
     pub cost: f64,
 }
 
 impl PlatformFitness {
+    /// The test set of `config`, for the scenario's platform.
     pub fn new(loaded: &LoadedScenario, config: &PlatformFitnessConfig) -> Self {
         let mut runs = Vec::new();
         for s in &config.starts {
@@ -70,6 +76,7 @@ impl PlatformFitness {
         }
     }
 
+    /// Runs per evaluation.
     pub fn run_count(&self) -> usize {
         self.runs.len() + self.config.tracks.len() + usize::from(self.config.scenario_duration_s > 0.0)
     }

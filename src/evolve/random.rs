@@ -1,4 +1,4 @@
-//! Random streams for evolution that do not depend on the thread count (DESIGN.md §4).
+//! Random streams for evolution that do not depend on the thread count (ARCHITECTURE.md, "Determinism").
 //!
 //! Every individual's randomness comes from its own stream, keyed by (seed, generation,
 //! index): ChaCha8 with a key derived from the seed and the stream number
@@ -10,6 +10,7 @@
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// One random stream per (seed, generation, index), independent of which thread draws it.
 pub struct Stream(ChaCha8Rng);
 
 /// SplitMix64: spreads a 64-bit seed over the 256-bit ChaCha key.
@@ -22,6 +23,7 @@ fn splitmix64(state: &mut u64) -> u64 {
 }
 
 impl Stream {
+    /// The stream of individual `index` in `generation` of a run seeded with `seed`.
     pub fn new(seed: u64, generation: u32, index: u32) -> Self {
         let mut state = seed;
         let mut key = [0u8; 32];

@@ -68,6 +68,7 @@ struct CompiledOutput {
 }
 
 #[derive(Debug, Clone)]
+/// A rule base compiled for evaluation without allocation: flat term, rule and antecedent tables, rules indexed by their first term.
 pub struct Engine {
     input_count: usize,
     input_term_offset: Vec<usize>,
@@ -96,25 +97,7 @@ impl Engine {
     /// Compiles a function block. `origin` names the file in errors.
     pub fn new(fb: &FunctionBlock, origin: &Path) -> Result<Engine> {
         let invalid = |field: String, message: String| Error::invalid(origin, field, message);
-        let mut input_term_offset = vec![0];
-        let mut input_terms = Vec::new();
-        let mut points = Vec::new();
-        for v in &fb.inputs {
-            for t in &v.terms {
-                input_terms.push(match &t.membership {
-                    Membership::Singleton(x) => InputTerm::Singleton(*x),
-                    Membership::Points(p) => {
-                        let start = points.len() as u32;
-                        points.extend_from_slice(p);
-                        InputTerm::Points {
-                            start,
-                            len: p.len() as u32,
-                        }
-                    }
-                });
-            }
-            input_term_offset.push(input_terms.len());
-        }
+        let (input_term_offset, input_terms, points) = compile_inputs(fb);
         if input_terms.len() > MAX_TERMS_TOTAL {
             return Err(invalid(
                 "FUZZIFY".into(),
@@ -137,91 +120,14 @@ impl Engine {
             ));
         }
 
-        let mut rules = Vec::new();
-        let mut antecedents = Vec::new();
-        let mut consequents = Vec::new();
-        let mut activation: Vec<Option<Activation>> = vec![None; fb.outputs.len()];
-        for block in &fb.rule_blocks {
-            for r in &block.rules {
-                let antecedent_start = antecedents.len() as u32;
-                for a in &r.antecedents {
-                    antecedents.push(((input_term_offset[a.input] + a.term) as u32, a.negated));
-                }
-                let consequent_start = consequents.len() as u32;
-                for c in &r.consequents {
-                    consequents.push((output_term_offset[c.output] + c.term) as u32);
-                    match activation[c.output] {
-                        None => activation[c.output] = Some(block.activation),
-                        Some(a) if a == block.activation => {}
-                        Some(_) => {
-                            return Err(invalid(
-                                format!("RULEBLOCK {}", block.name),
-                                format!(
-                                    "output `{}` is fed by rule blocks with different ACT methods",
-                                    fb.outputs[c.output].name
-                                ),
-                            ))
-                        }
-                    }
-                }
-                rules.push(CompiledRule {
-                    antecedent_start,
-                    antecedent_len: r.antecedents.len() as u32,
-                    consequent_start,
-                    consequent_len: r.consequents.len() as u32,
-                    connective: r.connective,
-                    and: block.and,
-                    or: block.or,
-                    weight: r.weight,
-                });
-            }
-        }
+        let (rules, antecedents, consequents, activation) =
+            compile_rules(fb, &input_term_offset, &output_term_offset).map_err(|(f, m)| invalid(f, m))?;
 
-        let mut outputs = Vec::new();
-        for (k, v) in fb.outputs.iter().enumerate() {
-            let mut out = CompiledOutput {
-                method: v.method,
-                activation: activation[k].unwrap_or(Activation::Min),
-                default: v.default.unwrap_or(f64::NAN),
-                term_offset: output_term_offset[k],
-                term_count: v.terms.len(),
-                singletons: Vec::new(),
-                intervals: Vec::new(),
-                pieces: Vec::new(),
-            };
-            match v.method {
-                Defuzzification::Cogs => {
-                    for t in &v.terms {
-                        out.singletons.push(t.membership.peak());
-                    }
-                }
-                Defuzzification::Cog => {
-                    compile_cog(v, &mut out).map_err(|m| invalid(format!("DEFUZZIFY {}", v.name), m))?;
-                }
-            }
-            outputs.push(out);
-        }
+        let outputs =
+            compile_outputs(fb, &activation, &output_term_offset).map_err(|(f, m)| invalid(f, m))?;
 
-        let mut by_first: Vec<Vec<(u32, u32)>> = vec![Vec::new(); input_terms.len()];
-        let mut always = Vec::new();
-        for (k, r) in rules.iter().enumerate() {
-            let ants =
-                &antecedents[r.antecedent_start as usize..(r.antecedent_start + r.antecedent_len) as usize];
-            let second = match ants.get(1) {
-                Some(&(t, false)) => t,
-                _ => NO_TERM,
-            };
-            match (r.connective, ants.first()) {
-                (Connective::And, Some(&(t, false))) => by_first[t as usize].push((k as u32, second)),
-                _ => always.push(k as u32),
-            }
-        }
-        let mut by_first_offset = vec![0u32];
-        let mut by_first_term = Vec::new();
-        for list in &by_first {
-            by_first_term.extend_from_slice(list);
-            by_first_offset.push(by_first_term.len() as u32);
-        }
+        let (by_first_offset, by_first_term, always) =
+            index_by_first_term(&rules, &antecedents, input_terms.len());
 
         Ok(Engine {
             by_first_offset,
@@ -239,14 +145,17 @@ impl Engine {
         })
     }
 
+    /// How many inputs [`Engine::eval`] takes.
     pub fn input_count(&self) -> usize {
         self.input_count
     }
 
+    /// How many outputs it writes.
     pub fn output_count(&self) -> usize {
         self.outputs.len()
     }
 
+    /// How many rules, in file order (the length of a firing-strength buffer).
     pub fn rule_count(&self) -> usize {
         self.rules.len()
     }
@@ -610,4 +519,156 @@ fn insertion_sort(xs: &mut [f64]) {
         }
         xs[j] = v;
     }
+}
+
+/// Input terms flattened across inputs: each input's first term index, the terms, and the
+/// points of every point-form term back to back.
+fn compile_inputs(fb: &FunctionBlock) -> (Vec<usize>, Vec<InputTerm>, Vec<(f64, f64)>) {
+    let mut input_term_offset = vec![0];
+    let mut input_terms = Vec::new();
+    let mut points = Vec::new();
+    for v in &fb.inputs {
+        for t in &v.terms {
+            input_terms.push(match &t.membership {
+                Membership::Singleton(x) => InputTerm::Singleton(*x),
+                Membership::Points(p) => {
+                    let start = points.len() as u32;
+                    points.extend_from_slice(p);
+                    InputTerm::Points {
+                        start,
+                        len: p.len() as u32,
+                    }
+                }
+            });
+        }
+        input_term_offset.push(input_terms.len());
+    }
+    (input_term_offset, input_terms, points)
+}
+
+/// A field and a message, for [`Error::invalid`] once the origin is known.
+type Refusal = (String, String);
+
+/// Rules with their antecedents and consequents as flat term indices, and each output's
+/// activation method (all rule blocks feeding an output must agree).
+#[allow(clippy::type_complexity)]
+fn compile_rules(
+    fb: &FunctionBlock,
+    input_term_offset: &[usize],
+    output_term_offset: &[usize],
+) -> std::result::Result<
+    (
+        Vec<CompiledRule>,
+        Vec<(u32, bool)>,
+        Vec<u32>,
+        Vec<Option<Activation>>,
+    ),
+    Refusal,
+> {
+    let mut rules = Vec::new();
+    let mut antecedents = Vec::new();
+    let mut consequents = Vec::new();
+    let mut activation: Vec<Option<Activation>> = vec![None; fb.outputs.len()];
+    for block in &fb.rule_blocks {
+        for r in &block.rules {
+            let antecedent_start = antecedents.len() as u32;
+            for a in &r.antecedents {
+                antecedents.push(((input_term_offset[a.input] + a.term) as u32, a.negated));
+            }
+            let consequent_start = consequents.len() as u32;
+            for c in &r.consequents {
+                consequents.push((output_term_offset[c.output] + c.term) as u32);
+                match activation[c.output] {
+                    None => activation[c.output] = Some(block.activation),
+                    Some(a) if a == block.activation => {}
+                    Some(_) => {
+                        return Err((
+                            format!("RULEBLOCK {}", block.name),
+                            format!(
+                                "output `{}` is fed by rule blocks with different ACT methods",
+                                fb.outputs[c.output].name
+                            ),
+                        ))
+                    }
+                }
+            }
+            rules.push(CompiledRule {
+                antecedent_start,
+                antecedent_len: r.antecedents.len() as u32,
+                consequent_start,
+                consequent_len: r.consequents.len() as u32,
+                connective: r.connective,
+                and: block.and,
+                or: block.or,
+                weight: r.weight,
+            });
+        }
+    }
+
+    Ok((rules, antecedents, consequents, activation))
+}
+
+/// Each output's defuzzifier: singleton values for COGS, the exact-COG pieces for COG.
+fn compile_outputs(
+    fb: &FunctionBlock,
+    activation: &[Option<Activation>],
+    output_term_offset: &[usize],
+) -> std::result::Result<Vec<CompiledOutput>, Refusal> {
+    let mut outputs = Vec::new();
+    for (k, v) in fb.outputs.iter().enumerate() {
+        let mut out = CompiledOutput {
+            method: v.method,
+            activation: activation[k].unwrap_or(Activation::Min),
+            default: v.default.unwrap_or(f64::NAN),
+            term_offset: output_term_offset[k],
+            term_count: v.terms.len(),
+            singletons: Vec::new(),
+            intervals: Vec::new(),
+            pieces: Vec::new(),
+        };
+        match v.method {
+            Defuzzification::Cogs => {
+                for t in &v.terms {
+                    out.singletons.push(t.membership.peak());
+                }
+            }
+            Defuzzification::Cog => {
+                compile_cog(v, &mut out).map_err(|m| (format!("DEFUZZIFY {}", v.name), m))?;
+            }
+        }
+        outputs.push(out);
+    }
+
+    Ok(outputs)
+}
+
+/// Rules indexed by their first antecedent's term (AND rules with a plain first antecedent),
+/// so evaluation visits only rules whose first term is active; the rest are always visited.
+fn index_by_first_term(
+    rules: &[CompiledRule],
+    antecedents: &[(u32, bool)],
+    input_term_count: usize,
+) -> (Vec<u32>, Vec<(u32, u32)>, Vec<u32>) {
+    let mut by_first: Vec<Vec<(u32, u32)>> = vec![Vec::new(); input_term_count];
+    let mut always = Vec::new();
+    for (k, r) in rules.iter().enumerate() {
+        let ants =
+            &antecedents[r.antecedent_start as usize..(r.antecedent_start + r.antecedent_len) as usize];
+        let second = match ants.get(1) {
+            Some(&(t, false)) => t,
+            _ => NO_TERM,
+        };
+        match (r.connective, ants.first()) {
+            (Connective::And, Some(&(t, false))) => by_first[t as usize].push((k as u32, second)),
+            _ => always.push(k as u32),
+        }
+    }
+    let mut by_first_offset = vec![0u32];
+    let mut by_first_term = Vec::new();
+    for list in &by_first {
+        by_first_term.extend_from_slice(list);
+        by_first_offset.push(by_first_term.len() as u32);
+    }
+
+    (by_first_offset, by_first_term, always)
 }

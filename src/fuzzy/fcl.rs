@@ -165,6 +165,16 @@ struct PendingOutput {
     var: OutputVariable,
 }
 
+/// What a function block has declared so far: names in order (terms arrive later in FUZZIFY /
+/// DEFUZZIFY blocks), which have had their block, and where.
+#[derive(Default)]
+struct Declarations {
+    outputs: Vec<PendingOutput>,
+    input_declared: Vec<bool>,
+    output_declared: Vec<bool>,
+    places: Places,
+}
+
 impl<'a> Parser<'a> {
     fn error_at(&self, line: usize, column: usize, message: impl Into<String>) -> Error {
         Error::Parse {
@@ -297,135 +307,21 @@ impl<'a> Parser<'a> {
             outputs: Vec::new(),
             rule_blocks: Vec::new(),
         };
-        let mut places = Places::default();
-        // Declared names in order; terms arrive later in FUZZIFY / DEFUZZIFY blocks.
-        let mut pending_outputs: Vec<PendingOutput> = Vec::new();
-        let mut input_declared: Vec<bool> = Vec::new();
-        let mut output_declared: Vec<bool> = Vec::new();
+        let mut d = Declarations::default();
         loop {
             let (line, column) = self.here();
             if self.eat_keyword("END_FUNCTION_BLOCK") {
                 break;
             } else if self.eat_keyword("VAR_INPUT") {
-                while !self.eat_keyword("END_VAR") {
-                    let (l, c) = self.here();
-                    let name = self.var_decl()?;
-                    if fb.input_index(&name).is_some() {
-                        return Err(self.error_at(l, c, format!("input `{name}` is declared twice")));
-                    }
-                    fb.inputs.push(InputVariable {
-                        name,
-                        terms: Vec::new(),
-                        range: None,
-                    });
-                    input_declared.push(false);
-                    places.fuzzify.push((l, c));
-                }
+                self.var_inputs(&mut fb, &mut d)?;
             } else if self.eat_keyword("VAR_OUTPUT") {
-                while !self.eat_keyword("END_VAR") {
-                    let (l, c) = self.here();
-                    let name = self.var_decl()?;
-                    if pending_outputs
-                        .iter()
-                        .any(|o| o.var.name.eq_ignore_ascii_case(&name))
-                    {
-                        return Err(self.error_at(l, c, format!("output `{name}` is declared twice")));
-                    }
-                    pending_outputs.push(PendingOutput {
-                        var: OutputVariable {
-                            name,
-                            terms: Vec::new(),
-                            method: Defuzzification::Cog,
-                            default: Some(0.0),
-                            range: None,
-                        },
-                    });
-                    output_declared.push(false);
-                    places.defuzzify.push((l, c));
-                }
+                self.var_outputs(&mut d)?;
             } else if self.eat_keyword("FUZZIFY") {
-                let name = self.ident("an input name")?;
-                let Some(i) = fb.input_index(&name) else {
-                    return Err(self.error_at(line, column, format!("FUZZIFY `{name}`: no such VAR_INPUT")));
-                };
-                if input_declared[i] {
-                    return Err(self.error_at(line, column, format!("input `{name}` is fuzzified twice")));
-                }
-                input_declared[i] = true;
-                places.fuzzify[i] = (line, column);
-                while !self.eat_keyword("END_FUZZIFY") {
-                    if self.eat_keyword("TERM") {
-                        let term = self.term()?;
-                        fb.inputs[i].terms.push(term);
-                    } else if self.eat_keyword("RANGE") {
-                        fb.inputs[i].range = Some(self.range()?);
-                    } else if self.eat_keyword("LOCK") || self.eat_keyword("ENABLED") {
-                        self.skip_statement();
-                    } else {
-                        return Err(self.error(format!(
-                            "expected `TERM`, `RANGE` or `END_FUZZIFY`, found {}",
-                            self.describe_current()
-                        )));
-                    }
-                }
+                self.fuzzify(&mut fb, &mut d, (line, column))?;
             } else if self.eat_keyword("DEFUZZIFY") {
-                let name = self.ident("an output name")?;
-                let Some(i) = pending_outputs
-                    .iter()
-                    .position(|o| o.var.name.eq_ignore_ascii_case(&name))
-                else {
-                    return Err(self.error_at(
-                        line,
-                        column,
-                        format!("DEFUZZIFY `{name}`: no such VAR_OUTPUT"),
-                    ));
-                };
-                if output_declared[i] {
-                    return Err(self.error_at(line, column, format!("output `{name}` is defuzzified twice")));
-                }
-                output_declared[i] = true;
-                places.defuzzify[i] = (line, column);
-                while !self.eat_keyword("END_DEFUZZIFY") {
-                    let out = &mut pending_outputs[i];
-                    if self.eat_keyword("TERM") {
-                        let term = self.term()?;
-                        pending_outputs[i].var.terms.push(term);
-                    } else if self.eat_keyword("METHOD") {
-                        out.var.method = self.operator(
-                            "METHOD",
-                            &[
-                                ("COG", "CENTROID", Defuzzification::Cog),
-                                ("COGS", "WEIGHTEDAVERAGE", Defuzzification::Cogs),
-                            ],
-                        )?;
-                    } else if self.eat_keyword("ACCU") {
-                        self.accu()?;
-                    } else if self.eat_keyword("DEFAULT") {
-                        self.expect_punct(":=")?;
-                        let default = if self.eat_keyword("NC") || self.eat_keyword("nan") {
-                            None
-                        } else {
-                            Some(self.number()?)
-                        };
-                        pending_outputs[i].var.default = default;
-                        // fuzzylite writes `DEFAULT := 0.000 | NC;`
-                        if self.eat_punct_pipe() {
-                            self.eat_keyword("NC");
-                        }
-                        self.expect_punct(";")?;
-                    } else if self.eat_keyword("RANGE") {
-                        pending_outputs[i].var.range = Some(self.range()?);
-                    } else if self.eat_keyword("LOCK") || self.eat_keyword("ENABLED") {
-                        self.skip_statement();
-                    } else {
-                        return Err(self.error(format!(
-                            "expected `TERM`, `METHOD`, `ACCU`, `DEFAULT`, `RANGE` or `END_DEFUZZIFY`, found {}",
-                            self.describe_current()
-                        )));
-                    }
-                }
+                self.defuzzify(&mut d, (line, column))?;
             } else if self.eat_keyword("RULEBLOCK") {
-                let outputs: Vec<OutputVariable> = pending_outputs.iter().map(|o| o.var.clone()).collect();
+                let outputs: Vec<OutputVariable> = d.outputs.iter().map(|o| o.var.clone()).collect();
                 let block = self.rule_block(&fb, &outputs)?;
                 fb.rule_blocks.push(block);
             } else {
@@ -441,9 +337,142 @@ impl<'a> Parser<'a> {
                 self.describe_current()
             )));
         }
-        fb.outputs = pending_outputs.into_iter().map(|o| o.var).collect();
-        self.validate(&fb, &places)?;
+        fb.outputs = d.outputs.into_iter().map(|o| o.var).collect();
+        self.validate(&fb, &d.places)?;
         Ok(fb)
+    }
+
+    /// `VAR_INPUT ... END_VAR`: declares inputs, whose terms come in FUZZIFY.
+    fn var_inputs(&mut self, fb: &mut FunctionBlock, d: &mut Declarations) -> Result<()> {
+        while !self.eat_keyword("END_VAR") {
+            let (l, c) = self.here();
+            let name = self.var_decl()?;
+            if fb.input_index(&name).is_some() {
+                return Err(self.error_at(l, c, format!("input `{name}` is declared twice")));
+            }
+            fb.inputs.push(InputVariable {
+                name,
+                terms: Vec::new(),
+                range: None,
+            });
+            d.input_declared.push(false);
+            d.places.fuzzify.push((l, c));
+        }
+        Ok(())
+    }
+
+    /// `VAR_OUTPUT ... END_VAR`: declares outputs, whose terms come in DEFUZZIFY.
+    fn var_outputs(&mut self, d: &mut Declarations) -> Result<()> {
+        while !self.eat_keyword("END_VAR") {
+            let (l, c) = self.here();
+            let name = self.var_decl()?;
+            if d.outputs.iter().any(|o| o.var.name.eq_ignore_ascii_case(&name)) {
+                return Err(self.error_at(l, c, format!("output `{name}` is declared twice")));
+            }
+            d.outputs.push(PendingOutput {
+                var: OutputVariable {
+                    name,
+                    terms: Vec::new(),
+                    method: Defuzzification::Cog,
+                    default: Some(0.0),
+                    range: None,
+                },
+            });
+            d.output_declared.push(false);
+            d.places.defuzzify.push((l, c));
+        }
+        Ok(())
+    }
+
+    /// `FUZZIFY name ... END_FUZZIFY` (after the keyword at `at`).
+    fn fuzzify(
+        &mut self,
+        fb: &mut FunctionBlock,
+        d: &mut Declarations,
+        (line, column): (usize, usize),
+    ) -> Result<()> {
+        let name = self.ident("an input name")?;
+        let Some(i) = fb.input_index(&name) else {
+            return Err(self.error_at(line, column, format!("FUZZIFY `{name}`: no such VAR_INPUT")));
+        };
+        if d.input_declared[i] {
+            return Err(self.error_at(line, column, format!("input `{name}` is fuzzified twice")));
+        }
+        d.input_declared[i] = true;
+        d.places.fuzzify[i] = (line, column);
+        while !self.eat_keyword("END_FUZZIFY") {
+            if self.eat_keyword("TERM") {
+                let term = self.term()?;
+                fb.inputs[i].terms.push(term);
+            } else if self.eat_keyword("RANGE") {
+                fb.inputs[i].range = Some(self.range()?);
+            } else if self.eat_keyword("LOCK") || self.eat_keyword("ENABLED") {
+                self.skip_statement();
+            } else {
+                return Err(self.error(format!(
+                    "expected `TERM`, `RANGE` or `END_FUZZIFY`, found {}",
+                    self.describe_current()
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// `DEFUZZIFY name ... END_DEFUZZIFY` (after the keyword at `at`).
+    fn defuzzify(&mut self, d: &mut Declarations, (line, column): (usize, usize)) -> Result<()> {
+        let name = self.ident("an output name")?;
+        let Some(i) = d
+            .outputs
+            .iter()
+            .position(|o| o.var.name.eq_ignore_ascii_case(&name))
+        else {
+            return Err(self.error_at(line, column, format!("DEFUZZIFY `{name}`: no such VAR_OUTPUT")));
+        };
+        if d.output_declared[i] {
+            return Err(self.error_at(line, column, format!("output `{name}` is defuzzified twice")));
+        }
+        d.output_declared[i] = true;
+        d.places.defuzzify[i] = (line, column);
+        while !self.eat_keyword("END_DEFUZZIFY") {
+            let out = &mut d.outputs[i];
+            if self.eat_keyword("TERM") {
+                let term = self.term()?;
+                d.outputs[i].var.terms.push(term);
+            } else if self.eat_keyword("METHOD") {
+                out.var.method = self.operator(
+                    "METHOD",
+                    &[
+                        ("COG", "CENTROID", Defuzzification::Cog),
+                        ("COGS", "WEIGHTEDAVERAGE", Defuzzification::Cogs),
+                    ],
+                )?;
+            } else if self.eat_keyword("ACCU") {
+                self.accu()?;
+            } else if self.eat_keyword("DEFAULT") {
+                self.expect_punct(":=")?;
+                let default = if self.eat_keyword("NC") || self.eat_keyword("nan") {
+                    None
+                } else {
+                    Some(self.number()?)
+                };
+                d.outputs[i].var.default = default;
+                // fuzzylite writes `DEFAULT := 0.000 | NC;`
+                if self.eat_punct_pipe() {
+                    self.eat_keyword("NC");
+                }
+                self.expect_punct(";")?;
+            } else if self.eat_keyword("RANGE") {
+                d.outputs[i].var.range = Some(self.range()?);
+            } else if self.eat_keyword("LOCK") || self.eat_keyword("ENABLED") {
+                self.skip_statement();
+            } else {
+                return Err(self.error(format!(
+                    "expected `TERM`, `METHOD`, `ACCU`, `DEFAULT`, `RANGE` or `END_DEFUZZIFY`, found {}",
+                    self.describe_current()
+                )));
+            }
+        }
+        Ok(())
     }
 
     /// `|` only appears in fuzzylite's `DEFAULT := x | NC;`.
@@ -809,22 +838,6 @@ pub fn write(fb: &FunctionBlock) -> String {
         let _ = writeln!(s, "    {} : REAL;", v.name);
     }
     s.push_str("END_VAR\n");
-    let write_terms = |s: &mut String, terms: &[Term]| {
-        for t in terms {
-            let _ = write!(s, "    TERM {} :=", t.name);
-            match &t.membership {
-                Membership::Singleton(v) => {
-                    let _ = write!(s, " {}", format_number(*v));
-                }
-                Membership::Points(points) => {
-                    for (x, y) in points {
-                        let _ = write!(s, " ({}, {})", format_number(*x), format_number(*y));
-                    }
-                }
-            }
-            s.push_str(";\n");
-        }
-    };
     for v in &fb.inputs {
         let _ = writeln!(s, "\nFUZZIFY {}", v.name);
         write_terms(&mut s, &v.terms);
@@ -863,61 +876,92 @@ pub fn write(fb: &FunctionBlock) -> String {
         s.push_str("END_DEFUZZIFY\n");
     }
     for b in &fb.rule_blocks {
-        let _ = writeln!(
-            s,
-            "\nRULEBLOCK {}",
-            if b.name.is_empty() { "rules" } else { &b.name }
-        );
-        let and = match b.and {
-            AndMethod::Min => "MIN",
-            AndMethod::Prod => "PROD",
-        };
-        let or = match b.or {
-            OrMethod::Max => "MAX",
-            OrMethod::Asum => "ASUM",
-        };
-        let act = match b.activation {
-            Activation::Min => "MIN",
-            Activation::Prod => "PROD",
-        };
-        let _ = writeln!(
-            s,
-            "    AND : {and};\n    OR : {or};\n    ACT : {act};\n    ACCU : MAX;"
-        );
-        for r in &b.rules {
-            let _ = write!(s, "    RULE {} : IF ", r.label);
-            let conn = match r.connective {
-                Connective::And => " AND ",
-                Connective::Or => " OR ",
-            };
-            for (k, a) in r.antecedents.iter().enumerate() {
-                if k > 0 {
-                    s.push_str(conn);
-                }
-                let input = &fb.inputs[a.input];
-                let _ = write!(
-                    s,
-                    "{} IS {}{}",
-                    input.name,
-                    if a.negated { "NOT " } else { "" },
-                    input.terms[a.term].name
-                );
-            }
-            s.push_str(" THEN ");
-            for (k, c) in r.consequents.iter().enumerate() {
-                if k > 0 {
-                    s.push_str(", ");
-                }
-                let output = &fb.outputs[c.output];
-                let _ = write!(s, "{} IS {}", output.name, output.terms[c.term].name);
-            }
-            if r.weight != 1.0 {
-                let _ = write!(s, " WITH {}", format_number(r.weight));
-            }
-            s.push_str(";\n");
-        }
-        s.push_str("END_RULEBLOCK\n");
+        write_rule_block(&mut s, fb, b);
     }
     s.push_str("\nEND_FUNCTION_BLOCK\n");
     s
+}
+
+/// Every term of a variable, numbers written to read back to the same bits.
+fn write_terms(s: &mut String, terms: &[Term]) {
+    use std::fmt::Write;
+    for t in terms {
+        let _ = write!(s, "    TERM {} :=", t.name);
+        match &t.membership {
+            Membership::Singleton(v) => {
+                let _ = write!(s, " {}", format_number(*v));
+            }
+            Membership::Points(points) => {
+                for (x, y) in points {
+                    let _ = write!(s, " ({}, {})", format_number(*x), format_number(*y));
+                }
+            }
+        }
+        s.push_str(";\n");
+    }
+}
+
+/// One RULEBLOCK: its operators and its rules.
+fn write_rule_block(s: &mut String, fb: &FunctionBlock, b: &RuleBlock) {
+    use std::fmt::Write;
+    let _ = writeln!(
+        s,
+        "\nRULEBLOCK {}",
+        if b.name.is_empty() { "rules" } else { &b.name }
+    );
+    let and = match b.and {
+        AndMethod::Min => "MIN",
+        AndMethod::Prod => "PROD",
+    };
+    let or = match b.or {
+        OrMethod::Max => "MAX",
+        OrMethod::Asum => "ASUM",
+    };
+    let act = match b.activation {
+        Activation::Min => "MIN",
+        Activation::Prod => "PROD",
+    };
+    let _ = writeln!(
+        s,
+        "    AND : {and};\n    OR : {or};\n    ACT : {act};\n    ACCU : MAX;"
+    );
+    for r in &b.rules {
+        write_rule(s, fb, r);
+    }
+    s.push_str("END_RULEBLOCK\n");
+}
+
+/// One rule: `RULE label : IF a IS x AND ... THEN c IS z [WITH w];`.
+fn write_rule(s: &mut String, fb: &FunctionBlock, r: &Rule) {
+    use std::fmt::Write;
+    let _ = write!(s, "    RULE {} : IF ", r.label);
+    let conn = match r.connective {
+        Connective::And => " AND ",
+        Connective::Or => " OR ",
+    };
+    for (k, a) in r.antecedents.iter().enumerate() {
+        if k > 0 {
+            s.push_str(conn);
+        }
+        let input = &fb.inputs[a.input];
+        let _ = write!(
+            s,
+            "{} IS {}{}",
+            input.name,
+            if a.negated { "NOT " } else { "" },
+            input.terms[a.term].name
+        );
+    }
+    s.push_str(" THEN ");
+    for (k, c) in r.consequents.iter().enumerate() {
+        if k > 0 {
+            s.push_str(", ");
+        }
+        let output = &fb.outputs[c.output];
+        let _ = write!(s, "{} IS {}", output.name, output.terms[c.term].name);
+    }
+    if r.weight != 1.0 {
+        let _ = write!(s, " WITH {}", format_number(r.weight));
+    }
+    s.push_str(";\n");
 }

@@ -14,9 +14,12 @@ pub struct Points {
     pub columns: Vec<String>,
     /// For each block input, the column that holds it.
     pub input_column: Vec<usize>,
+    /// One row per point, the inputs in the function block's order.
     pub rows: Vec<Vec<f64>>,
 }
 
+/// Parses a point table for `fb`: the header names every input once; each row has a number per
+/// column. Errors name the line and column.
 pub fn parse(text: &str, path: &Path, fb: &FunctionBlock) -> Result<Points> {
     let err = |line: usize, column: usize, message: String| Error::Parse {
         path: path.to_path_buf(),

@@ -5,7 +5,9 @@ use std::fmt;
 /// by COGS outputs).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Membership {
+    /// Piecewise-linear through (x, μ) points, constant beyond the ends.
     Points(Vec<(f64, f64)>),
+    /// A singleton at x (for COGS outputs).
     Singleton(f64),
 }
 
@@ -60,19 +62,27 @@ pub(crate) fn points_degree(points: &[(f64, f64)], x: f64) -> f64 {
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// A named linguistic term.
 pub struct Term {
+    /// Its name, as rules refer to it.
     pub name: String,
+    /// Its membership function.
     pub membership: Membership,
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// An input (FUZZIFY) variable.
 pub struct InputVariable {
+    /// Its name.
     pub name: String,
+    /// Its terms, in file order.
     pub terms: Vec<Term>,
+    /// `RANGE`, when given.
     pub range: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// How an output's aggregated set becomes a number.
 pub enum Defuzzification {
     /// Centre of gravity of the aggregated output set, integrated exactly.
     Cog,
@@ -81,93 +91,134 @@ pub enum Defuzzification {
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// An output (DEFUZZIFY) variable.
 pub struct OutputVariable {
+    /// Its name.
     pub name: String,
+    /// Its terms, in file order.
     pub terms: Vec<Term>,
+    /// `METHOD`.
     pub method: Defuzzification,
     /// Value when no rule fires. `None` is FCL's `NC` ("no change"), which the engine reports
     /// as NaN so that the caller decides.
     pub default: Option<f64>,
+    /// `RANGE`, when given.
     pub range: Option<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// `AND` of a rule block.
 pub enum AndMethod {
+    /// min(a, b).
     Min,
+    /// a·b.
     Prod,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// `OR` of a rule block.
 pub enum OrMethod {
+    /// max(a, b).
     Max,
     /// Probabilistic sum a + b − ab (FCL `ASUM`).
     Asum,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// `ACT`: how a rule's strength shapes its consequent.
 pub enum Activation {
+    /// The consequent clipped at the strength.
     Min,
+    /// The consequent scaled by the strength.
     Prod,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// How a rule's antecedents combine.
 pub enum Connective {
+    /// All of them (the block's AND).
     And,
+    /// Any of them (the block's OR).
     Or,
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// `input IS [NOT] term`.
 pub struct Antecedent {
+    /// Index into the function block's inputs.
     pub input: usize,
+    /// Index into that input's terms.
     pub term: usize,
+    /// `IS NOT`: 1 − μ.
     pub negated: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// `output IS term`.
 pub struct Consequent {
+    /// Index into the function block's outputs.
     pub output: usize,
+    /// Index into that output's terms.
     pub term: usize,
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// One rule.
 pub struct Rule {
     /// The number after `RULE`, kept so that a written file reads like the original.
     pub label: String,
+    /// AND or OR between the antecedents.
     pub connective: Connective,
+    /// The antecedents, in file order.
     pub antecedents: Vec<Antecedent>,
+    /// The consequents, in file order.
     pub consequents: Vec<Consequent>,
+    /// `WITH w` (1 when absent).
     pub weight: f64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// A RULEBLOCK: operators and rules.
 pub struct RuleBlock {
+    /// Its name.
     pub name: String,
+    /// `AND`.
     pub and: AndMethod,
+    /// `OR`.
     pub or: OrMethod,
+    /// `ACT`.
     pub activation: Activation,
+    /// Its rules, in file order.
     pub rules: Vec<Rule>,
 }
 
 /// One FCL `FUNCTION_BLOCK`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FunctionBlock {
+    /// Its name (`mm` when written without one).
     pub name: String,
+    /// Inputs in declaration order.
     pub inputs: Vec<InputVariable>,
+    /// Outputs in declaration order.
     pub outputs: Vec<OutputVariable>,
+    /// Rule blocks in file order.
     pub rule_blocks: Vec<RuleBlock>,
 }
 
 impl FunctionBlock {
+    /// Position of the input called `name` (case-insensitive, as FCL).
     pub fn input_index(&self, name: &str) -> Option<usize> {
         self.inputs.iter().position(|v| v.name.eq_ignore_ascii_case(name))
     }
 
+    /// Position of the output called `name` (case-insensitive, as FCL).
     pub fn output_index(&self, name: &str) -> Option<usize> {
         self.outputs
             .iter()
             .position(|v| v.name.eq_ignore_ascii_case(name))
     }
 
+    /// Rules in all blocks.
     pub fn rule_count(&self) -> usize {
         self.rule_blocks.iter().map(|b| b.rules.len()).sum()
     }

@@ -1,7 +1,7 @@
 //! The 3-DOF RRR arm of chapter §3.2, eq. (3): τ = M(θ)θ̈ + B(θ,θ̇)θ̇ + F(θ̇) + G(θ).
 //!
 //! Joint 1 is a yaw about the platform's vertical axis, joints 2 and 3 pitch in the vertical
-//! plane that joint 1 turns; positive θ2 lowers the arm (DESIGN.md §2). The closed forms below
+//! plane that joint 1 turns; positive θ2 lowers the arm (ARCHITECTURE.md, "The model"). The closed forms below
 //! come from the Lagrangian of that geometry:
 //!
 //! * link 1: solid cylinder of radius ρ1 about its own (vertical) axis, I1 = ½ m1 ρ1²;
@@ -26,19 +26,22 @@ use serde::{Deserialize, Serialize};
 
 use crate::math::{sin_cos, tanh};
 
-/// Physical parameters of the arm. Defaults are DESIGN.md §2 (the chapter gives none).
+/// Physical parameters of the arm. Defaults are ARCHITECTURE.md's ("The model"; the chapter gives none).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ArmParams {
     /// l1 (base column), l2, l3.
     pub link_lengths_m: [f64; 3],
+    /// Link masses m1, m2, m3.
     pub link_masses_kg: [f64; 3],
     /// Radius of the solid cylinder that link 1 is; it sets link 1's own yaw inertia.
     pub link1_radius_m: f64,
+    /// Viscous friction per joint.
     pub viscous_friction_nms_per_rad: [f64; 3],
     /// Coulomb friction magnitude; smoothed as c·tanh(θ̇/ω_s) so that the fixed-step
     /// integrator never sees a discontinuity.
     pub coulomb_friction_nm: [f64; 3],
+    /// ω_s of the Coulomb term c·tanh(θ̇/ω_s): the smoothing that keeps RK4 away from a discontinuity.
     pub coulomb_smoothing_rad_per_s: f64,
     /// Gravity acts along −z with this magnitude.
     pub gravity_mps2: f64,
@@ -61,7 +64,9 @@ impl Default for ArmParams {
 /// Position and velocity of the three joints.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ArmState {
+    /// Joint angles θ1, θ2, θ3.
     pub q_rad: Vector3<f64>,
+    /// Joint rates θ̇.
     pub qd_rad_per_s: Vector3<f64>,
 }
 
@@ -69,6 +74,7 @@ pub struct ArmState {
 /// evaluates only trigonometry and a handful of products.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ArmDynamics {
+    /// The parameters the closed forms were built from.
     pub params: ArmParams,
     i1: f64,
     k2: f64,
@@ -108,6 +114,7 @@ impl Trig {
 }
 
 impl ArmDynamics {
+    /// Precomputes the constant coefficients of M, B and G for `params`.
     pub fn new(params: ArmParams) -> Self {
         let [_, l2, l3] = params.link_lengths_m;
         let [m1, m2, m3] = params.link_masses_kg;
@@ -142,6 +149,7 @@ impl ArmDynamics {
         Matrix3::new(m11, 0.0, 0.0, 0.0, m22, m23, 0.0, m23, m33)
     }
 
+    /// M(θ) of eq. (3), symmetric positive definite.
     pub fn mass_matrix(&self, q_rad: &Vector3<f64>) -> Matrix3<f64> {
         self.mass_matrix_trig(&Trig::of(q_rad))
     }
@@ -160,6 +168,7 @@ impl ArmDynamics {
         (dm_dq2, dm_dq3)
     }
 
+    /// ∂M/∂θ2 and ∂M/∂θ3 (M does not depend on θ1), for the Coriolis terms.
     pub fn mass_matrix_partials(&self, q_rad: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>) {
         self.mass_matrix_partials_trig(&Trig::of(q_rad))
     }
@@ -248,7 +257,7 @@ impl ArmDynamics {
     }
 
     /// One classical RK4 step of length `dt_s` with the torque held constant over the step.
-    /// Fixed step, never adaptive: replay needs the same schedule every time (DESIGN.md §2).
+    /// Fixed step, never adaptive: replay needs the same schedule every time (ARCHITECTURE.md, "The model").
     pub fn rk4_step(&self, state: &ArmState, torque_nm: &Vector3<f64>, dt_s: f64) -> ArmState {
         let f = |s: &ArmState| (s.qd_rad_per_s, self.forward_dynamics(s, torque_nm));
         let shifted = |k: &(Vector3<f64>, Vector3<f64>), h: f64| ArmState {

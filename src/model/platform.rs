@@ -12,11 +12,15 @@ use crate::math::{cos, sin, sin_cos};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// The platform's geometry and limits, eq. (4)–(15).
 pub struct PlatformParams {
+    /// Wheel radius r.
     pub wheel_radius_m: f64,
+    /// R: the distance from the axle centre O to each wheel (the chapter's "width", which eq. (9) needs as the half-track).
     pub half_track_m: f64,
     /// d: distance from the axle centre O forward to the control point B.
     pub control_point_offset_m: f64,
+    /// Largest wheel speed either wheel may be commanded.
     pub wheel_speed_limit_rad_per_s: f64,
 }
 
@@ -35,17 +39,24 @@ impl Default for PlatformParams {
 /// eq. (12)–(15) integrates wheel angle increments).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PlatformState {
+    /// Axle centre O, world x.
     pub x_o_m: f64,
+    /// Axle centre O, world y.
     pub y_o_m: f64,
+    /// Heading φ: the platform's x axis from world x, counter-clockwise.
     pub heading_rad: f64,
+    /// Right wheel angle (odometry).
     pub wheel_right_rad: f64,
+    /// Left wheel angle (odometry).
     pub wheel_left_rad: f64,
 }
 
 /// Angular speeds of the two wheels.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct WheelSpeeds {
+    /// Right wheel speed.
     pub right_rad_per_s: f64,
+    /// Left wheel speed.
     pub left_rad_per_s: f64,
 }
 

@@ -21,7 +21,9 @@ pub struct FieldDifference {
     pub field: String,
     /// Index into the top-level repeated field, when the difference is inside one.
     pub top_index: Option<usize>,
+    /// The golden file's value, as text.
     pub golden: String,
+    /// The fresh recording's value, as text.
     pub fresh: String,
 }
 
@@ -152,7 +154,7 @@ impl Schemas {
                     let show = |x: Option<&Scalar>| x.map_or("(absent)".into(), |s| s.to_string());
                     let mut fresh = show(xb.get(i));
                     if let (Some(Scalar::Double(g)), Some(Scalar::Double(f))) = (xa.get(i), xb.get(i)) {
-                        fresh = format!("{fresh} ({} ULP)", crate::replay::ulps(*g, *f));
+                        fresh = format!("{fresh} ({} ULP)", crate::math::ulps(*g, *f));
                     }
                     return Some(FieldDifference {
                         field: if repeated { format!("{path}[{i}]") } else { path },

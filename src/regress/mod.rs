@@ -23,7 +23,9 @@ pub const REPORT_FORMAT: &str = "mm-regress/1";
 /// Which slice of the suite to run: scenarios whose sorted position ≡ index (mod count).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Shard {
+    /// This shard's 0-based index.
     pub index: usize,
+    /// How many shards in all.
     pub count: usize,
 }
 
@@ -48,6 +50,7 @@ impl Shard {
         Ok(Shard { index, count })
     }
 
+    /// Whether the scenario at sorted position `position` is this shard's.
     pub fn contains(&self, position: usize) -> bool {
         position % self.count == self.index
     }
@@ -56,7 +59,9 @@ impl Shard {
 /// The scenarios of a suite and where their golden files live.
 #[derive(Debug, Clone)]
 pub struct Suite {
+    /// The directory of scenario files.
     pub dir: PathBuf,
+    /// Where their golden recordings are.
     pub golden_dir: PathBuf,
     /// Sorted by file name.
     pub scenarios: Vec<PathBuf>,
@@ -102,11 +107,13 @@ impl Suite {
         normalised(&self.dir.join(".."))
     }
 
+    /// A scenario's name: its file stem.
     pub fn name_of(path: &Path) -> String {
         path.file_stem()
             .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
     }
 
+    /// The golden file of a scenario.
     pub fn golden_of(&self, scenario: &Path) -> PathBuf {
         self.golden_dir.join(format!("{}.mcap", Self::name_of(scenario)))
     }
@@ -121,61 +128,86 @@ pub struct Difference {
     /// That message's position on its channel, its log time and, for controller messages,
     /// the simulation step (and joint) the field belongs to.
     pub message: u64,
+    /// The message's log_time.
     pub log_time_nanos: u64,
+    /// The simulation step the field belongs to, for controller messages.
     pub step: Option<u64>,
+    /// The joint, for per-joint arrays.
     pub joint: Option<u32>,
+    /// The field path, e.g. `measured_rad[3]`.
     pub field: String,
+    /// The golden value, as text.
     pub golden: String,
+    /// The fresh value, as text.
     pub fresh: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "status", rename_all = "kebab-case")]
+/// What happened to one scenario.
 pub enum Outcome {
     /// Same bytes.
     Pass,
+    /// The bytes differ; the first difference.
     Regression {
+        /// Where and how.
         difference: Difference,
     },
     /// `--bless` wrote the golden file (it was missing or differed).
     Blessed {
+        /// The first difference from the file it replaced, if one existed.
         previous: Option<Difference>,
     },
     /// The scenario could not be run or the golden file is missing or unreadable.
     Error {
+        /// What went wrong.
         message: String,
     },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// One scenario's result.
 pub struct CaseReport {
+    /// Its name.
     pub scenario: String,
+    /// Its scenario file.
     pub scenario_file: PathBuf,
+    /// Its golden file.
     pub golden_file: PathBuf,
+    /// Messages in the fresh recording.
     pub messages: u64,
+    /// Bytes of the fresh recording.
     pub bytes: u64,
     #[serde(flatten)]
+    /// Pass, regression, blessed or error.
     pub outcome: Outcome,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// A suite's (or a shard's) results, as `--json` writes them and `merge` reads them.
 pub struct SuiteReport {
+    /// The report format's identity, checked by `merge`.
     pub format: String,
     /// Every scenario of the suite (all shards), sorted: what a merge must cover.
     pub suite: Vec<String>,
+    /// The shards this report covers (empty: the whole suite at once).
     pub shards: Vec<Shard>,
+    /// One entry per scenario run, sorted.
     pub cases: Vec<CaseReport>,
 }
 
 impl SuiteReport {
+    /// Cases whose outcome satisfies `pred`.
     pub fn count(&self, pred: impl Fn(&Outcome) -> bool) -> usize {
         self.cases.iter().filter(|c| pred(&c.outcome)).count()
     }
 
+    /// Cases that regressed.
     pub fn regressions(&self) -> usize {
         self.count(|o| matches!(o, Outcome::Regression { .. }))
     }
 
+    /// Cases that could not be run.
     pub fn errors(&self) -> usize {
         self.count(|o| matches!(o, Outcome::Error { .. }))
     }
@@ -193,8 +225,11 @@ impl SuiteReport {
 }
 
 #[derive(Debug, Clone, Copy, Default)]
+/// How to run a suite.
 pub struct RunOptions {
+    /// Run only this slice.
     pub shard: Option<Shard>,
+    /// Rewrite golden files that differ or are missing.
     pub bless: bool,
 }
 
@@ -337,16 +372,16 @@ struct Message {
 
 fn messages(path: &Path, bytes: &[u8]) -> (Vec<Message>, Option<String>) {
     let mut out = Vec::new();
-    let outcome = crate::replay::scan(&mut Cursor::new(bytes), path, &mut |topic, t, data| {
+    let outcome = crate::read::scan(&mut Cursor::new(bytes), path, &mut |topic, t, data| {
         out.push(Message {
             topic: topic.to_string(),
             log_time_nanos: t,
             data: data.to_vec(),
         });
-        Ok(true)
+        Ok(crate::read::Walk::Continue(()))
     });
     let problem = match outcome {
-        Ok(truncated) => truncated,
+        Ok(damage) => damage.map(|d| d.to_string()),
         Err(e) => Some(e.to_string()),
     };
     (out, problem)
@@ -521,78 +556,82 @@ pub fn merge(reports: &[(PathBuf, SuiteReport)]) -> Result<SuiteReport> {
 }
 
 /// The report as text: one line per scenario, and for a regression where and how to look.
+/// The report as text: its `Display`.
 pub fn report_text(report: &SuiteReport) -> String {
-    use std::fmt::Write;
-    let mut s = String::new();
-    for c in &report.cases {
-        match &c.outcome {
-            Outcome::Pass => {
-                let _ = writeln!(
-                    s,
-                    "ok         {} ({} messages, {} bytes)",
-                    c.scenario, c.messages, c.bytes
-                );
-            }
-            Outcome::Regression { difference: d } => {
-                let _ = writeln!(s, "REGRESSION {}", c.scenario);
-                describe(&mut s, d);
-                let _ = writeln!(
-                    s,
-                    "    full diff: mm-replay {} --keep-going --resim   (the golden run recomputed by this build)",
-                    c.golden_file.display()
-                );
-            }
-            Outcome::Blessed { previous } => {
-                let what = if previous.is_some() { "updated" } else { "created" };
-                let _ = writeln!(
-                    s,
-                    "blessed    {} ({what} {})",
-                    c.scenario,
-                    c.golden_file.display()
-                );
-                if let Some(d) = previous {
-                    describe(&mut s, d);
-                }
-            }
-            Outcome::Error { message } => {
-                let _ = writeln!(s, "ERROR      {}: {message}", c.scenario);
-            }
-        }
-    }
-    let passed = report.count(|o| matches!(o, Outcome::Pass));
-    let blessed = report.count(|o| matches!(o, Outcome::Blessed { .. }));
-    let _ = write!(
-        s,
-        "{} scenarios: {passed} passed, {} regressed, {} errors",
-        report.cases.len(),
-        report.regressions(),
-        report.errors()
-    );
-    if blessed > 0 {
-        let _ = write!(s, ", {blessed} blessed");
-    }
-    if !report.shards.is_empty() {
-        let shards: Vec<String> = report
-            .shards
-            .iter()
-            .map(|x| format!("{}/{}", x.index, x.count))
-            .collect();
-        let _ = write!(
-            s,
-            " (shards {} of a suite of {})",
-            shards.join(", "),
-            report.suite.len()
-        );
-    }
-    s.push('\n');
-    s
+    report.to_string()
 }
 
-fn describe(s: &mut String, d: &Difference) {
-    use std::fmt::Write;
+impl std::fmt::Display for SuiteReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let report = self;
+        for c in &report.cases {
+            match &c.outcome {
+                Outcome::Pass => {
+                    writeln!(
+                        f,
+                        "ok         {} ({} messages, {} bytes)",
+                        c.scenario, c.messages, c.bytes
+                    )?;
+                }
+                Outcome::Regression { difference: d } => {
+                    writeln!(f, "REGRESSION {}", c.scenario)?;
+                    describe(f, d)?;
+                    writeln!(f,
+                    "    full diff: mm-replay {} --keep-going --resim   (the golden run recomputed by this build)",
+                    c.golden_file.display()
+                )?;
+                }
+                Outcome::Blessed { previous } => {
+                    let what = if previous.is_some() { "updated" } else { "created" };
+                    writeln!(
+                        f,
+                        "blessed    {} ({what} {})",
+                        c.scenario,
+                        c.golden_file.display()
+                    )?;
+                    if let Some(d) = previous {
+                        describe(f, d)?;
+                    }
+                }
+                Outcome::Error { message } => {
+                    writeln!(f, "ERROR      {}: {message}", c.scenario)?;
+                }
+            }
+        }
+        let passed = report.count(|o| matches!(o, Outcome::Pass));
+        let blessed = report.count(|o| matches!(o, Outcome::Blessed { .. }));
+        write!(
+            f,
+            "{} scenarios: {passed} passed, {} regressed, {} errors",
+            report.cases.len(),
+            report.regressions(),
+            report.errors()
+        )?;
+        if blessed > 0 {
+            write!(f, ", {blessed} blessed")?;
+        }
+        if !report.shards.is_empty() {
+            let shards: Vec<String> = report
+                .shards
+                .iter()
+                .map(|x| format!("{}/{}", x.index, x.count))
+                .collect();
+            write!(
+                f,
+                " (shards {} of a suite of {})",
+                shards.join(", "),
+                report.suite.len()
+            )?;
+        }
+        f.write_str("\n")?;
+        Ok(())
+    }
+}
+
+fn describe(f: &mut std::fmt::Formatter<'_>, d: &Difference) -> std::fmt::Result {
+    use std::fmt::Write as _;
     if d.channel.is_empty() {
-        let _ = writeln!(s, "    {}: golden {}, fresh {}", d.field, d.golden, d.fresh);
-        return;
+        return writeln!(f, "    {}: golden {}, fresh {}", d.field, d.golden, d.fresh);
     }
     let mut at = format!("message {} (log_time {})", d.message, d.log_time_nanos);
     if let Some(step) = d.step {
@@ -601,6 +640,6 @@ fn describe(s: &mut String, d: &Difference) {
     if let Some(j) = d.joint {
         let _ = write!(at, ", joint {j}");
     }
-    let _ = writeln!(s, "    first difference: {} {at}", d.channel);
-    let _ = writeln!(s, "    field {}: golden {}, fresh {}", d.field, d.golden, d.fresh);
+    writeln!(f, "    first difference: {} {at}", d.channel)?;
+    writeln!(f, "    field {}: golden {}, fresh {}", d.field, d.golden, d.fresh)
 }

@@ -10,19 +10,13 @@ use std::path::{Path, PathBuf};
 
 use prost::Message;
 
-use super::{create_output, names, pinned_write_options, program_version, RecordError};
+use super::Generation;
 use crate::error::{Error, Result};
-use crate::evolve::Generation;
+pub use crate::format::names::{ATTACH_CONFIG, ATTACH_RESULT, GENERATION, META_EVOLUTION};
+use crate::format::{names, pinned_write_options, program_version, EVOLUTION_DESCRIPTOR_SET};
+use crate::fsutil::create_output;
+use crate::record::RecordError;
 use crate::wire;
-
-/// The FileDescriptorSet of `schemas/mm/v1/evolution.proto`.
-pub const EVOLUTION_DESCRIPTOR_SET: &[u8] =
-    include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_evolution_descriptor_set.bin"));
-
-pub const GENERATION: &str = "/evolution/generation";
-pub const META_EVOLUTION: &str = "mm.evolution";
-pub const ATTACH_CONFIG: &str = "evolve.toml";
-pub const ATTACH_RESULT: &str = "evolved.fcl";
 
 /// Spacing of generations on the time axis.
 const GENERATION_NANOS: u64 = 1_000_000_000;
@@ -31,14 +25,21 @@ const GENERATION_NANOS: u64 = 1_000_000_000;
 /// it does not change the result, and the file must not change with it either.
 #[derive(Debug, Clone)]
 pub struct EvolutionHeader<'a> {
+    /// "ga" or "ep".
     pub algorithm: &'static str,
+    /// The run's seed.
     pub seed: u64,
+    /// The config with every default, as TOML.
     pub config_toml: &'a str,
+    /// The scenario with every default, as TOML.
     pub scenario_toml: &'a str,
+    /// The rule base the run started from, as FCL.
     pub base_rules_fcl: &'a str,
+    /// log_time of generation 0.
     pub epoch_nanos: u64,
 }
 
+/// Writes an evolution run's MCAP file, one generation at a time.
 pub struct EvolutionRecorder<W: Write + Seek> {
     path: PathBuf,
     writer: mcap::Writer<W>,
@@ -50,6 +51,7 @@ pub struct EvolutionRecorder<W: Write + Seek> {
 }
 
 impl EvolutionRecorder<BufWriter<File>> {
+    /// Creates the file (refused if it exists, unless `force`) and writes the header records.
     pub fn create(path: &Path, force: bool, header: &EvolutionHeader) -> Result<Self> {
         let file = create_output(path, force, "--record")?;
         Self::new(path, BufWriter::new(file), header)
@@ -57,6 +59,7 @@ impl EvolutionRecorder<BufWriter<File>> {
 }
 
 impl<W: Write + Seek> EvolutionRecorder<W> {
+    /// Writes the header records into any seekable writer; `path` names it in errors.
     pub fn new(path: &Path, out: W, header: &EvolutionHeader) -> Result<Self> {
         let fail = |e: RecordError| e.at(path);
         let mut writer = pinned_write_options(1).create(out).map_err(|e| fail(e.into()))?;
@@ -100,6 +103,7 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
         })
     }
 
+    /// Writes one generation.
     pub fn write(&mut self, g: &Generation) -> Result<()> {
         let message = wire::EvolutionGeneration {
             generation: g.generation,

@@ -1,0 +1,81 @@
+//! The workloads whose instruction counts `tests/budgets.rs` holds to `benches/budgets.toml`
+//! under callgrind. Each is set up first and then run inside `measured`, the one function
+//! callgrind collects (`--toggle-collect`, with the writer thread's `write_batches`), so
+//! process start-up and set-up do not count. Not a user tool: built only with the `budgets`
+//! feature. `cargo run --release --features budgets --bin mm-budget-workload -- NAME` runs
+//! one natively.
+
+use std::hint::black_box;
+use std::path::Path;
+
+use mm::scenario::LoadedScenario;
+use mm::sim::{NoObserver, Simulation};
+
+/// Everything callgrind counts happens in here.
+#[inline(never)]
+fn measured(work: &mut dyn FnMut()) {
+    work();
+}
+
+fn record(loaded: &LoadedScenario) -> Vec<u8> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    mm::record::record_to(loaded, &mut out, None).expect("records into memory");
+    out.into_inner()
+}
+
+fn main() {
+    let name = std::env::args().nth(1).unwrap_or_default();
+    let loaded = LoadedScenario::default_scenario().expect("the default scenario loads");
+    match name.as_str() {
+        // 10 000 evaluations of the 7×7 precompensator table over a grid of (e, Δe).
+        "fuzzy_7x7_eval" => {
+            let engine = &loaded.precompensator_rules.engine;
+            let mut out = [0.0];
+            measured(&mut || {
+                for i in 0..100 {
+                    for j in 0..100 {
+                        let x = [i as f64 / 49.5 - 1.0, j as f64 / 49.5 - 1.0];
+                        engine.eval(black_box(&x), &mut out);
+                        black_box(out[0]);
+                    }
+                }
+            });
+        }
+        // 1 000 control steps from mid-run (20 coordinator ticks: network, platform, joints).
+        "control_step" => {
+            let mut sim = Simulation::new(&loaded);
+            for _ in 0..10_000 {
+                sim.step(&mut NoObserver);
+            }
+            measured(&mut || {
+                for _ in 0..1_000 {
+                    sim.step(&mut NoObserver);
+                }
+            });
+            black_box(sim.sample());
+        }
+        // The default 20 s scenario, no recording.
+        "run_20s" => measured(&mut || {
+            black_box(mm::sim::run(&loaded, &mut NoObserver));
+        }),
+        // The default 20 s scenario recorded into memory (both threads count).
+        "record_20s" => measured(&mut || {
+            black_box(record(&loaded));
+        }),
+        // Bit-exact verification of the default recording.
+        "verify_20s" => {
+            let bytes = record(&loaded);
+            measured(&mut || {
+                let r = mm::replay::verify_bytes(&bytes, Path::new("budget.mcap"), &Default::default())
+                    .expect("verifies");
+                assert!(!r.diverged());
+            });
+        }
+        other => {
+            eprintln!(
+                "unknown workload `{other}`: fuzzy_7x7_eval, control_step, run_20s, record_20s, verify_20s"
+            );
+            std::process::exit(2);
+        }
+    }
+}

@@ -1,0 +1,83 @@
+//! The step-major layout of the arm-rate blocks (`schemas/mm/v1/recording.proto`): a block
+//! message carries `steps` consecutive steps from `first_step`; per-joint arrays hold
+//! [`JOINTS`] values per step, step-major (entry `k * JOINTS + j` is joint j at step
+//! `first_step + k`), per-step arrays one value per step. Every reader and writer indexes
+//! blocks through here, so the layout is written down once.
+
+/// Joints per step in a per-joint array.
+pub const JOINTS: usize = 3;
+
+/// A block array ended before its declared step count: the file is malformed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ShortBlock;
+
+impl std::fmt::Display for ShortBlock {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("block shorter than its step count")
+    }
+}
+
+impl std::error::Error for ShortBlock {}
+
+/// Position of joint `joint` at block step `k` in a per-joint array.
+pub const fn index(k: usize, joint: usize) -> usize {
+    k * JOINTS + joint
+}
+
+/// Block step and joint of entry `i` of a per-joint array (the inverse of [`index`]).
+pub const fn step_and_joint(i: usize) -> (usize, usize) {
+    (i / JOINTS, i % JOINTS)
+}
+
+/// Joint `joint` at block step `k`.
+pub fn joint_at<T: Copy>(values: &[T], k: usize, joint: usize) -> Result<T, ShortBlock> {
+    values.get(index(k, joint)).copied().ok_or(ShortBlock)
+}
+
+/// All joints at block step `k`.
+pub fn joints_at<T: Copy>(values: &[T], k: usize) -> Result<[T; JOINTS], ShortBlock> {
+    values
+        .get(index(k, 0)..index(k + 1, 0))
+        .map(|s| std::array::from_fn(|j| s[j]))
+        .ok_or(ShortBlock)
+}
+
+/// The value of a per-step array at block step `k`.
+pub fn step_at<T: Copy>(values: &[T], k: usize) -> Result<T, ShortBlock> {
+    values.get(k).copied().ok_or(ShortBlock)
+}
+
+/// Every complete step of a per-joint array, in order (a ragged tail is left out).
+pub fn steps<T: Copy>(values: &[T]) -> impl Iterator<Item = [T; JOINTS]> + '_ {
+    values.chunks_exact(JOINTS).map(|c| std::array::from_fn(|j| c[j]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn index_is_step_major_and_inverts() {
+        // Two steps of three joints: [s0j0, s0j1, s0j2, s1j0, s1j1, s1j2].
+        let v = [0.0, 0.1, 0.2, 1.0, 1.1, 1.2];
+        assert_eq!(joint_at(&v, 1, 2), Ok(1.2));
+        assert_eq!(joint_at(&v, 0, 1), Ok(0.1));
+        assert_eq!(joints_at(&v, 1), Ok([1.0, 1.1, 1.2]));
+        for i in 0..v.len() {
+            let (k, j) = step_and_joint(i);
+            assert_eq!(index(k, j), i);
+        }
+    }
+
+    #[test]
+    fn short_blocks_are_errors_not_panics() {
+        let v = [0.0, 0.1, 0.2, 1.0];
+        assert_eq!(joint_at(&v, 1, 1), Err(ShortBlock));
+        assert_eq!(joints_at(&v, 1), Err(ShortBlock));
+        assert_eq!(step_at(&v, 4), Err(ShortBlock));
+        assert_eq!(step_at(&v, 3), Ok(1.0));
+        // The ragged tail is not a step.
+        assert_eq!(steps(&v).collect::<Vec<_>>(), vec![[0.0, 0.1, 0.2]]);
+        assert_eq!(ShortBlock.to_string(), "block shorter than its step count");
+    }
+}

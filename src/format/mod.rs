@@ -1,0 +1,127 @@
+//! The file contract: what every mm MCAP file contains and how, shared by the writers
+//! ([`crate::record`], [`crate::evolve::record`]) and the readers ([`crate::read`] and the
+//! tools above it). Nothing here does IO.
+//!
+//! * [`names`]: topics, metadata records and attachments.
+//! * [`FORMAT_VERSION`] and the schemas' FileDescriptorSets.
+//! * [`pinned_write_options`]: the writer settings that make a file's bytes a function of its
+//!   scenario and rule bases alone (ARCHITECTURE.md, "Determinism").
+//! * [`convert`]: model ↔ wire conversions, each beside its inverse.
+//! * [`block`]: the step-major layout of the arm-rate blocks.
+
+pub mod block;
+pub mod convert;
+
+/// Revision of the mm.v1 schemas this program writes ([`crate::wire::RunHeader::format_version`]).
+/// 2: `/reference` blocks follow the plant samples (entry k is sample `first_step + k`, from
+/// sample 1), written with `/plant/state`; in 1 they rode with the joint blocks, one sample
+/// late, and the last sample's was lost.
+pub const FORMAT_VERSION: u32 = 2;
+
+/// Every run file's FileDescriptorSet for `schemas/` (imports included), as MCAP schema data.
+pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_descriptor_set.bin"));
+
+/// The FileDescriptorSet of `schemas/mm/v1/evolution.proto`, for evolution recordings.
+pub const EVOLUTION_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_evolution_descriptor_set.bin"));
+
+/// The program identity stored in every file.
+pub fn program_version() -> String {
+    format!("mm {}", env!("CARGO_PKG_VERSION"))
+}
+
+/// Names of everything the files contain, shared by writers and readers.
+pub mod names {
+    /// The run header, one message at time 0.
+    pub const RUN: &str = "/run";
+    /// Precompensator inputs (θd, θ), arm-rate blocks.
+    pub const PRECOMPENSATOR_INPUT: &str = "/arm/precompensator/input";
+    /// Precompensator outputs (e, Δe, m, θc), arm-rate blocks.
+    pub const PRECOMPENSATOR_OUTPUT: &str = "/arm/precompensator/output";
+    /// PID inputs (e′, ė), arm-rate blocks.
+    pub const PID_INPUT: &str = "/arm/pid/input";
+    /// PID outputs (torques, saturation), arm-rate blocks.
+    pub const PID_OUTPUT: &str = "/arm/pid/output";
+    /// Platform fuzzy controller inputs, one per coordinator step.
+    pub const PLATFORM_INPUT: &str = "/platform/flc/input";
+    /// Platform fuzzy controller outputs, one per coordinator step.
+    pub const PLATFORM_OUTPUT: &str = "/platform/flc/output";
+    /// Neural-like network inputs, one per coordinator step.
+    pub const NETWORK_INPUT: &str = "/coordinator/nln/input";
+    /// Neural-like network outputs, one per coordinator step.
+    pub const NETWORK_OUTPUT: &str = "/coordinator/nln/output";
+    /// Plant state samples, arm-rate blocks.
+    pub const PLANT: &str = "/plant/state";
+    /// Desired tool positions, blocks that follow the plant's.
+    pub const REFERENCE: &str = "/reference";
+    /// Full controller and plant state, every `recording.snapshot_period_nanos`.
+    pub const SNAPSHOT: &str = "/snapshot";
+    /// Foxglove frame transforms.
+    pub const TF: &str = "/tf";
+    /// Foxglove scene (platform body, links, line, target).
+    pub const SCENE: &str = "/scene";
+    /// Foxglove poses: the tool's recent path.
+    pub const TOOL_PATH: &str = "/paths/tool";
+    /// Foxglove poses: the platform's recent path.
+    pub const PLATFORM_PATH: &str = "/paths/platform";
+    /// Foxglove log lines (start, saturation, end).
+    pub const LOG: &str = "/log";
+    /// Desired and measured tool position, for plots.
+    pub const VIZ_TOOL: &str = "/viz/tool";
+    /// Joint angles, for plots.
+    pub const VIZ_JOINTS: &str = "/viz/joints";
+    /// Metadata record: the scenario's TOML with every default, and its origin.
+    pub const META_SCENARIO: &str = "mm.scenario";
+    /// Metadata record: both rule bases' FCL text and origins.
+    pub const META_RULES: &str = "mm.rules";
+    /// Metadata record: program and format version.
+    pub const META_BUILD: &str = "mm.build";
+    /// Attachment: the scenario's TOML.
+    pub const ATTACH_SCENARIO: &str = "scenario.toml";
+    /// Attachment: the precompensator's FCL.
+    pub const ATTACH_PRECOMPENSATOR: &str = "precompensator.fcl";
+    /// Attachment: the platform controller's FCL.
+    pub const ATTACH_PLATFORM: &str = "platform.fcl";
+    /// Evolution recordings: one `mm.v1.EvolutionGeneration` per generation.
+    pub const GENERATION: &str = "/evolution/generation";
+    /// Evolution recordings: metadata record of algorithm, seed, config, scenario, base rules.
+    pub const META_EVOLUTION: &str = "mm.evolution";
+    /// Evolution recordings: attachment of the config's TOML.
+    pub const ATTACH_CONFIG: &str = "evolve.toml";
+    /// Evolution recordings: attachment of the evolved rule base's FCL.
+    pub const ATTACH_RESULT: &str = "evolved.fcl";
+}
+
+/// The writer settings for a run of `scenario` (its zstd level, everything else pinned).
+pub fn write_options(scenario: &crate::scenario::Scenario) -> mcap::WriteOptions {
+    pinned_write_options(scenario.recording.zstd_level)
+}
+
+/// The writer settings, pinned: library string, chunking, compression level, and
+/// single-threaded compression (multi-threaded zstd output depends on the thread count).
+pub fn pinned_write_options(zstd_level: i32) -> mcap::WriteOptions {
+    mcap::WriteOptions::new()
+        .library(program_version())
+        .profile("")
+        .compression(Some(mcap::Compression::Zstd))
+        // zstd levels are signed (negative ones are its fast levels); `mcap` takes a u32 and
+        // hands it to zstd `as i32`, so the two's-complement cast round-trips exactly.
+        .compression_level(zstd_level as u32)
+        .compression_threads(0)
+        // Chunks are closed by simulated time (`recording.chunk_period_nanos`); this byte
+        // bound only caps memory if a period holds unusually much.
+        .chunk_size(Some(16 * 1024 * 1024))
+        .use_chunks(true)
+        .emit_statistics(true)
+        .emit_summary_offsets(true)
+        .emit_message_indexes(true)
+        .emit_chunk_indexes(true)
+        .emit_attachment_indexes(true)
+        .emit_metadata_indexes(true)
+        .repeat_channels(true)
+        .repeat_schemas(true)
+        .calculate_chunk_crcs(true)
+        .calculate_data_section_crc(true)
+        .calculate_summary_section_crc(true)
+        .calculate_attachment_crcs(true)
+}

@@ -1,0 +1,103 @@
+//! Reading mm files, shared by every tool that reads them (replay, analysis, regress): the
+//! streaming chunk walker ([`walker`]) and the scenario and rule bases a recording carries
+//! ([`load_embedded`]). Damage is a typed [`Damage`], turned into text only by reports.
+
+pub mod walker;
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+pub use walker::{records, scan, ChunkDamage, Damage, OnMessage, Walk};
+
+use crate::error::{Error, Result};
+use crate::format::{names, FORMAT_VERSION};
+use crate::scenario::{LoadedScenario, RuleBase};
+
+/// Opens a file for streaming with a large buffer (the walker reads records of any size).
+pub fn open(path: &Path) -> Result<std::io::BufReader<std::fs::File>> {
+    std::fs::File::open(path)
+        .map(|f| std::io::BufReader::with_capacity(1 << 20, f))
+        .map_err(|e| Error::io(path, e))
+}
+
+/// Whether the file ends with the MCAP magic (a finished file does; one cut short does not).
+/// Unreadable files count as not finished.
+pub fn ends_with_magic(path: &Path) -> bool {
+    (|| -> std::io::Result<bool> {
+        use std::io::{Seek, SeekFrom};
+        let mut f = std::fs::File::open(path)?;
+        if f.metadata()?.len() < 16 {
+            return Ok(false);
+        }
+        f.seek(SeekFrom::End(-8))?;
+        let mut tail = [0u8; 8];
+        f.read_exact(&mut tail)?;
+        Ok(tail == *mcap::MAGIC)
+    })()
+    .unwrap_or(false)
+}
+
+/// [`ends_with_magic`] for a file in memory.
+pub fn bytes_end_with_magic(bytes: &[u8]) -> bool {
+    bytes.len() >= 16 && bytes.ends_with(mcap::MAGIC)
+}
+
+/// Reads the scenario and rule bases a recording carries (its metadata records, written
+/// before any message). The rule bases are the file's own, never the paths its scenario names.
+pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenario> {
+    let mut metadata: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
+    records(
+        &mut source,
+        path,
+        &mut |record| {
+            Ok(match record {
+                mcap::records::Record::Metadata(m) => {
+                    metadata.insert(m.name, m.metadata);
+                    Walk::Continue(())
+                }
+                // The writer puts its three metadata records right after the first chunk (the
+                // schemas and channels); the messages come after them.
+                mcap::records::Record::Chunk { .. } if metadata.len() >= 3 => Walk::Break(()),
+                _ => Walk::Continue(()),
+            })
+        },
+        false,
+    )?;
+    let get = |record: &str, key: &str| -> Result<String> {
+        metadata
+            .get(record)
+            .and_then(|m| m.get(key))
+            .cloned()
+            .ok_or_else(|| {
+                Error::invalid(
+                    path,
+                    record,
+                    format!("metadata record `{record}` with key `{key}` is missing"),
+                )
+            })
+    };
+    let format: u32 = get(names::META_BUILD, "format_version")?
+        .parse()
+        .map_err(|_| Error::invalid(path, names::META_BUILD, "format_version is not a number"))?;
+    if format > FORMAT_VERSION {
+        return Err(Error::invalid(
+            path,
+            names::META_BUILD,
+            format!("format version {format} is newer than this program's {FORMAT_VERSION}"),
+        ));
+    }
+    let within = |attachment: &str| PathBuf::from(format!("{}:{attachment}", path.display()));
+    let toml = get(names::META_SCENARIO, "toml")?;
+    let scenario_origin = within(names::ATTACH_SCENARIO);
+    let scenario = crate::scenario::parse_scenario(&toml, &scenario_origin)?;
+    let precompensator = RuleBase::parse(
+        get(names::META_RULES, "precompensator")?,
+        within(names::ATTACH_PRECOMPENSATOR),
+    )?;
+    let platform = RuleBase::parse(
+        get(names::META_RULES, "platform")?,
+        within(names::ATTACH_PLATFORM),
+    )?;
+    LoadedScenario::from_parts(scenario, scenario_origin, precompensator, platform)
+}

@@ -1,0 +1,573 @@
+//! A streaming walk over an MCAP file's data section: one record at a time from any reader,
+//! chunks unpacked one at a time, every length checked against what is actually there and
+//! every chunk CRC verified. It stops at the first damage and says what and where
+//! ([`Damage`]); what came before has already been handed over.
+//!
+//! The `mcap` crate's `MessageStream` is not used here because a corrupt length inside a chunk
+//! makes it reserve an impossible buffer and panic.
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Largest sane expansion of a chunk. Ours expand about 1.5×; a header claiming more than this
+/// is corrupt, and decompressing it would ask for an absurd allocation.
+pub const MAX_CHUNK_EXPANSION: u64 = 4096;
+/// Largest record or uncompressed chunk accepted.
+pub const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// Where and why a file stops being readable before its data section ends properly.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Damage {
+    /// The file ends between records, without a data-end record.
+    NoDataEnd {
+        /// Byte offset of the end.
+        offset: u64,
+    },
+    /// The file ends inside a record's 9-byte opcode and length.
+    CutInRecordHeader {
+        /// Byte offset of the record.
+        offset: u64,
+    },
+    /// The file ends inside a record's body.
+    CutInRecord {
+        /// Byte offset of the record.
+        offset: u64,
+    },
+    /// A record claims more bytes than [`MAX_CHUNK_BYTES`].
+    RecordTooLong {
+        /// Byte offset of the record.
+        offset: u64,
+        /// The length it claims.
+        length: u64,
+    },
+    /// A record outside chunks that does not parse.
+    CorruptRecord {
+        /// Byte offset of the record.
+        offset: u64,
+        /// What the parser said.
+        reason: String,
+    },
+    /// A chunk that cannot be unpacked.
+    CorruptChunk {
+        /// Byte offset of the chunk record.
+        offset: u64,
+        /// What is wrong with it.
+        reason: ChunkDamage,
+    },
+}
+
+/// What is wrong with a chunk.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ChunkDamage {
+    /// Its header claims an implausible uncompressed size.
+    ClaimsTooMuch {
+        /// The size it claims.
+        claimed: u64,
+    },
+    /// zstd failed to decompress it.
+    Zstd(String),
+    /// A compression this reader does not know.
+    UnsupportedCompression(String),
+    /// It decompressed to another size than it claims.
+    SizeMismatch {
+        /// The size it has.
+        actual: u64,
+        /// The size it claims.
+        claimed: u64,
+    },
+    /// Its uncompressed CRC does not match.
+    BadCrc {
+        /// The CRC its header holds.
+        saved: u32,
+        /// The CRC of its bytes.
+        calculated: u32,
+    },
+    /// A record header inside it runs past its end.
+    HeaderPastEnd,
+    /// A record inside it runs past its end.
+    RecordPastEnd,
+    /// A record inside it does not parse.
+    Record(String),
+}
+
+impl std::fmt::Display for Damage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Damage::NoDataEnd { offset } => {
+                write!(f, "the file ends at byte {offset} without a data-end record")
+            }
+            Damage::CutInRecordHeader { offset } => {
+                write!(f, "the file ends in a record header at byte {offset}")
+            }
+            Damage::CutInRecord { offset } => {
+                write!(f, "the file ends in the middle of the record at byte {offset}")
+            }
+            Damage::RecordTooLong { offset, length } => {
+                write!(f, "the record at byte {offset} claims {length} bytes")
+            }
+            Damage::CorruptRecord { offset, reason } => {
+                write!(f, "the record at byte {offset} is corrupt: {reason}")
+            }
+            Damage::CorruptChunk { offset, reason } => {
+                write!(f, "the chunk at byte {offset} is corrupt: {reason}")
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for ChunkDamage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ChunkDamage::ClaimsTooMuch { claimed } => write!(f, "it claims {claimed} bytes uncompressed"),
+            ChunkDamage::Zstd(e) => write!(f, "zstd: {e}"),
+            ChunkDamage::UnsupportedCompression(c) => write!(f, "unsupported compression `{c}`"),
+            ChunkDamage::SizeMismatch { actual, claimed } => {
+                write!(f, "{actual} bytes uncompressed where it claims {claimed}")
+            }
+            ChunkDamage::BadCrc { .. } => f.write_str("CRC mismatch"),
+            ChunkDamage::HeaderPastEnd => f.write_str("a record header runs past the chunk"),
+            ChunkDamage::RecordPastEnd => f.write_str("a record runs past the chunk"),
+            ChunkDamage::Record(e) => f.write_str(e),
+        }
+    }
+}
+
+impl std::error::Error for Damage {}
+
+/// What a record callback tells the walk.
+pub type Walk = std::ops::ControlFlow<()>;
+
+/// Receives (topic, log_time, data) of each message; `Break` stops the walk.
+pub type OnMessage<'a> = dyn FnMut(&str, u64, &[u8]) -> Result<Walk> + 'a;
+
+/// Calls `on_message(topic, log_time, data)` for every message in file order, until it
+/// breaks. Returns where and why the file stops being readable, if it does.
+pub fn scan(source: &mut impl Read, path: &Path, on_message: &mut OnMessage<'_>) -> Result<Option<Damage>> {
+    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    records(
+        source,
+        path,
+        &mut |record| {
+            match record {
+                mcap::records::Record::Channel(c) => {
+                    topics.insert(c.id, c.topic);
+                }
+                mcap::records::Record::Message { header, data } => {
+                    if let Some(topic) = topics.get(&header.channel_id) {
+                        return on_message(topic, header.log_time, &data);
+                    }
+                }
+                _ => {}
+            }
+            Ok(Walk::Continue(()))
+        },
+        true,
+    )
+}
+
+/// Walks the data section's records one at a time, unpacking chunks when `unpack_chunks`,
+/// and hands each to `each` until it breaks or the data section ends. Returns the damage
+/// that ended the walk early, if any. Only one chunk is ever in memory. IO errors are
+/// [`Error::Io`]; a file that does not start with the MCAP magic is [`Error::Invalid`].
+pub fn records(
+    source: &mut impl Read,
+    path: &Path,
+    each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,
+    unpack_chunks: bool,
+) -> Result<Option<Damage>> {
+    let mut magic = [0u8; 8];
+    if source.read_exact(&mut magic).is_err() || magic != *mcap::MAGIC {
+        return Err(Error::invalid(
+            path,
+            "file",
+            "not an MCAP file (no MCAP magic at the start)",
+        ));
+    }
+    let mut offset = 8u64;
+    let mut body = Vec::new();
+    loop {
+        let at = offset;
+        let op = match read_record(source, &mut body, at).map_err(|e| Error::io(path, e))? {
+            Ok(op) => op,
+            Err(damage) => return Ok(Some(damage)),
+        };
+        offset += 9 + body.len() as u64;
+        if op == mcap::records::op::DATA_END || op == mcap::records::op::FOOTER {
+            return Ok(None);
+        }
+        let record = match mcap::parse_record(op, &body) {
+            Ok(r) => r,
+            Err(e) => {
+                return Ok(Some(Damage::CorruptRecord {
+                    offset: at,
+                    reason: e.to_string(),
+                }))
+            }
+        };
+        let flow = match record {
+            mcap::records::Record::Chunk { header, data } if unpack_chunks => {
+                match unpack_chunk(&header, &data, each)? {
+                    Ok(flow) => flow,
+                    Err(reason) => return Ok(Some(Damage::CorruptChunk { offset: at, reason })),
+                }
+            }
+            other => each(other)?,
+        };
+        if flow.is_break() {
+            return Ok(None);
+        }
+    }
+}
+
+/// Reads one record's opcode and body into `body`. The outer error is IO; the inner one the
+/// file's damage at `at`.
+fn read_record(source: &mut impl Read, body: &mut Vec<u8>, at: u64) -> std::io::Result<Result<u8, Damage>> {
+    let mut head = [0u8; 9];
+    match read_fully(source, &mut head)? {
+        0 => return Ok(Err(Damage::NoDataEnd { offset: at })),
+        9 => {}
+        _ => return Ok(Err(Damage::CutInRecordHeader { offset: at })),
+    }
+    let length = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+    if length > MAX_CHUNK_BYTES {
+        return Ok(Err(Damage::RecordTooLong { offset: at, length }));
+    }
+    body.resize(length as usize, 0);
+    if read_fully(source, body)? != body.len() {
+        return Ok(Err(Damage::CutInRecord { offset: at }));
+    }
+    Ok(Ok(head[0]))
+}
+
+/// Decompresses one chunk, checks it, and hands its records to `each`.
+fn unpack_chunk(
+    header: &mcap::records::ChunkHeader,
+    data: &[u8],
+    each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,
+) -> Result<Result<Walk, ChunkDamage>> {
+    let claimed = header.uncompressed_size;
+    if claimed > MAX_CHUNK_BYTES || claimed > (data.len() as u64).saturating_mul(MAX_CHUNK_EXPANSION) {
+        return Ok(Err(ChunkDamage::ClaimsTooMuch { claimed }));
+    }
+    let owned;
+    let inner: &[u8] = match header.compression.as_str() {
+        "" => data,
+        "zstd" => match zstd::bulk::decompress(data, claimed as usize) {
+            Ok(d) => {
+                owned = d;
+                &owned
+            }
+            Err(e) => return Ok(Err(ChunkDamage::Zstd(e.to_string()))),
+        },
+        other => return Ok(Err(ChunkDamage::UnsupportedCompression(other.to_string()))),
+    };
+    if inner.len() as u64 != claimed {
+        return Ok(Err(ChunkDamage::SizeMismatch {
+            actual: inner.len() as u64,
+            claimed,
+        }));
+    }
+    if header.uncompressed_crc != 0 {
+        let calculated = crc32fast::hash(inner);
+        if calculated != header.uncompressed_crc {
+            return Ok(Err(ChunkDamage::BadCrc {
+                saved: header.uncompressed_crc,
+                calculated,
+            }));
+        }
+    }
+    let mut i = 0usize;
+    while i < inner.len() {
+        let Some(h) = inner.get(i..i + 9) else {
+            return Ok(Err(ChunkDamage::HeaderPastEnd));
+        };
+        let len = u64::from_le_bytes(h[1..9].try_into().expect("8 bytes"));
+        let start = i + 9;
+        let Some(b) = usize::try_from(len)
+            .ok()
+            .and_then(|l| inner.get(start..start.checked_add(l)?))
+        else {
+            return Ok(Err(ChunkDamage::RecordPastEnd));
+        };
+        i = start + b.len();
+        match mcap::parse_record(h[0], b) {
+            Ok(r) => {
+                if each(r)?.is_break() {
+                    return Ok(Ok(Walk::Break(())));
+                }
+            }
+            Err(e) => return Ok(Err(ChunkDamage::Record(e.to_string()))),
+        }
+    }
+    Ok(Ok(Walk::Continue(())))
+}
+
+/// `read_exact` that reports how much it got instead of failing at end of file.
+fn read_fully(source: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match source.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
+}
+
+#[cfg(test)]
+mod tests {
+    //! The walker on files built here record by record (the MCAP spec's layouts), so each
+    //! kind of damage can be placed exactly.
+    use super::*;
+
+    fn record(op: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![op];
+        r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        r.extend_from_slice(body);
+        r
+    }
+
+    fn string(s: &str) -> Vec<u8> {
+        let mut b = (s.len() as u32).to_le_bytes().to_vec();
+        b.extend_from_slice(s.as_bytes());
+        b
+    }
+
+    fn header() -> Vec<u8> {
+        record(mcap::records::op::HEADER, &[string(""), string("test")].concat())
+    }
+
+    fn channel(id: u16, topic: &str) -> Vec<u8> {
+        let body = [
+            id.to_le_bytes().to_vec(),
+            0u16.to_le_bytes().to_vec(),
+            string(topic),
+            string("protobuf"),
+            0u32.to_le_bytes().to_vec(),
+        ]
+        .concat();
+        record(mcap::records::op::CHANNEL, &body)
+    }
+
+    fn message(channel: u16, log_time: u64, data: &[u8]) -> Vec<u8> {
+        let body = [
+            channel.to_le_bytes().to_vec(),
+            0u32.to_le_bytes().to_vec(),
+            log_time.to_le_bytes().to_vec(),
+            log_time.to_le_bytes().to_vec(),
+            data.to_vec(),
+        ]
+        .concat();
+        record(mcap::records::op::MESSAGE, &body)
+    }
+
+    /// An uncompressed chunk of `inner` records; `crc` as stored (0 = not checked).
+    fn chunk(inner: &[u8], crc: u32, claimed_size: u64) -> Vec<u8> {
+        let body = [
+            1u64.to_le_bytes().to_vec(),
+            2u64.to_le_bytes().to_vec(),
+            claimed_size.to_le_bytes().to_vec(),
+            crc.to_le_bytes().to_vec(),
+            string(""),
+            (inner.len() as u64).to_le_bytes().to_vec(),
+            inner.to_vec(),
+        ]
+        .concat();
+        record(mcap::records::op::CHUNK, &body)
+    }
+
+    fn data_end() -> Vec<u8> {
+        record(mcap::records::op::DATA_END, &0u32.to_le_bytes())
+    }
+
+    fn inner_records() -> Vec<u8> {
+        [channel(1, "/a"), message(1, 10, b"one"), message(1, 20, b"two")].concat()
+    }
+
+    fn good_chunk() -> Vec<u8> {
+        let inner = inner_records();
+        chunk(&inner, crc32fast::hash(&inner), inner.len() as u64)
+    }
+
+    fn file(parts: &[Vec<u8>]) -> Vec<u8> {
+        let mut f = mcap::MAGIC.to_vec();
+        for p in parts {
+            f.extend_from_slice(p);
+        }
+        f
+    }
+
+    /// A message as the walk handed it over: (topic, log_time, data).
+    type Seen = (String, u64, Vec<u8>);
+
+    /// The messages seen and the damage found.
+    fn walk(bytes: &[u8]) -> (Vec<Seen>, Option<Damage>) {
+        let mut seen = Vec::new();
+        let damage = scan(
+            &mut std::io::Cursor::new(bytes),
+            Path::new("t.mcap"),
+            &mut |t, time, d| {
+                seen.push((t.to_string(), time, d.to_vec()));
+                Ok(Walk::Continue(()))
+            },
+        )
+        .expect("no IO error on a cursor");
+        (seen, damage)
+    }
+
+    #[test]
+    fn a_good_file_yields_every_message_in_order() {
+        let bytes = file(&[header(), good_chunk(), good_chunk(), data_end()]);
+        let (seen, damage) = walk(&bytes);
+        assert_eq!(damage, None);
+        let times: Vec<u64> = seen.iter().map(|m| m.1).collect();
+        assert_eq!(times, [10, 20, 10, 20]);
+        assert_eq!(seen[1], ("/a".to_string(), 20, b"two".to_vec()));
+    }
+
+    #[test]
+    fn a_break_stops_the_walk_without_damage() {
+        let bytes = file(&[header(), good_chunk(), good_chunk(), data_end()]);
+        let mut n = 0;
+        let damage = scan(
+            &mut std::io::Cursor::new(&bytes),
+            Path::new("t"),
+            &mut |_, _, _| {
+                n += 1;
+                Ok(if n == 3 {
+                    Walk::Break(())
+                } else {
+                    Walk::Continue(())
+                })
+            },
+        )
+        .unwrap();
+        assert_eq!((n, damage), (3, None));
+    }
+
+    #[test]
+    fn a_short_file_keeps_what_came_before_and_says_where_it_ends() {
+        let first = file(&[header(), good_chunk()]);
+        let whole = file(&[header(), good_chunk(), good_chunk(), data_end()]);
+        let offset = first.len() as u64;
+        let cuts = [
+            // Between records: no data-end.
+            (first.len(), Damage::NoDataEnd { offset }),
+            // Inside the second chunk's 9-byte header, and inside its body.
+            (first.len() + 4, Damage::CutInRecordHeader { offset }),
+            (first.len() + 20, Damage::CutInRecord { offset }),
+        ];
+        for (cut, expected) in cuts {
+            let (seen, damage) = walk(&whole[..cut]);
+            assert_eq!(seen.len(), 2, "the first chunk's messages survive a cut at {cut}");
+            assert_eq!(damage, Some(expected));
+        }
+    }
+
+    #[test]
+    fn a_bad_crc_is_named_with_both_values() {
+        let inner = inner_records();
+        let good = crc32fast::hash(&inner);
+        let bytes = file(&[header(), chunk(&inner, good ^ 1, inner.len() as u64), data_end()]);
+        let at = header().len() as u64 + 8;
+        let (seen, damage) = walk(&bytes);
+        assert!(
+            seen.is_empty(),
+            "nothing of a chunk with a bad CRC is handed over"
+        );
+        assert_eq!(
+            damage,
+            Some(Damage::CorruptChunk {
+                offset: at,
+                reason: ChunkDamage::BadCrc {
+                    saved: good ^ 1,
+                    calculated: good
+                }
+            })
+        );
+        assert_eq!(
+            damage.unwrap().to_string(),
+            format!("the chunk at byte {at} is corrupt: CRC mismatch")
+        );
+    }
+
+    #[test]
+    fn lying_lengths_are_damage_not_allocations_or_panics() {
+        let at = header().len() as u64 + 8;
+        // A record that claims 2^40 bytes.
+        let mut huge = good_chunk();
+        huge[1..9].copy_from_slice(&(1u64 << 40).to_le_bytes());
+        let (_, damage) = walk(&file(&[header(), huge]));
+        assert_eq!(
+            damage,
+            Some(Damage::RecordTooLong {
+                offset: at,
+                length: 1 << 40
+            })
+        );
+        // A chunk that claims far more uncompressed bytes than it could expand to.
+        let inner = inner_records();
+        let claims = (inner.len() as u64) * MAX_CHUNK_EXPANSION * 2;
+        let (_, damage) = walk(&file(&[header(), chunk(&inner, 0, claims), data_end()]));
+        assert_eq!(
+            damage,
+            Some(Damage::CorruptChunk {
+                offset: at,
+                reason: ChunkDamage::ClaimsTooMuch { claimed: claims }
+            })
+        );
+        // An inner record whose length runs past the chunk (CRC off, so only lengths guard).
+        let mut inner = inner_records();
+        let last = inner.len() - message(1, 20, b"two").len();
+        inner[last + 1..last + 9].copy_from_slice(&1000u64.to_le_bytes());
+        let (seen, damage) = walk(&file(&[
+            header(),
+            chunk(&inner, 0, inner.len() as u64),
+            data_end(),
+        ]));
+        assert_eq!(seen.len(), 1, "the records before the lie are handed over");
+        assert_eq!(
+            damage,
+            Some(Damage::CorruptChunk {
+                offset: at,
+                reason: ChunkDamage::RecordPastEnd
+            })
+        );
+        // A chunk whose stated size disagrees with its records.
+        let inner = inner_records();
+        let (_, damage) = walk(&file(&[
+            header(),
+            chunk(&inner, 0, inner.len() as u64 - 1),
+            data_end(),
+        ]));
+        assert_eq!(
+            damage,
+            Some(Damage::CorruptChunk {
+                offset: at,
+                reason: ChunkDamage::SizeMismatch {
+                    actual: inner.len() as u64,
+                    claimed: inner.len() as u64 - 1
+                }
+            })
+        );
+    }
+
+    #[test]
+    fn not_mcap_is_an_error() {
+        let err = scan(
+            &mut std::io::Cursor::new(b"hello world, not mcap"),
+            Path::new("x.txt"),
+            &mut |_, _, _| Ok(Walk::Continue(())),
+        )
+        .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "x.txt: file: not an MCAP file (no MCAP magic at the start)"
+        );
+    }
+}

@@ -1,0 +1,98 @@
+//! Verifying a recording: every controller is rebuilt from the scenario and rule bases stored
+//! in the file, started from the file's state snapshot, fed the recorded inputs in log_time
+//! order, and each recomputed output is compared with the recorded one bit for bit
+//! ([`verifier`]). Options add a closed-loop re-run (`resim`) and other rule bases stepped
+//! beside the recorded ones ([`alternative`]). The report is [`report::ReplayReport`].
+
+mod alternative;
+pub mod report;
+mod verifier;
+
+use std::io::Read;
+use std::path::Path;
+
+pub use crate::math::ulps;
+pub use crate::read::load_embedded;
+pub use report::{
+    Comparison, DifferenceStats, FieldSummary, Mismatch, ReplayReport, ResimComparison, TrackingMetrics,
+};
+
+use crate::error::Result;
+use crate::scenario::{LoadedScenario, RuleBase};
+
+/// What to do beyond the bit-for-bit check.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOptions {
+    /// Go on after the first mismatch and summarise all of them per field.
+    pub keep_going: bool,
+    /// Start verifying at the latest state snapshot at or before this arm step.
+    pub from_step: u64,
+    /// Show progress on stderr (the binary sets this when stderr is a terminal).
+    pub progress: bool,
+    /// Also re-run plant and controllers closed loop from the initial state and check that
+    /// every recorded plant state is reproduced bit for bit.
+    pub resim: bool,
+    /// Replay the recorded inputs through this precompensator rule base too (open loop) and
+    /// report how its outputs differ from the recorded ones.
+    pub compare_precompensator: Option<RuleBase>,
+    /// The same for the platform controller's rule base.
+    pub compare_platform: Option<RuleBase>,
+}
+
+/// Verifies a recording file, streaming it chunk by chunk (memory does not grow with the
+/// file). Bad files are errors (exit 2); divergences are in the report.
+pub fn verify_file(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
+    verify(
+        &mut || crate::read::open(path),
+        path,
+        options,
+        crate::read::ends_with_magic(path),
+    )
+}
+
+/// [`verify_file`] for a recording in memory.
+pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
+    verify(
+        &mut || Ok(std::io::Cursor::new(bytes)),
+        path,
+        options,
+        crate::read::bytes_end_with_magic(bytes),
+    )
+}
+
+/// Reads the file twice: once for its scenario and rule bases, once to verify.
+fn verify<R: Read>(
+    open: &mut dyn FnMut() -> Result<R>,
+    path: &Path,
+    options: &ReplayOptions,
+    ends_with_magic: bool,
+) -> Result<ReplayReport> {
+    let loaded = load_embedded(open()?, path)?;
+    let mut verifier = verifier::Verifier::new(&loaded, path, options);
+    let damage = crate::read::scan(&mut open()?, path, &mut |topic, log_time, data| {
+        verifier.message(topic, log_time, data)
+    })?;
+    verifier.finish(damage, ends_with_magic)
+}
+
+/// `--resim` with `--rules-*`: the recorded run and a run on the other rule bases, both closed
+/// loop from the initial state. `None` without other rule bases.
+fn resimulate(loaded: &LoadedScenario, options: &ReplayOptions) -> Option<ResimComparison> {
+    if options.compare_precompensator.is_none() && options.compare_platform.is_none() {
+        return None;
+    }
+    let recorded = crate::sim::run(loaded, &mut crate::sim::NoObserver);
+    let mut other = loaded.clone();
+    if let Some(r) = &options.compare_precompensator {
+        other.precompensator_rules = r.clone();
+    }
+    if let Some(r) = &options.compare_platform {
+        other.platform_rules = r.clone();
+    }
+    let new = crate::sim::run(&other, &mut crate::sim::NoObserver);
+    Some(ResimComparison {
+        settle_s: recorded.settle_s,
+        recorded: (&recorded).into(),
+        new: (&new).into(),
+    })
+}

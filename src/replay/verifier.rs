@@ -1,0 +1,632 @@
+//! The verifier: a state machine fed one recorded message at a time in log_time order. Each
+//! controller channel has its method; an input is kept until its output arrives, then the
+//! controller is stepped on the recorded input and every output field is compared with the
+//! recorded one by its bits.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::Path;
+
+use prost::Message;
+
+use super::alternative::Alternative;
+use super::report::{Comparison, FieldSummary, Mismatch, ReplayReport};
+use super::ReplayOptions;
+use crate::control::{PlatformController, Precompensator};
+use crate::error::{Error, Result};
+use crate::format::block::{ShortBlock, JOINTS};
+use crate::format::{convert, names, FORMAT_VERSION};
+use crate::math::ulps;
+use crate::read::{Damage, Walk};
+use crate::scenario::LoadedScenario;
+use crate::sim::{Controllers, NoObserver, Simulation};
+use crate::wire;
+
+/// A compared field's name, formatted only when it mismatches (the common case allocates
+/// nothing).
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Field {
+    Plain(&'static str),
+    /// `name[joint j+1]`.
+    Joint(&'static str, usize),
+    /// `name[element]`.
+    Element(&'static str, &'static str),
+}
+
+impl fmt::Display for Field {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Field::Plain(n) => f.write_str(n),
+            Field::Joint(n, j) => write!(f, "{n}[joint {}]", j + 1),
+            Field::Element(n, e) => write!(f, "{n}[{e}]"),
+        }
+    }
+}
+
+/// Compares values and keeps the tally of mismatches in the report.
+struct Checker {
+    report: ReplayReport,
+    keep_going: bool,
+    arm_period_nanos: u64,
+}
+
+impl Checker {
+    /// Compares each (field, recorded, recomputed) by its bits; breaks at a mismatch unless
+    /// `--keep-going`.
+    fn check(&mut self, controller: &str, channel: &str, step: u64, fields: &[(Field, f64, f64)]) -> Walk {
+        for &(field, recorded, recomputed) in fields {
+            if recorded.to_bits() != recomputed.to_bits()
+                && !self.mismatch(controller, channel, step, field, recorded, recomputed)
+            {
+                return Walk::Break(());
+            }
+        }
+        Walk::Continue(())
+    }
+
+    /// Records a mismatch; returns whether to go on.
+    fn mismatch(
+        &mut self,
+        controller: &str,
+        channel: &str,
+        step: u64,
+        field: Field,
+        recorded: f64,
+        recomputed: f64,
+    ) -> bool {
+        let field = field.to_string();
+        let report = &mut self.report;
+        report.mismatch_count += 1;
+        let key = format!("{channel} {}", field.split('[').next().unwrap_or(&field));
+        let e = report.mismatches_by_field.entry(key).or_insert(FieldSummary {
+            count: 0,
+            max_abs_difference: 0.0,
+            first_step: step,
+            last_step: step,
+        });
+        e.count += 1;
+        e.max_abs_difference = e.max_abs_difference.max((recorded - recomputed).abs());
+        e.last_step = step;
+        if report.first_mismatch.is_none() {
+            report.first_mismatch = Some(Mismatch {
+                controller: controller.into(),
+                channel: channel.into(),
+                step,
+                time_s: (step * self.arm_period_nanos) as f64 * 1e-9,
+                field,
+                recorded,
+                recomputed,
+                ulps: ulps(recorded, recomputed),
+            });
+        }
+        self.keep_going
+    }
+}
+
+/// The precompensators on another rule base (`--rules-arm`).
+type AltPrecompensator = Alternative<[Precompensator; 3]>;
+
+/// One joint step's (field, recorded, recomputed), or a block too short to hold it.
+type StepFields<const N: usize> = std::result::Result<[(Field, f64, f64); N], ShortBlock>;
+
+/// Inputs waiting for their outputs.
+#[derive(Default)]
+struct Pending {
+    precompensator: Option<wire::PrecompensatorInput>,
+    pid: Option<wire::PidInput>,
+    network: Option<wire::NetworkInput>,
+    platform: Option<wire::PlatformControlInput>,
+}
+
+/// The input channels a complete file of the scenario's mode must hold.
+const REQUIRED: [&str; 4] = [
+    names::PRECOMPENSATOR_INPUT,
+    names::PID_INPUT,
+    names::NETWORK_INPUT,
+    names::PLATFORM_INPUT,
+];
+
+/// The error for a block shorter than its step count; allocates nothing until it is called.
+fn short<'p>(path: &'p Path, topic: &'p str) -> impl Fn(ShortBlock) -> Error + 'p {
+    move |e| Error::invalid(path, topic, e.to_string())
+}
+
+/// One message as it arrived, decoded on demand.
+struct Raw<'m> {
+    path: &'m Path,
+    topic: &'m str,
+    log_time: u64,
+    data: &'m [u8],
+}
+
+impl Raw<'_> {
+    /// Decodes the message as `M`, named `what` in the error.
+    fn decode<M: Message + Default>(&self, what: &str) -> Result<M> {
+        M::decode(self.data).map_err(|e| {
+            Error::invalid(
+                self.path,
+                self.topic,
+                format!("cannot decode {what} at log_time {}: {e}", self.log_time),
+            )
+        })
+    }
+}
+
+/// The controllers as the recording's snapshot left them.
+fn controllers_at(loaded: &LoadedScenario, snapshot: &wire::Snapshot, path: &Path) -> Result<Controllers> {
+    let snap = convert::snapshot_from_wire(snapshot).map_err(|_| {
+        Error::invalid(
+            path,
+            names::SNAPSHOT,
+            format!("malformed snapshot at step {}", snapshot.step),
+        )
+    })?;
+    let mut c = Controllers::new(loaded);
+    c.restore(&snap);
+    Ok(c)
+}
+
+/// Replay of one file: fed by [`Verifier::message`], closed by [`Verifier::finish`].
+pub(super) struct Verifier<'a> {
+    loaded: &'a LoadedScenario,
+    path: &'a Path,
+    options: &'a ReplayOptions,
+    checker: Checker,
+    controllers: Option<Controllers>,
+    seen_header: bool,
+    pending: Pending,
+    verified: BTreeMap<&'static str, u64>,
+    last_time_nanos: u64,
+    required_seen: [bool; 4],
+    snapshot_every: u64,
+    start_step: u64,
+    total_steps: u64,
+    /// `--rules-*`: second controllers on the other rule bases, fed the same recorded inputs.
+    alt_precompensator: Option<AltPrecompensator>,
+    alt_platform: Option<Alternative<PlatformController>>,
+    /// `--resim`: the whole run again, stepped along as the recorded plant states arrive.
+    resim: Option<Simulation>,
+}
+
+impl<'a> Verifier<'a> {
+    pub(super) fn new(loaded: &'a LoadedScenario, path: &'a Path, options: &'a ReplayOptions) -> Self {
+        let s = &loaded.scenario;
+        // Snapshots are written every `snapshot_period_nanos`; the latest at or before
+        // --from-step is the one to start from.
+        let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
+        Verifier {
+            loaded,
+            path,
+            options,
+            checker: Checker {
+                report: ReplayReport {
+                    file: path.to_path_buf(),
+                    scenario: s.name.clone(),
+                    ..Default::default()
+                },
+                keep_going: options.keep_going,
+                arm_period_nanos: s.timing.arm_period_nanos,
+            },
+            controllers: None,
+            seen_header: false,
+            pending: Pending::default(),
+            verified: BTreeMap::new(),
+            last_time_nanos: 0,
+            required_seen: [false; 4],
+            snapshot_every,
+            start_step: options.from_step / snapshot_every * snapshot_every,
+            total_steps: crate::sim::total_ticks(&s.timing),
+            alt_precompensator: None,
+            alt_platform: None,
+            resim: options.resim.then(|| Simulation::new(loaded)),
+        }
+    }
+
+    /// One recorded message, in file order.
+    pub(super) fn message(&mut self, topic: &str, log_time: u64, data: &[u8]) -> Result<Walk> {
+        self.last_time_nanos = log_time;
+        let m = Raw {
+            path: self.path,
+            topic,
+            log_time,
+            data,
+        };
+        match topic {
+            names::RUN => self.run_header(m.decode("wire::RunHeader")?)?,
+            names::PLANT if self.resim.is_some() => return self.plant(topic, m.decode("wire::PlantState")?),
+            names::SNAPSHOT => self.snapshot(m.decode("wire::Snapshot")?)?,
+            names::PRECOMPENSATOR_INPUT => {
+                self.pending.precompensator = Some(m.decode("wire::PrecompensatorInput")?);
+                self.required_seen[0] = true;
+            }
+            names::PRECOMPENSATOR_OUTPUT => {
+                return self.precompensator(topic, m.decode("wire::PrecompensatorOutput")?)
+            }
+            names::PID_INPUT => {
+                self.pending.pid = Some(m.decode("wire::PidInput")?);
+                self.required_seen[1] = true;
+            }
+            names::PID_OUTPUT => return self.pid(topic, m.decode("wire::PidOutput")?),
+            names::NETWORK_INPUT => {
+                let input: wire::NetworkInput = m.decode("wire::NetworkInput")?;
+                self.progress(input.step);
+                self.pending.network = Some(input);
+                self.required_seen[2] = true;
+            }
+            names::NETWORK_OUTPUT => return self.network(topic, m.decode("wire::NetworkOutput")?),
+            names::PLATFORM_INPUT => {
+                self.pending.platform = Some(m.decode("wire::PlatformControlInput")?);
+                self.required_seen[3] = true;
+            }
+            names::PLATFORM_OUTPUT => return self.platform(topic, m.decode("wire::PlatformControlOutput")?),
+            _ => {}
+        }
+        Ok(Walk::Continue(()))
+    }
+
+    fn run_header(&mut self, header: wire::RunHeader) -> Result<()> {
+        if header.format_version > FORMAT_VERSION {
+            return Err(Error::invalid(
+                self.path,
+                names::RUN,
+                format!(
+                    "schema version {} is newer than this program's {FORMAT_VERSION}",
+                    header.format_version
+                ),
+            ));
+        }
+        self.seen_header = true;
+        Ok(())
+    }
+
+    fn progress(&self, step: u64) {
+        if self.options.progress && step % (50 * self.snapshot_every) == 0 {
+            eprint!("\rverifying: step {step} of {}", self.total_steps);
+        }
+    }
+
+    /// `--resim`: steps the re-run to each recorded plant sample and compares the states.
+    fn plant(&mut self, topic: &str, p: wire::PlantState) -> Result<Walk> {
+        let sim = self.resim.as_mut().expect("plant is verified only with --resim");
+        for k in 0..p.steps as usize {
+            let index = p.first_step + k as u64;
+            while sim.tick() < index {
+                sim.step(&mut NoObserver);
+            }
+            let now = convert::PlantRow::from(&sim.sample());
+            let recorded = convert::plant_at(&p, k).map_err(short(self.path, topic))?;
+            let mut fields = Vec::with_capacity(18);
+            for (name, recorded, ours) in [
+                ("q_rad", recorded.q_rad, now.q_rad),
+                ("qd_rad_per_s", recorded.qd_rad_per_s, now.qd_rad_per_s),
+                ("qdd_rad_per_s2", recorded.qdd_rad_per_s2, now.qdd_rad_per_s2),
+                (
+                    "applied_torque_nm",
+                    recorded.applied_torque_nm,
+                    now.applied_torque_nm,
+                ),
+                ("tool_m", recorded.tool_world_m, now.tool_world_m),
+            ] {
+                fields.extend((0..JOINTS).map(|j| (Field::Joint(name, j), recorded[j], ours[j])));
+            }
+            let (a, b) = (recorded.platform, now.platform);
+            fields.push((Field::Plain("x_o_m"), a.x_o_m, b.x_o_m));
+            fields.push((Field::Plain("y_o_m"), a.y_o_m, b.y_o_m));
+            fields.push((Field::Plain("heading_rad"), a.heading_rad, b.heading_rad));
+            if self
+                .checker
+                .check("resimulation", topic, index, &fields)
+                .is_break()
+            {
+                return Ok(Walk::Break(()));
+            }
+            *self.verified.entry("resimulation").or_default() += 1;
+        }
+        Ok(Walk::Continue(()))
+    }
+
+    /// Replay starts at the snapshot `start_step`; everything before it is skipped (no
+    /// controller exists yet to check it).
+    fn snapshot(&mut self, snap: wire::Snapshot) -> Result<()> {
+        if self.controllers.is_some() || snap.step != self.start_step {
+            return Ok(());
+        }
+        let (loaded, options) = (self.loaded, self.options);
+        self.controllers = Some(controllers_at(loaded, &snap, self.path)?);
+        self.checker.report.started_at_step = snap.step;
+        let comparison = |rules: &crate::scenario::RuleBase| Comparison {
+            rules: rules.origin.display().to_string(),
+            ..Default::default()
+        };
+        if let Some(rules) = &options.compare_precompensator {
+            let mut other = loaded.clone();
+            other.precompensator_rules = rules.clone();
+            let c = controllers_at(&other, &snap, self.path)?;
+            let recorded_rules = loaded.precompensator_rules.engine.rule_count();
+            self.alt_precompensator = Some(Alternative::new(
+                c.precompensators,
+                comparison(rules),
+                rules,
+                recorded_rules,
+            ));
+        }
+        if let Some(rules) = &options.compare_platform {
+            let s = &loaded.scenario;
+            let ctl = PlatformController::new(
+                rules.engine.clone(),
+                s.platform_controller.clone(),
+                s.platform.clone(),
+            );
+            let recorded_rules = loaded.platform_rules.engine.rule_count();
+            self.alt_platform = Some(Alternative::new(ctl, comparison(rules), rules, recorded_rules));
+        }
+        Ok(())
+    }
+
+    /// Steps every joint of every step of a block and checks the fields `step` returns
+    /// (recorded, recomputed); counts each step verified under `controller`.
+    fn joint_block<const N: usize>(
+        &mut self,
+        controller: &'static str,
+        topic: &str,
+        (first_step, steps): (u64, u32),
+        mut step: impl FnMut(&mut Controllers, &mut Option<AltPrecompensator>, usize, usize) -> StepFields<N>,
+    ) -> Result<Walk> {
+        let Some(c) = self.controllers.as_mut() else {
+            return Ok(Walk::Continue(()));
+        };
+        for k in 0..steps as usize {
+            for j in 0..JOINTS {
+                let fields = step(c, &mut self.alt_precompensator, k, j).map_err(short(self.path, topic))?;
+                if self
+                    .checker
+                    .check(controller, topic, first_step + k as u64, &fields)
+                    .is_break()
+                {
+                    return Ok(Walk::Break(()));
+                }
+            }
+            *self.verified.entry(controller).or_default() += 1;
+        }
+        Ok(Walk::Continue(()))
+    }
+
+    fn precompensator(&mut self, topic: &str, out: wire::PrecompensatorOutput) -> Result<Walk> {
+        let Some(input) = self.pending.precompensator.take() else {
+            return Ok(Walk::Continue(()));
+        };
+        let block = (input.first_step, input.steps);
+        self.joint_block("precompensator", topic, block, |c, alt, k, j| {
+            let i = convert::precompensator_input_at(&input, k, j)?;
+            let recorded = &mut c.precompensators[j];
+            let r = recorded.step(&i);
+            if let Some(alt) = alt.as_mut() {
+                let a = alt.controller[j].step(&i);
+                let diffs = [
+                    ("correction_rad", a.correction_rad - r.correction_rad),
+                    ("corrected_rad", a.corrected_rad - r.corrected_rad),
+                ];
+                alt.add_step(&diffs, |other, new, old| {
+                    other[j].firing(a.error_rad, a.delta_error_rad, new);
+                    recorded.firing(r.error_rad, r.delta_error_rad, old);
+                });
+            }
+            let o = convert::precompensator_output_at(&out, k, j)?;
+            Ok([
+                (Field::Joint("error_rad", j), o.error_rad, r.error_rad),
+                (
+                    Field::Joint("delta_error_rad", j),
+                    o.delta_error_rad,
+                    r.delta_error_rad,
+                ),
+                (
+                    Field::Joint("correction_rad", j),
+                    o.correction_rad,
+                    r.correction_rad,
+                ),
+                (Field::Joint("corrected_rad", j), o.corrected_rad, r.corrected_rad),
+            ])
+        })
+    }
+
+    fn pid(&mut self, topic: &str, out: wire::PidOutput) -> Result<Walk> {
+        let Some(input) = self.pending.pid.take() else {
+            return Ok(Walk::Continue(()));
+        };
+        let block = (input.first_step, input.steps);
+        self.joint_block("pid", topic, block, |c, _, k, j| {
+            let r = c.pids[j].step(&convert::pid_input_at(&input, k, j)?);
+            let o = convert::pid_output_at(&out, k, j)?;
+            Ok([
+                (Field::Joint("torque_nm", j), o.torque_nm, r.torque_nm),
+                (
+                    Field::Joint("unsaturated_torque_nm", j),
+                    o.unsaturated_torque_nm,
+                    r.unsaturated_torque_nm,
+                ),
+                (
+                    Field::Joint("saturated", j),
+                    o.saturated as u8 as f64,
+                    r.saturated as u8 as f64,
+                ),
+            ])
+        })
+    }
+
+    fn network(&mut self, topic: &str, out: wire::NetworkOutput) -> Result<Walk> {
+        let input = self.pending.network.take();
+        let (Some(c), Some(input)) = (self.controllers.as_mut(), input) else {
+            return Ok(Walk::Continue(()));
+        };
+        let malformed = || Error::invalid(self.path, topic, format!("malformed network step {}", input.step));
+        let i = convert::network_input_from_wire(&input).map_err(|_| malformed())?;
+        let o = convert::network_output_from_wire(&out).map_err(|_| malformed())?;
+        let r = c.network.step(&i);
+        let mut fields = Vec::with_capacity(13);
+        for (e, name) in ["w11", "w22", "w33", "b1", "b2"].into_iter().enumerate() {
+            fields.push((Field::Element("weights", name), o.weights[e], r.weights[e]));
+        }
+        for (e, name) in ["1", "2", "3"].into_iter().enumerate() {
+            fields.push((
+                Field::Element("arm_q_rad", name),
+                o.reference.arm_q_rad[e],
+                r.reference.arm_q_rad[e],
+            ));
+        }
+        let (a, b) = (o.reference, r.reference);
+        fields.extend([
+            (
+                Field::Plain("arm_heading_world_rad"),
+                a.arm_heading_world_rad,
+                b.arm_heading_world_rad,
+            ),
+            (Field::Plain("b_x_m"), a.b_x_m, b.b_x_m),
+            (Field::Plain("b_y_m"), a.b_y_m, b.b_y_m),
+            (Field::Plain("final_error_m"), o.final_error_m, r.final_error_m),
+            (
+                Field::Plain("iterations"),
+                o.iterations as f64,
+                r.iterations as f64,
+            ),
+        ]);
+        if self
+            .checker
+            .check("network", topic, input.step, &fields)
+            .is_break()
+        {
+            return Ok(Walk::Break(()));
+        }
+        *self.verified.entry("network").or_default() += 1;
+        Ok(Walk::Continue(()))
+    }
+
+    fn platform(&mut self, topic: &str, out: wire::PlatformControlOutput) -> Result<Walk> {
+        let input = self.pending.platform.take();
+        let (Some(c), Some(input)) = (self.controllers.as_ref(), input) else {
+            return Ok(Walk::Continue(()));
+        };
+        let i = convert::platform_input_from_wire(&input);
+        let r = c.platform.step(&i);
+        if let Some(alt) = self.alt_platform.as_mut() {
+            let a = alt.controller.step(&i);
+            let diffs = [
+                ("steering_deg", a.steering_deg - r.steering_deg),
+                ("yaw_rate_rad_per_s", a.yaw_rate_rad_per_s - r.yaw_rate_rad_per_s),
+                (
+                    "wheel_right_rad_per_s",
+                    a.wheels.right_rad_per_s - r.wheels.right_rad_per_s,
+                ),
+                (
+                    "wheel_left_rad_per_s",
+                    a.wheels.left_rad_per_s - r.wheels.left_rad_per_s,
+                ),
+            ];
+            alt.add_step(&diffs, |other, new, old| {
+                other.firing(&a, new);
+                c.platform.firing(&r, old);
+            });
+        }
+        let o = convert::platform_output_from_wire(&out);
+        let fields = [
+            (Field::Plain("rho_m"), o.rho_m, r.rho_m),
+            (Field::Plain("bearing_deg"), o.bearing_deg, r.bearing_deg),
+            (Field::Plain("steering_deg"), o.steering_deg, r.steering_deg),
+            (Field::Plain("speed_mps"), o.speed_mps, r.speed_mps),
+            (
+                Field::Plain("yaw_rate_rad_per_s"),
+                o.yaw_rate_rad_per_s,
+                r.yaw_rate_rad_per_s,
+            ),
+            (
+                Field::Plain("wheel_right_rad_per_s"),
+                o.wheels.right_rad_per_s,
+                r.wheels.right_rad_per_s,
+            ),
+            (
+                Field::Plain("wheel_left_rad_per_s"),
+                o.wheels.left_rad_per_s,
+                r.wheels.left_rad_per_s,
+            ),
+        ];
+        if self
+            .checker
+            .check("platform", topic, input.step, &fields)
+            .is_break()
+        {
+            return Ok(Walk::Break(()));
+        }
+        *self.verified.entry("platform").or_default() += 1;
+        Ok(Walk::Continue(()))
+    }
+
+    /// Closes the replay: damage, comparisons, the closed-loop re-run, and the checks that
+    /// need the whole file (header, snapshot, required channels).
+    pub(super) fn finish(mut self, damage: Option<Damage>, ends_with_magic: bool) -> Result<ReplayReport> {
+        if self.options.progress {
+            eprint!("\r\x1b[2K");
+        }
+        let epoch_nanos = self.loaded.scenario.timing.epoch_nanos;
+        let report = &mut self.checker.report;
+        if let Some(damage) = damage.filter(|_| report.truncated.is_none()) {
+            report.truncated = Some(format!(
+                "after {:.3} s of recorded time ({damage}); everything before it was verified",
+                self.last_time_nanos.saturating_sub(epoch_nanos) as f64 * 1e-9
+            ));
+        }
+        if let Some(a) = self.alt_precompensator.take() {
+            report.comparisons.insert("precompensator".into(), a.finish());
+        }
+        if let Some(a) = self.alt_platform.take() {
+            report.comparisons.insert("platform".into(), a.finish());
+        }
+        if self.options.resim {
+            report.resimulated = super::resimulate(self.loaded, self.options);
+        }
+        if report.truncated.is_none() && !ends_with_magic {
+            report.truncated =
+                Some("the file ends inside its summary section (no footer); every message was read".into());
+        }
+        self.check_complete()?;
+        let mut report = self.checker.report;
+        report.verified_steps = self
+            .verified
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        Ok(report)
+    }
+
+    fn check_complete(&self) -> Result<()> {
+        if !self.seen_header {
+            return Err(Error::invalid(
+                self.path,
+                names::RUN,
+                "the run header channel is missing",
+            ));
+        }
+        if self.controllers.is_none() {
+            return Err(Error::invalid(
+                self.path,
+                names::SNAPSHOT,
+                format!("no state snapshot at step {} to start from", self.start_step),
+            ));
+        }
+        let mode = self.loaded.scenario.coordination.mode;
+        let needed = [
+            mode.has_arm_control(),
+            mode.has_arm_control(),
+            mode.has_network(),
+            mode.has_platform_control(),
+        ];
+        // A file cut short may legitimately lack later channels; a complete one may not.
+        let report = &self.checker.report;
+        if report.truncated.is_none() && report.first_mismatch.is_none() {
+            for ((channel, needed), seen) in REQUIRED.iter().zip(needed).zip(self.required_seen) {
+                if needed && !seen {
+                    return Err(Error::invalid(self.path, *channel, "required channel is missing"));
+                }
+            }
+        }
+        Ok(())
+    }
+}
