@@ -305,3 +305,44 @@ fn mm_fuzzy_draws_a_control_surface_and_refuses_a_one_input_rule_base() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("one.fcl") && err.contains("two inputs"), "{err}");
 }
+
+/// The streamed metrics (one pass, plus one per joint for the firing strengths) are a second
+/// implementation of the in-memory ones: equal to the last bit, on a whole recording, one cut
+/// short mid-chunk, and runs that lack channels (arm-only, platform-only).
+#[test]
+fn streamed_metrics_equal_the_in_memory_ones_bit_for_bit() {
+    let dir = scratch("streamed");
+    let whole = record_default(&dir);
+    let bytes = std::fs::read(&whole).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let mut files = vec![whole, cut];
+    for scenario in ["arm-only-step", "platform-only"] {
+        let path = dir.join(format!("{scenario}.mcap"));
+        let toml = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("fixtures/scenarios/{scenario}.toml"));
+        let out = Command::new(env!("CARGO_BIN_EXE_mm-record"))
+            .arg("--scenario")
+            .arg(&toml)
+            .arg("--out")
+            .arg(&path)
+            .arg("--force")
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        files.push(path);
+    }
+    for path in &files {
+        let in_memory = analysis::metrics(&Recording::read(path).unwrap());
+        let streamed = analysis::stream::metrics_of_file(path).unwrap();
+        assert_eq!(streamed, in_memory, "{}", path.display());
+    }
+    // The cut copy is reported as such, and the full one is not.
+    assert!(analysis::stream::metrics_of_file(&files[1])
+        .unwrap()
+        .truncated
+        .is_some());
+    assert!(analysis::stream::metrics_of_file(&files[0])
+        .unwrap()
+        .truncated
+        .is_none());
+}

@@ -6,6 +6,7 @@
 
 pub mod csv;
 pub mod plots;
+pub mod stream;
 
 use std::io::{Cursor, Read};
 use std::path::{Path, PathBuf};

@@ -22,15 +22,22 @@ struct Args {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let recording = Recording::read(&args.file)?;
-    let metrics = analysis::metrics(&recording);
     let mut written = Vec::new();
-    if let Some(dir) = &args.plots {
-        written.extend(analysis::plots::draw_all(&recording, &metrics, dir)?);
-    }
-    if let Some(dir) = &args.csv {
-        written.extend(analysis::csv::write(&recording, &metrics, dir)?);
-    }
+    // Metrics alone stream the file (memory flat in its length); figures and CSV still need
+    // the whole recording in memory.
+    let metrics = if args.plots.is_none() && args.csv.is_none() {
+        analysis::stream::metrics_of_file(&args.file)?
+    } else {
+        let recording = Recording::read(&args.file)?;
+        let metrics = analysis::metrics(&recording);
+        if let Some(dir) = &args.plots {
+            written.extend(analysis::plots::draw_all(&recording, &metrics, dir)?);
+        }
+        if let Some(dir) = &args.csv {
+            written.extend(analysis::csv::write(&recording, &metrics, dir)?);
+        }
+        metrics
+    };
     if args.json {
         println!("{}", serde_json::to_string_pretty(&metrics)?);
     } else {

@@ -1,0 +1,515 @@
+//! The metrics of [`super::metrics`] computed while streaming the file, so memory stays flat
+//! in its length: the same numbers, bit for bit (`tests/analyze.rs` compares the two on whole,
+//! cut and stripped recordings). Every sum runs in the order the in-memory path runs it:
+//!
+//! * pairs (tool sample k + 1 with desired entry k, θd with θ, e with Δe) are matched across
+//!   messages as the in-memory `zip` matches them, through short queues;
+//! * the precompensator's rule-firing strengths are summed joint after joint (all of joint 0's
+//!   steps, then joint 1's, then joint 2's), so joints 1 and 2 take a pass of their own over
+//!   the file each: a single pass would interleave the joints and change the sums' last bits.
+
+// The per-joint index loops mirror the in-memory code these sums must equal bit for bit.
+#![allow(clippy::needless_range_loop)]
+
+use std::collections::VecDeque;
+use std::io::Read;
+use std::path::Path;
+
+use prost::Message;
+
+use super::{no_firings, ErrorMetrics, Metrics, Missing, RuleFiring};
+use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
+use crate::error::{Error, Result};
+use crate::format::block;
+use crate::format::names;
+use crate::read::Walk;
+use crate::scenario::LoadedScenario;
+use crate::wire;
+
+/// [`super::metrics`] of a file, streamed: one pass for everything but joints 1 and 2's
+/// rule firings, one pass each for those.
+pub fn metrics_of_file(path: &Path) -> Result<Metrics> {
+    stream(&mut || crate::read::open(path), path)
+}
+
+/// [`metrics_of_file`] for a file in memory.
+pub fn metrics_of_bytes(bytes: &[u8], path: &Path) -> Result<Metrics> {
+    stream(&mut || Ok(std::io::Cursor::new(bytes)), path)
+}
+
+/// Two sequences matched element by element, like `zip` over the whole of both.
+struct Pairs<A, B> {
+    a: VecDeque<A>,
+    b: VecDeque<B>,
+}
+
+impl<A, B> Default for Pairs<A, B> {
+    fn default() -> Self {
+        Pairs {
+            a: VecDeque::new(),
+            b: VecDeque::new(),
+        }
+    }
+}
+
+impl<A, B> Pairs<A, B> {
+    /// Queues both sides' new elements and hands over every pair now complete, in order.
+    fn extend(
+        &mut self,
+        a: impl IntoIterator<Item = A>,
+        b: impl IntoIterator<Item = B>,
+        mut each: impl FnMut(A, B),
+    ) {
+        self.a.extend(a);
+        self.b.extend(b);
+        while !self.a.is_empty() && !self.b.is_empty() {
+            let (x, y) = (
+                self.a.pop_front().expect("not empty"),
+                self.b.pop_front().expect("not empty"),
+            );
+            each(x, y);
+        }
+    }
+}
+
+/// The running sums of [`super::error_metrics`].
+#[derive(Default)]
+struct ErrorSums {
+    n: u64,
+    sum_sq: [f64; 3],
+    max_axis: [f64; 3],
+    max: f64,
+}
+
+impl ErrorSums {
+    fn add(&mut self, e: [f64; 3]) {
+        self.n += 1;
+        for i in 0..3 {
+            self.sum_sq[i] += e[i] * e[i];
+            self.max_axis[i] = self.max_axis[i].max(e[i].abs());
+        }
+        self.max = self
+            .max
+            .max(crate::math::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]));
+    }
+
+    fn metrics(&self) -> ErrorMetrics {
+        let d = self.n.max(1) as f64;
+        ErrorMetrics {
+            samples: self.n,
+            rms_m: crate::math::sqrt(self.sum_sq.iter().sum::<f64>() / d),
+            max_m: self.max,
+            rms_axis_m: self.sum_sq.map(|s| crate::math::sqrt(s / d)),
+            max_axis_m: self.max_axis,
+        }
+    }
+}
+
+/// Everything the first pass accumulates.
+struct Pass<'a> {
+    loaded: &'a LoadedScenario,
+    arm_period_s: f64,
+    tool_samples: u64,
+    /// Tool samples from 1 on, against desired entries from 0 on.
+    tracking: Pairs<[f64; 3], [f64; 3]>,
+    desired_entries: u64,
+    paired: u64,
+    last_error: [f64; 3],
+    whole: ErrorSums,
+    after: ErrorSums,
+    joints: Pairs<[f64; 3], [f64; 3]>,
+    joint_desired_steps: u64,
+    joint_sum_sq: [f64; 3],
+    joint_max: [f64; 3],
+    torque_samples: u64,
+    effort: [f64; 3],
+    saturated_steps: u64,
+    saturated: [u64; 3],
+    last_b: Option<[f64; 2]>,
+    path_length_m: f64,
+    last_goal: Option<(f64, f64)>,
+    precompensator_steps: u64,
+    firing_joint0: Firing<'a>,
+    platform_firing: RuleFiring,
+    platform_outputs: u64,
+    platform_controller: PlatformController,
+    firing_buffer: Vec<f64>,
+}
+
+/// One joint's precompensator firings, fed the recorded (e, Δe) pairs in order.
+struct Firing<'a> {
+    joint: usize,
+    pairs: Pairs<[f64; 3], [f64; 3]>,
+    precompensator: Precompensator,
+    counts: &'a mut RuleFiring,
+    buffer: Vec<f64>,
+}
+
+impl<'c> Firing<'c> {
+    fn new(loaded: &LoadedScenario, joint: usize, counts: &'c mut RuleFiring) -> Self {
+        let rules = &loaded.precompensator_rules;
+        let n = counts.labels.len();
+        Firing {
+            joint,
+            pairs: Pairs::default(),
+            precompensator: Precompensator::new(rules.engine.clone(), &loaded.scenario.precompensator, joint),
+            counts,
+            buffer: vec![0.0; n],
+        }
+    }
+
+    fn add(&mut self, out: &wire::PrecompensatorOutput) {
+        let (j, pre, counts, buffer) = (
+            self.joint,
+            &self.precompensator,
+            &mut *self.counts,
+            &mut self.buffer,
+        );
+        self.pairs.extend(
+            block::steps(&out.error_rad),
+            block::steps(&out.delta_error_rad),
+            |e, de| {
+                pre.firing(e[j], de[j], buffer);
+                counts.add(buffer);
+            },
+        );
+    }
+}
+
+fn undecodable(path: &Path, topic: &str, e: prost::DecodeError) -> Error {
+    Error::invalid(path, topic, format!("undecodable message: {e}"))
+}
+
+impl Pass<'_> {
+    fn message(&mut self, path: &Path, topic: &str, data: &[u8]) -> Result<()> {
+        let bad = |e| undecodable(path, topic, e);
+        match topic {
+            names::PLANT => self.plant(&wire::PlantState::decode(data).map_err(bad)?),
+            names::REFERENCE => {
+                let m = wire::Reference::decode(data).map_err(bad)?;
+                self.tracking_pairs(Vec::new(), block::steps(&m.desired_tool_m).collect());
+            }
+            names::PRECOMPENSATOR_INPUT => {
+                let m = wire::PrecompensatorInput::decode(data).map_err(bad)?;
+                let desired: Vec<[f64; 3]> = block::steps(&m.desired_rad).collect();
+                self.joint_desired_steps += desired.len() as u64;
+                let (sum_sq, max) = (&mut self.joint_sum_sq, &mut self.joint_max);
+                self.joints
+                    .extend(desired, block::steps(&m.measured_rad), |d, q| {
+                        for j in 0..3 {
+                            let e = d[j] - q[j];
+                            sum_sq[j] += e * e;
+                            max[j] = max[j].max(e.abs());
+                        }
+                    });
+            }
+            names::PRECOMPENSATOR_OUTPUT => {
+                let m = wire::PrecompensatorOutput::decode(data).map_err(bad)?;
+                self.precompensator_steps += (m.error_rad.len() / 3) as u64;
+                self.firing_joint0.add(&m);
+            }
+            names::PID_OUTPUT => {
+                let m = wire::PidOutput::decode(data).map_err(bad)?;
+                for s in block::steps(&m.saturated) {
+                    self.saturated_steps += 1;
+                    for j in 0..3 {
+                        self.saturated[j] += u64::from(s[j]);
+                    }
+                }
+            }
+            names::PLATFORM_INPUT => {
+                let m = wire::PlatformControlInput::decode(data).map_err(bad)?;
+                self.last_goal = Some((m.goal_x_m, m.goal_y_m));
+            }
+            names::PLATFORM_OUTPUT => {
+                let o = wire::PlatformControlOutput::decode(data).map_err(bad)?;
+                self.platform_outputs += 1;
+                let out = PlatformControlOutput {
+                    rho_m: o.rho_m,
+                    bearing_deg: o.bearing_deg,
+                    ..Default::default()
+                };
+                self.platform_controller.firing(&out, &mut self.firing_buffer);
+                self.platform_firing.add(&self.firing_buffer);
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn plant(&mut self, m: &wire::PlantState) {
+        let tools: Vec<[f64; 3]> = block::steps(&m.tool_m).collect();
+        // Tool sample 0 (the initial state) has no desired entry.
+        let skip = usize::from(self.tool_samples == 0).min(tools.len());
+        self.tool_samples += tools.len() as u64;
+        self.tracking_pairs(tools[skip..].to_vec(), Vec::new());
+        for tau in block::steps(&m.applied_torque_nm) {
+            if self.torque_samples > 0 {
+                for j in 0..3 {
+                    self.effort[j] += tau[j] * tau[j] * self.arm_period_s;
+                }
+            }
+            self.torque_samples += 1;
+        }
+        let params = &self.loaded.scenario.platform;
+        for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
+            let state = crate::model::PlatformState {
+                x_o_m: m.x_o_m[k],
+                y_o_m: m.y_o_m[k],
+                heading_rad: m.heading_rad[k],
+                ..Default::default()
+            };
+            let (x, y) = params.control_point_m(&state);
+            if let Some([px, py]) = self.last_b {
+                self.path_length_m += crate::math::hypot(x - px, y - py);
+            }
+            self.last_b = Some([x, y]);
+        }
+    }
+
+    fn tracking_pairs(&mut self, tools: Vec<[f64; 3]>, desired: Vec<[f64; 3]>) {
+        self.desired_entries += desired.len() as u64;
+        let settle_s = self.loaded.scenario.metrics.settle_s;
+        let (paired, last, whole, after, dt) = (
+            &mut self.paired,
+            &mut self.last_error,
+            &mut self.whole,
+            &mut self.after,
+            self.arm_period_s,
+        );
+        self.tracking.extend(tools, desired, |t, d| {
+            *paired += 1;
+            let e = [t[0] - d[0], t[1] - d[1], t[2] - d[2]];
+            *last = e;
+            whole.add(e);
+            // This pair is plant sample `paired` (the state after step paired − 1).
+            if *paired as f64 * dt >= settle_s {
+                after.add(e);
+            }
+        });
+    }
+}
+
+/// Runs one pass over the messages; the damage that ended it, as text.
+fn pass<R: Read>(
+    open: &mut dyn FnMut() -> Result<R>,
+    path: &Path,
+    each: &mut dyn FnMut(&str, &[u8]) -> Result<()>,
+) -> Result<Option<String>> {
+    let damage = crate::read::scan(&mut open()?, path, &mut |topic, _t, data| {
+        each(topic, data)?;
+        Ok(Walk::Continue(()))
+    })?;
+    Ok(damage.map(|d| d.to_string()))
+}
+
+fn stream<R: Read>(open: &mut dyn FnMut() -> Result<R>, path: &Path) -> Result<Metrics> {
+    let loaded = crate::read::load_embedded(open()?, path)?;
+    let s = &loaded.scenario;
+    let mut precompensator_firing = no_firings(&loaded.precompensator_rules.block);
+    let platform_rules = &loaded.platform_rules;
+    let platform_firing = no_firings(&platform_rules.block);
+    let mut p = Pass {
+        loaded: &loaded,
+        arm_period_s: s.timing.arm_period_nanos as f64 * 1e-9,
+        tool_samples: 0,
+        tracking: Pairs::default(),
+        desired_entries: 0,
+        paired: 0,
+        last_error: [0.0; 3],
+        whole: ErrorSums::default(),
+        after: ErrorSums::default(),
+        joints: Pairs::default(),
+        joint_desired_steps: 0,
+        joint_sum_sq: [0.0; 3],
+        joint_max: [0.0; 3],
+        torque_samples: 0,
+        effort: [0.0; 3],
+        saturated_steps: 0,
+        saturated: [0; 3],
+        last_b: None,
+        path_length_m: 0.0,
+        last_goal: None,
+        precompensator_steps: 0,
+        firing_buffer: vec![0.0; platform_firing.labels.len()],
+        platform_firing,
+        platform_outputs: 0,
+        platform_controller: PlatformController::new(
+            platform_rules.engine.clone(),
+            s.platform_controller.clone(),
+            s.platform.clone(),
+        ),
+        firing_joint0: Firing::new(&loaded, 0, &mut precompensator_firing),
+    };
+    let truncated = pass(open, path, &mut |topic, data| p.message(path, topic, data))?;
+    let first = Summary::of(p, truncated);
+    for joint in 1..3 {
+        if first.precompensator_steps == 0 {
+            break;
+        }
+        let mut f = Firing::new(&loaded, joint, &mut precompensator_firing);
+        pass(open, path, &mut |topic, data| {
+            if topic == names::PRECOMPENSATOR_OUTPUT {
+                f.add(&wire::PrecompensatorOutput::decode(data).map_err(|e| undecodable(path, topic, e))?);
+            }
+            Ok(())
+        })?;
+    }
+    Ok(first.metrics(&loaded, path, precompensator_firing))
+}
+
+/// What the first pass found, without its borrows.
+struct Summary {
+    arm_period_s: f64,
+    tool_samples: u64,
+    desired_entries: u64,
+    paired: u64,
+    last_error: [f64; 3],
+    whole: ErrorMetrics,
+    after: ErrorMetrics,
+    joint_desired_steps: u64,
+    joint_sum_sq: [f64; 3],
+    joint_max: [f64; 3],
+    effort: [f64; 3],
+    saturated_steps: u64,
+    saturated: [u64; 3],
+    last_b: Option<[f64; 2]>,
+    path_length_m: f64,
+    last_goal: Option<(f64, f64)>,
+    precompensator_steps: u64,
+    platform_outputs: u64,
+    platform_firing: RuleFiring,
+    truncated: Option<String>,
+}
+
+impl Summary {
+    fn of(p: Pass<'_>, truncated: Option<String>) -> Self {
+        Summary {
+            arm_period_s: p.arm_period_s,
+            tool_samples: p.tool_samples,
+            desired_entries: p.desired_entries,
+            paired: p.paired,
+            last_error: p.last_error,
+            whole: p.whole.metrics(),
+            after: p.after.metrics(),
+            joint_desired_steps: p.joint_desired_steps,
+            joint_sum_sq: p.joint_sum_sq,
+            joint_max: p.joint_max,
+            effort: p.effort,
+            saturated_steps: p.saturated_steps,
+            saturated: p.saturated,
+            last_b: p.last_b,
+            path_length_m: p.path_length_m,
+            last_goal: p.last_goal,
+            precompensator_steps: p.precompensator_steps,
+            platform_outputs: p.platform_outputs,
+            platform_firing: p.platform_firing,
+            truncated,
+        }
+    }
+
+    /// The metrics, with the same `missing` entries in the same order as [`super::metrics`].
+    fn metrics(self, loaded: &LoadedScenario, path: &Path, precompensator_firing: RuleFiring) -> Metrics {
+        let s = &loaded.scenario;
+        let mut missing = Vec::new();
+        let mut need = |metric: &str, channels: &[(&str, bool)]| {
+            let absent: Vec<&str> = channels
+                .iter()
+                .filter(|(_, have)| !have)
+                .map(|(c, _)| *c)
+                .collect();
+            if !absent.is_empty() {
+                missing.push(Missing {
+                    metric: metric.into(),
+                    reason: format!(
+                        "needs channel {}, which the file does not have",
+                        absent.join(" and ")
+                    ),
+                });
+            }
+            absent.is_empty()
+        };
+        let have_plant = self.tool_samples > 0;
+        let steps = self.tool_samples.saturating_sub(1);
+        let mut m = Metrics {
+            file: path.to_path_buf(),
+            scenario: s.name.clone(),
+            coordination_mode: s.coordination.mode.name().into(),
+            duration_s: steps as f64 * self.arm_period_s,
+            arm_steps: steps,
+            settle_s: s.metrics.settle_s,
+            ee_error_rms_m: None,
+            ee_error_max_m: None,
+            ee_error_whole_run: None,
+            ee_error_after_settle: None,
+            joint_error_rms_rad: None,
+            joint_error_max_rad: None,
+            control_effort_nm2s: None,
+            saturated_steps: None,
+            platform_path_length_m: None,
+            platform_final_error_m: None,
+            ee_final_error_m: None,
+            precompensator_rule_firing: None,
+            platform_rule_firing: None,
+            truncated: self.truncated,
+            missing: Vec::new(),
+        };
+        let tracking = [
+            (names::PLANT, have_plant),
+            (names::REFERENCE, self.desired_entries > 0),
+        ];
+        if need("end-effector error", &tracking) {
+            m.ee_error_rms_m = Some(self.whole.rms_m);
+            m.ee_error_max_m = Some(self.whole.max_m);
+            m.ee_error_whole_run = Some(self.whole);
+            m.ee_error_after_settle = Some(self.after);
+            // The tool sample after the last desired entry exists exactly when every entry paired.
+            if self.paired == self.desired_entries {
+                let e = self.last_error;
+                m.ee_final_error_m = Some(crate::math::sqrt((0..3).map(|i| e[i].powi(2)).sum()));
+            }
+        }
+        if need(
+            "joint tracking error",
+            &[(names::PRECOMPENSATOR_INPUT, self.joint_desired_steps > 0)],
+        ) {
+            let n = self.joint_desired_steps.max(1) as f64;
+            m.joint_error_rms_rad = Some(self.joint_sum_sq.map(|s| crate::math::sqrt(s / n)));
+            m.joint_error_max_rad = Some(self.joint_max);
+        }
+        if need("control effort", &[(names::PLANT, have_plant)]) {
+            m.control_effort_nm2s = Some(self.effort);
+        }
+        if need(
+            "torque saturation",
+            &[(names::PID_OUTPUT, self.saturated_steps > 0)],
+        ) {
+            m.saturated_steps = Some(self.saturated);
+        }
+        if need("platform path", &[(names::PLANT, have_plant)]) {
+            m.platform_path_length_m = Some(self.path_length_m);
+            if need(
+                "platform final position error",
+                &[(names::PLATFORM_INPUT, self.last_goal.is_some())],
+            ) {
+                if let (Some((gx, gy)), Some([bx, by])) = (self.last_goal, self.last_b) {
+                    m.platform_final_error_m = Some(crate::math::hypot(gx - bx, gy - by));
+                }
+            }
+        }
+        if need(
+            "precompensator rule firing",
+            &[(names::PRECOMPENSATOR_OUTPUT, self.precompensator_steps > 0)],
+        ) {
+            m.precompensator_rule_firing = Some(precompensator_firing);
+        }
+        if need(
+            "platform rule firing",
+            &[(names::PLATFORM_OUTPUT, self.platform_outputs > 0)],
+        ) {
+            m.platform_rule_firing = Some(self.platform_firing);
+        }
+        m.missing = missing;
+        m
+    }
+}
