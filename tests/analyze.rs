@@ -15,13 +15,17 @@ fn scratch(test: &str) -> PathBuf {
 }
 
 fn record_default(dir: &Path) -> PathBuf {
-    let path = dir.join("chapter.mcap");
-    let out = Command::new(env!("CARGO_BIN_EXE_mm-record"))
-        .arg("--out")
-        .arg(&path)
-        .arg("--force")
-        .output()
-        .unwrap();
+    record(dir, "chapter", None)
+}
+
+/// Records `scenario` (the default without one) into `dir/name.mcap`.
+fn record(dir: &Path, name: &str, scenario: Option<&Path>) -> PathBuf {
+    let path = dir.join(format!("{name}.mcap"));
+    let mut command = Command::new(env!("CARGO_BIN_EXE_mm-record"));
+    if let Some(scenario) = scenario {
+        command.arg("--scenario").arg(scenario);
+    }
+    let out = command.arg("--out").arg(&path).arg("--force").output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     path
 }
@@ -318,17 +322,8 @@ fn streamed_metrics_equal_the_in_memory_ones_bit_for_bit() {
     std::fs::write(&cut, &bytes[..bytes.len() * 3 / 5]).unwrap();
     let mut files = vec![whole, cut];
     for scenario in ["arm-only-step", "platform-only"] {
-        let path = dir.join(format!("{scenario}.mcap"));
         let toml = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("fixtures/scenarios/{scenario}.toml"));
-        let out = Command::new(env!("CARGO_BIN_EXE_mm-record"))
-            .arg("--scenario")
-            .arg(&toml)
-            .arg("--out")
-            .arg(&path)
-            .arg("--force")
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let path = record(&dir, scenario, Some(&toml));
         files.push(path);
     }
     for path in &files {

@@ -317,32 +317,14 @@ impl RuleFiring {
 pub fn metrics(r: &Recording) -> Metrics {
     let loaded = &r.loaded;
     let s = &loaded.scenario;
-    let settle_s = s.metrics.settle_s;
     let mut need = Needs::default();
-    let dt = r.arm_period_s;
-    let mut m = Metrics {
-        file: r.path.clone(),
-        scenario: s.name.clone(),
-        coordination_mode: s.coordination.mode.name().into(),
-        duration_s: r.tool_m.len().saturating_sub(1) as f64 * dt,
-        arm_steps: r.tool_m.len().saturating_sub(1) as u64,
-        settle_s,
-        ee_error_rms_m: None,
-        ee_error_max_m: None,
-        ee_error_whole_run: None,
-        ee_error_after_settle: None,
-        joint_error_rms_rad: None,
-        joint_error_max_rad: None,
-        control_effort_nm2s: None,
-        saturated_steps: None,
-        platform_path_length_m: None,
-        platform_final_error_m: None,
-        ee_final_error_m: None,
-        precompensator_rule_firing: None,
-        platform_rule_firing: None,
-        truncated: r.truncated.clone(),
-        missing: Vec::new(),
-    };
+    let mut m = Metrics::empty(
+        &r.path,
+        s,
+        r.tool_m.len() as u64,
+        r.arm_period_s,
+        r.truncated.clone(),
+    );
 
     end_effector_metrics(r, &mut need, &mut m);
     joint_metrics(r, &mut need, &mut m);
@@ -359,6 +341,43 @@ pub fn metrics(r: &Recording) -> Metrics {
 #[derive(Default)]
 struct Needs {
     missing: Vec<Missing>,
+}
+
+impl Metrics {
+    /// The metrics of a file before any is computed: what it is, how long it ran (from its
+    /// plant samples, the initial state included), every metric `None`.
+    fn empty(
+        file: &Path,
+        s: &crate::scenario::Scenario,
+        plant_samples: u64,
+        arm_period_s: f64,
+        truncated: Option<String>,
+    ) -> Metrics {
+        let steps = plant_samples.saturating_sub(1);
+        Metrics {
+            file: file.to_path_buf(),
+            scenario: s.name.clone(),
+            coordination_mode: s.coordination.mode.name().into(),
+            duration_s: steps as f64 * arm_period_s,
+            arm_steps: steps,
+            settle_s: s.metrics.settle_s,
+            ee_error_rms_m: None,
+            ee_error_max_m: None,
+            ee_error_whole_run: None,
+            ee_error_after_settle: None,
+            joint_error_rms_rad: None,
+            joint_error_max_rad: None,
+            control_effort_nm2s: None,
+            saturated_steps: None,
+            platform_path_length_m: None,
+            platform_final_error_m: None,
+            ee_final_error_m: None,
+            precompensator_rule_firing: None,
+            platform_rule_firing: None,
+            truncated,
+            missing: Vec::new(),
+        }
+    }
 }
 
 impl Needs {

@@ -17,7 +17,7 @@ use std::path::Path;
 
 use prost::Message;
 
-use super::{no_firings, ErrorMetrics, Metrics, Missing, RuleFiring};
+use super::{no_firings, ErrorMetrics, Metrics, Needs, RuleFiring};
 use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
 use crate::error::{Error, Result};
 use crate::format::block;
@@ -105,19 +105,15 @@ impl ErrorSums {
     }
 }
 
-/// Everything the first pass accumulates.
-struct Pass<'a> {
-    loaded: &'a LoadedScenario,
-    arm_period_s: f64,
+/// The first pass's plain sums and counts.
+#[derive(Default)]
+struct Totals {
     tool_samples: u64,
-    /// Tool samples from 1 on, against desired entries from 0 on.
-    tracking: Pairs<[f64; 3], [f64; 3]>,
     desired_entries: u64,
     paired: u64,
     last_error: [f64; 3],
     whole: ErrorSums,
     after: ErrorSums,
-    joints: Pairs<[f64; 3], [f64; 3]>,
     joint_desired_steps: u64,
     joint_sum_sq: [f64; 3],
     joint_max: [f64; 3],
@@ -129,9 +125,20 @@ struct Pass<'a> {
     path_length_m: f64,
     last_goal: Option<(f64, f64)>,
     precompensator_steps: u64,
+    platform_outputs: u64,
+}
+
+/// Everything the first pass keeps: the totals, the pairings in progress, and the
+/// controllers that recompute firing strengths.
+struct Pass<'a> {
+    loaded: &'a LoadedScenario,
+    arm_period_s: f64,
+    t: Totals,
+    /// Tool samples from 1 on, against desired entries from 0 on.
+    tracking: Pairs<[f64; 3], [f64; 3]>,
+    joints: Pairs<[f64; 3], [f64; 3]>,
     firing_joint0: Firing<'a>,
     platform_firing: RuleFiring,
-    platform_outputs: u64,
     platform_controller: PlatformController,
     firing_buffer: Vec<f64>,
 }
@@ -192,8 +199,8 @@ impl Pass<'_> {
             names::PRECOMPENSATOR_INPUT => {
                 let m = wire::PrecompensatorInput::decode(data).map_err(bad)?;
                 let desired: Vec<[f64; 3]> = block::steps(&m.desired_rad).collect();
-                self.joint_desired_steps += desired.len() as u64;
-                let (sum_sq, max) = (&mut self.joint_sum_sq, &mut self.joint_max);
+                self.t.joint_desired_steps += desired.len() as u64;
+                let (sum_sq, max) = (&mut self.t.joint_sum_sq, &mut self.t.joint_max);
                 self.joints
                     .extend(desired, block::steps(&m.measured_rad), |d, q| {
                         for j in 0..3 {
@@ -205,25 +212,25 @@ impl Pass<'_> {
             }
             names::PRECOMPENSATOR_OUTPUT => {
                 let m = wire::PrecompensatorOutput::decode(data).map_err(bad)?;
-                self.precompensator_steps += (m.error_rad.len() / 3) as u64;
+                self.t.precompensator_steps += (m.error_rad.len() / 3) as u64;
                 self.firing_joint0.add(&m);
             }
             names::PID_OUTPUT => {
                 let m = wire::PidOutput::decode(data).map_err(bad)?;
                 for s in block::steps(&m.saturated) {
-                    self.saturated_steps += 1;
+                    self.t.saturated_steps += 1;
                     for j in 0..3 {
-                        self.saturated[j] += u64::from(s[j]);
+                        self.t.saturated[j] += u64::from(s[j]);
                     }
                 }
             }
             names::PLATFORM_INPUT => {
                 let m = wire::PlatformControlInput::decode(data).map_err(bad)?;
-                self.last_goal = Some((m.goal_x_m, m.goal_y_m));
+                self.t.last_goal = Some((m.goal_x_m, m.goal_y_m));
             }
             names::PLATFORM_OUTPUT => {
                 let o = wire::PlatformControlOutput::decode(data).map_err(bad)?;
-                self.platform_outputs += 1;
+                self.t.platform_outputs += 1;
                 let out = PlatformControlOutput {
                     rho_m: o.rho_m,
                     bearing_deg: o.bearing_deg,
@@ -240,16 +247,16 @@ impl Pass<'_> {
     fn plant(&mut self, m: &wire::PlantState) {
         let tools: Vec<[f64; 3]> = block::steps(&m.tool_m).collect();
         // Tool sample 0 (the initial state) has no desired entry.
-        let skip = usize::from(self.tool_samples == 0).min(tools.len());
-        self.tool_samples += tools.len() as u64;
+        let skip = usize::from(self.t.tool_samples == 0).min(tools.len());
+        self.t.tool_samples += tools.len() as u64;
         self.tracking_pairs(tools[skip..].to_vec(), Vec::new());
         for tau in block::steps(&m.applied_torque_nm) {
-            if self.torque_samples > 0 {
+            if self.t.torque_samples > 0 {
                 for j in 0..3 {
-                    self.effort[j] += tau[j] * tau[j] * self.arm_period_s;
+                    self.t.effort[j] += tau[j] * tau[j] * self.arm_period_s;
                 }
             }
-            self.torque_samples += 1;
+            self.t.torque_samples += 1;
         }
         let params = &self.loaded.scenario.platform;
         for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
@@ -260,21 +267,21 @@ impl Pass<'_> {
                 ..Default::default()
             };
             let (x, y) = params.control_point_m(&state);
-            if let Some([px, py]) = self.last_b {
-                self.path_length_m += crate::math::hypot(x - px, y - py);
+            if let Some([px, py]) = self.t.last_b {
+                self.t.path_length_m += crate::math::hypot(x - px, y - py);
             }
-            self.last_b = Some([x, y]);
+            self.t.last_b = Some([x, y]);
         }
     }
 
     fn tracking_pairs(&mut self, tools: Vec<[f64; 3]>, desired: Vec<[f64; 3]>) {
-        self.desired_entries += desired.len() as u64;
+        self.t.desired_entries += desired.len() as u64;
         let settle_s = self.loaded.scenario.metrics.settle_s;
         let (paired, last, whole, after, dt) = (
-            &mut self.paired,
-            &mut self.last_error,
-            &mut self.whole,
-            &mut self.after,
+            &mut self.t.paired,
+            &mut self.t.last_error,
+            &mut self.t.whole,
+            &mut self.t.after,
             self.arm_period_s,
         );
         self.tracking.extend(tools, desired, |t, d| {
@@ -312,39 +319,22 @@ fn stream<R: Read>(open: &mut dyn FnMut() -> Result<R>, path: &Path) -> Result<M
     let mut p = Pass {
         loaded: &loaded,
         arm_period_s: s.timing.arm_period_nanos as f64 * 1e-9,
-        tool_samples: 0,
+        t: Totals::default(),
         tracking: Pairs::default(),
-        desired_entries: 0,
-        paired: 0,
-        last_error: [0.0; 3],
-        whole: ErrorSums::default(),
-        after: ErrorSums::default(),
         joints: Pairs::default(),
-        joint_desired_steps: 0,
-        joint_sum_sq: [0.0; 3],
-        joint_max: [0.0; 3],
-        torque_samples: 0,
-        effort: [0.0; 3],
-        saturated_steps: 0,
-        saturated: [0; 3],
-        last_b: None,
-        path_length_m: 0.0,
-        last_goal: None,
-        precompensator_steps: 0,
+        firing_joint0: Firing::new(&loaded, 0, &mut precompensator_firing),
         firing_buffer: vec![0.0; platform_firing.labels.len()],
         platform_firing,
-        platform_outputs: 0,
         platform_controller: PlatformController::new(
             platform_rules.engine.clone(),
             s.platform_controller.clone(),
             s.platform.clone(),
         ),
-        firing_joint0: Firing::new(&loaded, 0, &mut precompensator_firing),
     };
     let truncated = pass(open, path, &mut |topic, data| p.message(path, topic, data))?;
-    let first = Summary::of(p, truncated);
+    let (totals, platform_firing, arm_period_s) = (p.t, p.platform_firing, p.arm_period_s);
     for joint in 1..3 {
-        if first.precompensator_steps == 0 {
+        if totals.precompensator_steps == 0 {
             break;
         }
         let mut f = Firing::new(&loaded, joint, &mut precompensator_firing);
@@ -355,121 +345,40 @@ fn stream<R: Read>(open: &mut dyn FnMut() -> Result<R>, path: &Path) -> Result<M
             Ok(())
         })?;
     }
-    Ok(first.metrics(&loaded, path, precompensator_firing))
+    let firings = (precompensator_firing, platform_firing);
+    Ok(totals.metrics(&loaded, path, arm_period_s, truncated, firings))
 }
 
-/// What the first pass found, without its borrows.
-struct Summary {
-    arm_period_s: f64,
-    tool_samples: u64,
-    desired_entries: u64,
-    paired: u64,
-    last_error: [f64; 3],
-    whole: ErrorMetrics,
-    after: ErrorMetrics,
-    joint_desired_steps: u64,
-    joint_sum_sq: [f64; 3],
-    joint_max: [f64; 3],
-    effort: [f64; 3],
-    saturated_steps: u64,
-    saturated: [u64; 3],
-    last_b: Option<[f64; 2]>,
-    path_length_m: f64,
-    last_goal: Option<(f64, f64)>,
-    precompensator_steps: u64,
-    platform_outputs: u64,
-    platform_firing: RuleFiring,
-    truncated: Option<String>,
-}
-
-impl Summary {
-    fn of(p: Pass<'_>, truncated: Option<String>) -> Self {
-        Summary {
-            arm_period_s: p.arm_period_s,
-            tool_samples: p.tool_samples,
-            desired_entries: p.desired_entries,
-            paired: p.paired,
-            last_error: p.last_error,
-            whole: p.whole.metrics(),
-            after: p.after.metrics(),
-            joint_desired_steps: p.joint_desired_steps,
-            joint_sum_sq: p.joint_sum_sq,
-            joint_max: p.joint_max,
-            effort: p.effort,
-            saturated_steps: p.saturated_steps,
-            saturated: p.saturated,
-            last_b: p.last_b,
-            path_length_m: p.path_length_m,
-            last_goal: p.last_goal,
-            precompensator_steps: p.precompensator_steps,
-            platform_outputs: p.platform_outputs,
-            platform_firing: p.platform_firing,
-            truncated,
-        }
-    }
-
+impl Totals {
     /// The metrics, with the same `missing` entries in the same order as [`super::metrics`].
-    fn metrics(self, loaded: &LoadedScenario, path: &Path, precompensator_firing: RuleFiring) -> Metrics {
-        let s = &loaded.scenario;
-        let mut missing = Vec::new();
-        let mut need = |metric: &str, channels: &[(&str, bool)]| {
-            let absent: Vec<&str> = channels
-                .iter()
-                .filter(|(_, have)| !have)
-                .map(|(c, _)| *c)
-                .collect();
-            if !absent.is_empty() {
-                missing.push(Missing {
-                    metric: metric.into(),
-                    reason: format!(
-                        "needs channel {}, which the file does not have",
-                        absent.join(" and ")
-                    ),
-                });
-            }
-            absent.is_empty()
-        };
+    fn metrics(
+        self,
+        loaded: &LoadedScenario,
+        path: &Path,
+        arm_period_s: f64,
+        truncated: Option<String>,
+        (precompensator_firing, platform_firing): (RuleFiring, RuleFiring),
+    ) -> Metrics {
+        let mut need = Needs::default();
         let have_plant = self.tool_samples > 0;
-        let steps = self.tool_samples.saturating_sub(1);
-        let mut m = Metrics {
-            file: path.to_path_buf(),
-            scenario: s.name.clone(),
-            coordination_mode: s.coordination.mode.name().into(),
-            duration_s: steps as f64 * self.arm_period_s,
-            arm_steps: steps,
-            settle_s: s.metrics.settle_s,
-            ee_error_rms_m: None,
-            ee_error_max_m: None,
-            ee_error_whole_run: None,
-            ee_error_after_settle: None,
-            joint_error_rms_rad: None,
-            joint_error_max_rad: None,
-            control_effort_nm2s: None,
-            saturated_steps: None,
-            platform_path_length_m: None,
-            platform_final_error_m: None,
-            ee_final_error_m: None,
-            precompensator_rule_firing: None,
-            platform_rule_firing: None,
-            truncated: self.truncated,
-            missing: Vec::new(),
-        };
+        let mut m = Metrics::empty(path, &loaded.scenario, self.tool_samples, arm_period_s, truncated);
         let tracking = [
             (names::PLANT, have_plant),
             (names::REFERENCE, self.desired_entries > 0),
         ];
-        if need("end-effector error", &tracking) {
-            m.ee_error_rms_m = Some(self.whole.rms_m);
-            m.ee_error_max_m = Some(self.whole.max_m);
-            m.ee_error_whole_run = Some(self.whole);
-            m.ee_error_after_settle = Some(self.after);
+        if need.need("end-effector error", &tracking) {
+            let whole = self.whole.metrics();
+            m.ee_error_rms_m = Some(whole.rms_m);
+            m.ee_error_max_m = Some(whole.max_m);
+            m.ee_error_whole_run = Some(whole);
+            m.ee_error_after_settle = Some(self.after.metrics());
             // The tool sample after the last desired entry exists exactly when every entry paired.
             if self.paired == self.desired_entries {
                 let e = self.last_error;
                 m.ee_final_error_m = Some(crate::math::sqrt((0..3).map(|i| e[i].powi(2)).sum()));
             }
         }
-        if need(
+        if need.need(
             "joint tracking error",
             &[(names::PRECOMPENSATOR_INPUT, self.joint_desired_steps > 0)],
         ) {
@@ -477,18 +386,18 @@ impl Summary {
             m.joint_error_rms_rad = Some(self.joint_sum_sq.map(|s| crate::math::sqrt(s / n)));
             m.joint_error_max_rad = Some(self.joint_max);
         }
-        if need("control effort", &[(names::PLANT, have_plant)]) {
+        if need.need("control effort", &[(names::PLANT, have_plant)]) {
             m.control_effort_nm2s = Some(self.effort);
         }
-        if need(
+        if need.need(
             "torque saturation",
             &[(names::PID_OUTPUT, self.saturated_steps > 0)],
         ) {
             m.saturated_steps = Some(self.saturated);
         }
-        if need("platform path", &[(names::PLANT, have_plant)]) {
+        if need.need("platform path", &[(names::PLANT, have_plant)]) {
             m.platform_path_length_m = Some(self.path_length_m);
-            if need(
+            if need.need(
                 "platform final position error",
                 &[(names::PLATFORM_INPUT, self.last_goal.is_some())],
             ) {
@@ -497,19 +406,19 @@ impl Summary {
                 }
             }
         }
-        if need(
+        if need.need(
             "precompensator rule firing",
             &[(names::PRECOMPENSATOR_OUTPUT, self.precompensator_steps > 0)],
         ) {
             m.precompensator_rule_firing = Some(precompensator_firing);
         }
-        if need(
+        if need.need(
             "platform rule firing",
             &[(names::PLATFORM_OUTPUT, self.platform_outputs > 0)],
         ) {
-            m.platform_rule_firing = Some(self.platform_firing);
+            m.platform_rule_firing = Some(platform_firing);
         }
-        m.missing = missing;
+        m.missing = need.missing;
         m
     }
 }
