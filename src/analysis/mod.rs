@@ -66,12 +66,7 @@ impl Recording {
     /// Reads every channel the analysis uses, streaming the file record by record (its
     /// metadata first, then its messages).
     pub fn read(path: &Path) -> Result<Recording> {
-        let open = || {
-            std::fs::File::open(path)
-                .map(|f| std::io::BufReader::with_capacity(1 << 20, f))
-                .map_err(|e| Error::io(path, e))
-        };
-        Self::from_source(open()?, open()?, path)
+        Self::from_source(crate::read::open(path)?, crate::read::open(path)?, path)
     }
 
     /// [`Recording::read`] from a file in memory.
