@@ -16,7 +16,7 @@ use serde::Serialize;
 
 use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
 use crate::error::{Error, Result};
-use crate::format::names;
+use crate::format::{block, names};
 use crate::scenario::LoadedScenario;
 use crate::wire;
 
@@ -56,10 +56,6 @@ pub struct Recording {
     pub platform_output: Vec<wire::PlatformControlOutput>,
     /// Why the file stopped being readable, if it did before its end.
     pub truncated: Option<String>,
-}
-
-fn triples(v: &[f64]) -> impl Iterator<Item = [f64; 3]> + '_ {
-    v.chunks_exact(3).map(|c| [c[0], c[1], c[2]])
 }
 
 impl Recording {
@@ -102,32 +98,31 @@ impl Recording {
             match topic {
                 names::PLANT => {
                     let m = wire::PlantState::decode(data).map_err(|e| bad(topic, e))?;
-                    r.tool_m.extend(triples(&m.tool_m));
-                    r.q_rad.extend(triples(&m.q_rad));
-                    r.applied_torque_nm.extend(triples(&m.applied_torque_nm));
+                    r.tool_m.extend(block::steps(&m.tool_m));
+                    r.q_rad.extend(block::steps(&m.q_rad));
+                    r.applied_torque_nm.extend(block::steps(&m.applied_torque_nm));
                     for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
                         r.platform.push([m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
                     }
                 }
                 names::REFERENCE => {
                     let m = wire::Reference::decode(data).map_err(|e| bad(topic, e))?;
-                    r.desired_tool_m.extend(triples(&m.desired_tool_m));
+                    r.desired_tool_m.extend(block::steps(&m.desired_tool_m));
                 }
                 names::PRECOMPENSATOR_INPUT => {
                     let m = wire::PrecompensatorInput::decode(data).map_err(|e| bad(topic, e))?;
-                    r.joint_desired_rad.extend(triples(&m.desired_rad));
-                    r.joint_measured_rad.extend(triples(&m.measured_rad));
+                    r.joint_desired_rad.extend(block::steps(&m.desired_rad));
+                    r.joint_measured_rad.extend(block::steps(&m.measured_rad));
                 }
                 names::PRECOMPENSATOR_OUTPUT => {
                     let m = wire::PrecompensatorOutput::decode(data).map_err(|e| bad(topic, e))?;
-                    r.precompensator_error_rad.extend(triples(&m.error_rad));
+                    r.precompensator_error_rad.extend(block::steps(&m.error_rad));
                     r.precompensator_delta_error_rad
-                        .extend(triples(&m.delta_error_rad));
+                        .extend(block::steps(&m.delta_error_rad));
                 }
                 names::PID_OUTPUT => {
                     let m = wire::PidOutput::decode(data).map_err(|e| bad(topic, e))?;
-                    r.saturated
-                        .extend(m.saturated.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+                    r.saturated.extend(block::steps(&m.saturated));
                 }
                 names::PLATFORM_INPUT => {
                     r.platform_input

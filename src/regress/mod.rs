@@ -489,8 +489,8 @@ fn step_of(data: &[u8], index: Option<usize>) -> (Option<u64>, Option<u32>) {
     };
     match index {
         Some(i) if block.steps > 0 => {
-            // Per-joint arrays hold 3 values per step, per-step ones 1.
-            (Some(block.first_step + (i / 3) as u64), Some((i % 3) as u32))
+            let (k, joint) = crate::format::block::step_and_joint(i);
+            (Some(block.first_step + k as u64), Some(joint as u32))
         }
         _ => (Some(block.first_step), None),
     }
