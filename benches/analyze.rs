@@ -29,6 +29,14 @@ fn analyze(c: &mut Criterion) {
     group.bench_function("figures_12_to_21_and_heat_maps", |b| {
         b.iter(|| black_box(analysis::plots::draw_all(&r, &m, &dir).unwrap()))
     });
+    // What mm-analyze --plots --csv does: the metrics' passes and the samples' pass, streamed.
+    let outputs = analysis::stream::Outputs {
+        plots: Some(&dir),
+        csv: Some(&dir),
+    };
+    group.bench_function("streamed_metrics_figures_and_csv", |b| {
+        b.iter(|| black_box(analysis::stream::analyze_bytes(&bytes, path, &outputs).unwrap()))
+    });
     group.finish();
 
     let suite = mm::regress::Suite::discover(

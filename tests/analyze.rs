@@ -341,3 +341,50 @@ fn streamed_metrics_equal_the_in_memory_ones_bit_for_bit() {
         .truncated
         .is_none());
 }
+
+/// The figures and CSV that mm-analyze draws while streaming equal, byte for byte, the ones
+/// drawn from the whole recording in memory: the streamed pass lines up each plant sample with
+/// its desired entry across messages, the in-memory one indexes two vectors. Checked on a whole
+/// recording, one cut mid-chunk, and runs that lack channels.
+#[test]
+fn streamed_figures_and_csv_equal_the_in_memory_ones_byte_for_byte() {
+    let dir = scratch("streamed-outputs");
+    let whole = record_default(&dir);
+    let bytes = std::fs::read(&whole).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let mut files = vec![whole, cut];
+    for scenario in ["arm-only-step", "platform-only"] {
+        let toml = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("fixtures/scenarios/{scenario}.toml"));
+        files.push(record(&dir, scenario, Some(&toml)));
+    }
+    for (k, path) in files.iter().enumerate() {
+        let (memory, streamed) = (dir.join(format!("memory-{k}")), dir.join(format!("streamed-{k}")));
+        let r = Recording::read(path).unwrap();
+        let m = analysis::metrics(&r);
+        let mut expected = analysis::plots::draw_all(&r, &m, &memory).unwrap();
+        expected.extend(analysis::csv::write(&r, &m, &memory).unwrap());
+        let outputs = analysis::stream::Outputs {
+            plots: Some(&streamed),
+            csv: Some(&streamed),
+        };
+        let (metrics, written) = analysis::stream::analyze_file(path, &outputs).unwrap();
+        assert_eq!(metrics, m, "{}", path.display());
+        let names = |files: &[PathBuf]| -> Vec<String> {
+            files
+                .iter()
+                .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+                .collect()
+        };
+        assert_eq!(names(&written), names(&expected), "{}", path.display());
+        assert!(names(&written).contains(&"time_series.csv".to_string()));
+        for (a, b) in expected.iter().zip(&written) {
+            assert!(
+                std::fs::read(a).unwrap() == std::fs::read(b).unwrap(),
+                "{} differs for {}",
+                b.display(),
+                path.display()
+            );
+        }
+    }
+}

@@ -2,50 +2,99 @@
 //! shortest round-trip form (the exact f64).
 
 use std::fmt::Write as _;
+use std::fs::File;
+use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 
+use super::series::Sample;
 use super::{Metrics, Recording, RuleFiring};
 use crate::error::{Error, Result};
 
-/// Writes `time_series.csv` and one `rules_<rule base>.csv` per rule base with firing counts.
-pub fn write(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let mut written = Vec::new();
-    let mut s = String::from(
-        "time_s,desired_x_m,desired_y_m,desired_z_m,x_m,y_m,z_m,error_x_m,error_y_m,error_z_m,\
-         theta1_rad,theta2_rad,theta3_rad,phi_rad,b_x_m,b_y_m,torque1_nm,torque2_nm,torque3_nm\n",
-    );
-    let b = r.platform_b_m();
-    for n in 0..r.tool_m.len() {
-        let t = r.tool_m[n];
-        let _ = write!(s, "{}", r.time_s(n));
+/// The columns of `time_series.csv`.
+const HEADER: &str = "time_s,desired_x_m,desired_y_m,desired_z_m,x_m,y_m,z_m,error_x_m,error_y_m,error_z_m,\
+     theta1_rad,theta2_rad,theta3_rad,phi_rad,b_x_m,b_y_m,torque1_nm,torque2_nm,torque3_nm\n";
+
+/// `time_series.csv`, written row by row as the samples go by.
+pub struct TimeSeriesCsv {
+    path: PathBuf,
+    out: BufWriter<File>,
+    row: String,
+}
+
+impl TimeSeriesCsv {
+    /// Creates `dir/time_series.csv` (and `dir`) and writes the header.
+    pub fn create(dir: &Path) -> Result<TimeSeriesCsv> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let path = dir.join("time_series.csv");
+        let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
+        let mut csv = TimeSeriesCsv {
+            out: BufWriter::new(file),
+            path,
+            row: String::new(),
+        };
+        csv.write(HEADER)?;
+        Ok(csv)
+    }
+
+    fn write(&mut self, text: &str) -> Result<()> {
+        self.out
+            .write_all(text.as_bytes())
+            .map_err(|e| Error::io(&self.path, e))
+    }
+
+    /// Writes one sample's row.
+    pub fn row(&mut self, s: &Sample) -> Result<()> {
+        let (t, r) = (s.tool_m, &mut self.row);
+        r.clear();
+        let _ = write!(r, "{}", s.time_s);
         // Sample 0 (the initial state) has no desired position: its cells stay empty.
-        match n.checked_sub(1).and_then(|k| r.desired_tool_m.get(k)) {
+        match s.desired_tool_m {
             Some(d) => {
                 let e = [t[0] - d[0], t[1] - d[1], t[2] - d[2]];
                 let _ = write!(
-                    s,
+                    r,
                     ",{},{},{},{},{},{},{},{},{}",
                     d[0], d[1], d[2], t[0], t[1], t[2], e[0], e[1], e[2]
                 );
             }
             None => {
-                let _ = write!(s, ",,,,{},{},{},,,", t[0], t[1], t[2]);
+                let _ = write!(r, ",,,,{},{},{},,,", t[0], t[1], t[2]);
             }
         }
-        let q = r.q_rad.get(n).copied().unwrap_or_default();
-        let phi = r.platform.get(n).map_or(f64::NAN, |p| p[2]);
-        let bn = b.get(n).copied().unwrap_or([f64::NAN; 2]);
-        let tau = r.applied_torque_nm.get(n).copied().unwrap_or_default();
+        let (q, tau) = (s.q_rad, s.applied_torque_nm);
+        let phi = s.platform.map_or(f64::NAN, |p| p[2]);
+        let b = s.b_m.unwrap_or([f64::NAN; 2]);
         let _ = writeln!(
-            s,
+            r,
             ",{},{},{},{},{},{},{},{},{}",
-            q[0], q[1], q[2], phi, bn[0], bn[1], tau[0], tau[1], tau[2]
+            q[0], q[1], q[2], phi, b[0], b[1], tau[0], tau[1], tau[2]
         );
+        let row = std::mem::take(&mut self.row);
+        let written = self.write(&row);
+        self.row = row;
+        written
     }
-    let path = dir.join("time_series.csv");
-    std::fs::write(&path, s).map_err(|e| Error::io(&path, e))?;
-    written.push(path);
+
+    /// Flushes the file; returns its path.
+    pub fn finish(mut self) -> Result<PathBuf> {
+        self.out.flush().map_err(|e| Error::io(&self.path, e))?;
+        Ok(self.path)
+    }
+}
+
+/// Writes `time_series.csv` of a recording in memory, and the rule-firing files.
+pub fn write(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut csv = TimeSeriesCsv::create(dir)?;
+    r.for_each_sample(&mut |s| csv.row(s))?;
+    let mut written = vec![csv.finish()?];
+    written.extend(write_firings(m, dir)?);
+    Ok(written)
+}
+
+/// Writes one `rules_<rule base>.csv` per rule base with firing counts.
+pub fn write_firings(m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut written = Vec::new();
     for (name, f) in [
         ("precompensator", &m.precompensator_rule_firing),
         ("platform", &m.platform_rule_firing),

@@ -5,7 +5,9 @@
 //! as missing, with the reason, and still computes the others.
 
 pub mod csv;
+pub mod figures;
 pub mod plots;
+pub mod series;
 pub mod stream;
 
 use std::io::{Cursor, Read};

@@ -9,6 +9,8 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use super::figures::Figures;
+use super::series::Sample;
 use super::{Metrics, Recording, RuleFiring};
 use crate::error::{Error, Result};
 
@@ -66,16 +68,27 @@ struct Series<'a> {
     points: Vec<(f64, f64)>,
 }
 
+/// The axes' value ranges: from the points drawn, or from bounds known beforehand (a thinned
+/// path's points may miss its extremes; its bounds do not).
+enum Ranges {
+    OfPoints,
+    Known([(f64, f64); 2]),
+}
+
 fn line_chart(
     area: &DrawingArea<BitMapBackend, Shift>,
-    title: &str,
-    x_desc: &str,
-    y_desc: &str,
+    (title, x_desc, y_desc): (&str, &str, &str),
     series: &[Series],
+    ranges: Ranges,
     equal: bool,
 ) -> Draw {
-    let mut xr = span(series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
-    let mut yr = span(series.iter().flat_map(|s| s.points.iter().map(|p| p.1)));
+    let (mut xr, mut yr) = match ranges {
+        Ranges::OfPoints => (
+            span(series.iter().flat_map(|s| s.points.iter().map(|p| p.0))),
+            span(series.iter().flat_map(|s| s.points.iter().map(|p| p.1))),
+        ),
+        Ranges::Known([x, y]) => (span([x.0, x.1].into_iter()), span([y.0, y.1].into_iter())),
+    };
     if equal {
         // Same metres per pixel on both axes, so paths keep their shape.
         let (w, h) = area.dim_in_pixel();
@@ -120,31 +133,40 @@ fn line_chart(
     Ok(())
 }
 
-/// Every figure the recording has the data for; returns the files written.
+/// Every figure a recording in memory has the data for; returns the files written.
 pub fn draw_all(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut f = Figures::new(r.extent(), r.arm_period_s, r.loaded.scenario.arm.link_lengths_m);
+    r.for_each_sample(&mut |s| {
+        f.add(s);
+        Ok(())
+    })?;
+    draw(&f, m, dir)
+}
+
+/// Every figure the data has; returns the files written.
+pub fn draw(f: &Figures, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut out = Vec::new();
-    let have_tracking = !r.tool_m.is_empty() && !r.desired_tool_m.is_empty();
-    if have_tracking {
-        tracking_figures(r, dir, &mut out)?;
+    if f.have_tracking {
+        tracking_figures(f, dir, &mut out)?;
     }
-    let b = r.platform_b_m();
-    if !r.tool_m.is_empty() {
-        path_figure(r, &b, have_tracking, dir, &mut out)?;
-        angle_figures(r, dir, &mut out)?;
-        let path = dir.join("fig20_xyz_paths.png");
-        out.push(png(&path, (900, 800), |root| xyz_paths(root, r, &b, false))?);
-        let path = dir.join("fig21_perspective.png");
-        out.push(png(&path, (900, 800), |root| xyz_paths(root, r, &b, true))?);
+    if f.samples > 0 {
+        let path = f.path.samples();
+        path_figure(f, &path, dir, &mut out)?;
+        angle_figures(f, dir, &mut out)?;
+        let file = dir.join("fig20_xyz_paths.png");
+        out.push(png(&file, (900, 800), |root| xyz_paths(root, f, &path, false))?);
+        let file = dir.join("fig21_perspective.png");
+        out.push(png(&file, (900, 800), |root| xyz_paths(root, f, &path, true))?);
     }
-    for (name, f) in [
+    for (name, firing) in [
         ("precompensator", &m.precompensator_rule_firing),
         ("platform", &m.platform_rule_firing),
     ] {
-        if let Some(f) = f {
+        if let Some(firing) = firing {
             let path = dir.join(format!("rules_{name}.png"));
             out.push(png(&path, (900, 760), |root| {
-                heat_map(root, &format!("{name} rule firings"), f)
+                heat_map(root, &format!("{name} rule firings"), firing)
             })?);
         }
     }
@@ -152,60 +174,47 @@ pub fn draw_all(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> 
 }
 
 /// Figures 12–14: desired and measured x, y, z of the tool, with the error below.
-fn tracking_figures(r: &Recording, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let t = |n: usize| r.time_s(n);
+fn tracking_figures(f: &Figures, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let t = |n: u64| f.time_s(n);
     for (axis, name, fig) in [(0, "x", 12), (1, "y", 13), (2, "z", 14)] {
-        let desired: Vec<(f64, f64)> = r
-            .desired_tool_m
-            .iter()
-            .enumerate()
-            .map(|(k, d)| (t(k + 1), d[axis]))
-            .collect();
-        let measured: Vec<(f64, f64)> = r
-            .tool_m
-            .iter()
-            .enumerate()
-            .map(|(n, p)| (t(n), p[axis]))
-            .collect();
-        let error: Vec<(f64, f64)> = r
-            .desired_tool_m
-            .iter()
-            .zip(r.tool_m.iter().skip(1))
-            .enumerate()
-            .map(|(k, (d, p))| (t(k + 1), (p[axis] - d[axis]) * 1e3))
-            .collect();
         let path = dir.join(format!("fig{fig}_{name}.png"));
         out.push(png(&path, (SIZE.0, 820), |root| {
             let (top, bottom) = root.split_vertically(480);
             line_chart(
                 &top,
-                &format!("Figure {fig}: desired and measured {name} of the end effector"),
-                "time [s]",
-                &format!("{name} [m]"),
+                (
+                    &format!("Figure {fig}: desired and measured {name} of the end effector"),
+                    "time [s]",
+                    &format!("{name} [m]"),
+                ),
                 &[
                     Series {
                         label: "desired",
                         color: DESIRED,
-                        points: desired,
+                        points: f.desired_m[axis].points(t),
                     },
                     Series {
                         label: "measured",
                         color: MEASURED,
-                        points: measured,
+                        points: f.measured_m[axis].points(t),
                     },
                 ],
+                Ranges::OfPoints,
                 false,
             )?;
             line_chart(
                 &bottom,
-                &format!("tracking error in {name} (measured − desired)"),
-                "time [s]",
-                &format!("error {name} [mm]"),
+                (
+                    &format!("tracking error in {name} (measured − desired)"),
+                    "time [s]",
+                    &format!("error {name} [mm]"),
+                ),
                 &[Series {
                     label: "error",
                     color: BLACK,
-                    points: error,
+                    points: f.error_mm[axis].points(t),
                 }],
+                Ranges::OfPoints,
                 false,
             )
         })?);
@@ -213,44 +222,59 @@ fn tracking_figures(r: &Recording, dir: &Path, out: &mut Vec<PathBuf>) -> Result
     Ok(())
 }
 
+/// The lowest and highest of two optional ranges.
+fn union(a: Option<(f64, f64)>, b: Option<(f64, f64)>) -> (f64, f64) {
+    match (a, b) {
+        (Some(a), Some(b)) => (a.0.min(b.0), a.1.max(b.1)),
+        (Some(r), None) | (None, Some(r)) => r,
+        (None, None) => (f64::NAN, f64::NAN),
+    }
+}
+
 /// Figure 15: the X–Y paths of the tool, the platform's point B and the desired line.
-fn path_figure(
-    r: &Recording,
-    b: &[[f64; 2]],
-    have_tracking: bool,
-    dir: &Path,
-    out: &mut Vec<PathBuf>,
-) -> Result<()> {
-    let path = dir.join("fig15_xy_paths.png");
+fn path_figure(f: &Figures, path: &[Sample], dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let file = dir.join("fig15_xy_paths.png");
     let mut series = vec![
         Series {
             label: "end effector",
             color: MEASURED,
-            points: r.tool_m.iter().map(|p| (p[0], p[1])).collect(),
+            points: path.iter().map(|s| (s.tool_m[0], s.tool_m[1])).collect(),
         },
         Series {
             label: "platform (point B)",
             color: PLATFORM,
-            points: b.iter().map(|p| (p[0], p[1])).collect(),
+            points: path.iter().filter_map(|s| s.b_m).map(|b| (b[0], b[1])).collect(),
         },
     ];
-    if have_tracking {
+    let axis = |i: usize| union(f.tool_bounds.axis(i), f.b_bounds.axis(i));
+    let mut ranges = [axis(0), axis(1)];
+    if f.have_tracking {
         series.insert(
             0,
             Series {
                 label: "desired path",
                 color: DESIRED,
-                points: r.desired_tool_m.iter().map(|d| (d[0], d[1])).collect(),
+                points: path
+                    .iter()
+                    .filter_map(|s| s.desired_tool_m)
+                    .map(|d| (d[0], d[1]))
+                    .collect(),
             },
         );
+        for (i, r) in ranges.iter_mut().enumerate() {
+            *r = union(Some(*r), f.desired_bounds.axis(i));
+        }
     }
-    out.push(png(&path, (900, 900), |root| {
+    out.push(png(&file, (900, 900), |root| {
         line_chart(
             root,
-            "Figure 15: X–Y paths of the end effector and the platform",
-            "x [m]",
-            "y [m]",
+            (
+                "Figure 15: X–Y paths of the end effector and the platform",
+                "x [m]",
+                "y [m]",
+            ),
             &series,
+            Ranges::Known(ranges),
             true,
         )
     })?);
@@ -258,47 +282,42 @@ fn path_figure(
 }
 
 /// Figures 16–19: θ1, θ2, θ3 and φ over time.
-fn angle_figures(r: &Recording, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let t = |n: usize| r.time_s(n);
+fn angle_figures(f: &Figures, dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let t = |n: u64| f.time_s(n);
     let angles = [
-        (16, "theta1", "θ1: arm yaw relative to the platform", 0usize),
-        (17, "theta2", "θ2: shoulder pitch (positive lowers the arm)", 1),
-        (18, "theta3", "θ3: elbow pitch", 2),
+        (
+            16,
+            "theta1",
+            "θ1: arm yaw relative to the platform",
+            &f.q_rad[0],
+            MEASURED,
+        ),
+        (
+            17,
+            "theta2",
+            "θ2: shoulder pitch (positive lowers the arm)",
+            &f.q_rad[1],
+            MEASURED,
+        ),
+        (18, "theta3", "θ3: elbow pitch", &f.q_rad[2], MEASURED),
+        (19, "phi", "φ, the platform's heading", &f.heading_rad, PLATFORM),
     ];
-    for (fig, file, title, j) in angles {
+    for (fig, file, title, series, color) in angles {
         let path = dir.join(format!("fig{fig}_{file}.png"));
-        let points = r.q_rad.iter().enumerate().map(|(n, q)| (t(n), q[j])).collect();
         out.push(png(&path, SIZE, |root| {
             line_chart(
                 root,
-                &format!("Figure {fig}: {title}"),
-                "time [s]",
-                "angle [rad]",
+                (&format!("Figure {fig}: {title}"), "time [s]", "angle [rad]"),
                 &[Series {
                     label: file,
-                    color: MEASURED,
-                    points,
+                    color,
+                    points: series.points(t),
                 }],
+                Ranges::OfPoints,
                 false,
             )
         })?);
     }
-    let path = dir.join("fig19_phi.png");
-    let points = r.platform.iter().enumerate().map(|(n, p)| (t(n), p[2])).collect();
-    out.push(png(&path, SIZE, |root| {
-        line_chart(
-            root,
-            "Figure 19: φ, the platform's heading",
-            "time [s]",
-            "angle [rad]",
-            &[Series {
-                label: "phi",
-                color: PLATFORM,
-                points,
-            }],
-            false,
-        )
-    })?);
     Ok(())
 }
 
@@ -324,12 +343,15 @@ fn axes_3d(chart: &mut Chart3d, yaw_rad: f64, pitch_rad: f64, scale: f64) -> Dra
 
 /// Figure 20 (the X–Y–Z paths) and, with `robot`, Figure 21: the same in perspective with the
 /// mobile manipulator drawn at a few instants.
-fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64; 2]], robot: bool) -> Draw {
-    let l = r.loaded.scenario.arm.link_lengths_m;
-    let all_x = r.tool_m.iter().map(|p| p[0]).chain(b.iter().map(|p| p[0]));
-    let all_y = r.tool_m.iter().map(|p| p[1]).chain(b.iter().map(|p| p[1]));
-    let all_z = r.tool_m.iter().map(|p| p[2]).chain([0.0, l[0]]);
-    let (xr, yr, mut zr) = (span(all_x), span(all_y), span(all_z));
+fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, f: &Figures, path: &[Sample], robot: bool) -> Draw {
+    let l = f.link_lengths_m;
+    let ground = |i: usize| union(f.tool_bounds.axis(i), f.b_bounds.axis(i));
+    let height = union(f.tool_bounds.axis(2), Some((0.0, l[0])));
+    let (xr, yr, mut zr) = (
+        span([ground(0).0, ground(0).1].into_iter()),
+        span([ground(1).0, ground(1).1].into_iter()),
+        span([height.0, height.1].into_iter()),
+    );
     if robot {
         // plotters draws every axis the same length: give height a range a third of the
         // ground's, so the arm is not stretched tenfold against the floor.
@@ -353,20 +375,25 @@ fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64;
         (
             "desired",
             DESIRED,
-            r.desired_tool_m
-                .iter()
+            path.iter()
+                .filter_map(|s| s.desired_tool_m)
                 .map(|d| (d[0], d[2], d[1]))
                 .collect::<Vec<_>>(),
         ),
         (
             "end effector",
             MEASURED,
-            r.tool_m.iter().map(|p| (p[0], p[2], p[1])).collect(),
+            path.iter()
+                .map(|s| (s.tool_m[0], s.tool_m[2], s.tool_m[1]))
+                .collect(),
         ),
         (
             "platform (B)",
             PLATFORM,
-            b.iter().map(|p| (p[0], 0.0, p[1])).collect(),
+            path.iter()
+                .filter_map(|s| s.b_m)
+                .map(|b| (b[0], 0.0, b[1]))
+                .collect(),
         ),
     ];
     for (label, color, points) in paths {
@@ -379,41 +406,8 @@ fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64;
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(2)));
     }
     if robot {
-        let n = r
-            .tool_m
-            .len()
-            .min(r.q_rad.len())
-            .min(b.len())
-            .min(r.platform.len());
-        for k in 0..6usize {
-            let i = if n > 1 { k * (n - 1) / 5 } else { 0 };
-            let Some(q) = r.q_rad.get(i) else { break };
-            let (bx, by, phi) = (b[i][0], b[i][1], r.platform[i][2]);
-            // The links of eq. (1)–(2): base column, shoulder to elbow, elbow to tool.
-            let yaw = q[0] + phi;
-            let (s, c) = crate::math::sin_cos(yaw);
-            let elbow_r = l[1] * crate::math::cos(q[1]);
-            let elbow_z = l[0] - l[1] * crate::math::sin(q[1]);
-            let joints = [
-                (bx, 0.0, by),
-                (bx, l[0], by),
-                (bx + c * elbow_r, elbow_z, by + s * elbow_r),
-                (r.tool_m[i][0], r.tool_m[i][2], r.tool_m[i][1]),
-            ];
-            chart.draw_series(LineSeries::new(joints, BLACK.stroke_width(3)))?;
-            chart.draw_series(joints.iter().map(|p| Circle::new(*p, 3, BLACK.filled())))?;
-            // The platform body: a rectangle on the ground around the axle centre O.
-            let (ps, pc) = crate::math::sin_cos(phi);
-            let (ox, oy) = (r.platform[i][0], r.platform[i][1]);
-            let corner = |f: f64, w: f64| (ox + pc * f - ps * w, 0.0, oy + ps * f + pc * w);
-            let body = [
-                corner(-0.2, -0.3),
-                corner(0.45, -0.3),
-                corner(0.45, 0.3),
-                corner(-0.2, 0.3),
-                corner(-0.2, -0.3),
-            ];
-            chart.draw_series(LineSeries::new(body, PLATFORM.stroke_width(2)))?;
+        for s in &f.robot {
+            draw_robot(&mut chart, l, s)?;
         }
     }
     chart
@@ -422,6 +416,40 @@ fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, r: &Recording, b: &[[f64;
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
         .draw()?;
+    Ok(())
+}
+
+/// The mobile manipulator at one sample: its links (eq. 1–2) and the platform's outline.
+fn draw_robot(chart: &mut Chart3d, l: [f64; 3], s: &Sample) -> Draw {
+    let (Some(p), Some(b)) = (s.platform, s.b_m) else {
+        return Ok(());
+    };
+    let (q, (bx, by), phi) = (s.q_rad, (b[0], b[1]), p[2]);
+    // The links of eq. (1)–(2): base column, shoulder to elbow, elbow to tool.
+    let yaw = q[0] + phi;
+    let (sy, cy) = crate::math::sin_cos(yaw);
+    let elbow_r = l[1] * crate::math::cos(q[1]);
+    let elbow_z = l[0] - l[1] * crate::math::sin(q[1]);
+    let joints = [
+        (bx, 0.0, by),
+        (bx, l[0], by),
+        (bx + cy * elbow_r, elbow_z, by + sy * elbow_r),
+        (s.tool_m[0], s.tool_m[2], s.tool_m[1]),
+    ];
+    chart.draw_series(LineSeries::new(joints, BLACK.stroke_width(3)))?;
+    chart.draw_series(joints.iter().map(|p| Circle::new(*p, 3, BLACK.filled())))?;
+    // The platform body: a rectangle on the ground around the axle centre O.
+    let (ps, pc) = crate::math::sin_cos(phi);
+    let (ox, oy) = (p[0], p[1]);
+    let corner = |f: f64, w: f64| (ox + pc * f - ps * w, 0.0, oy + ps * f + pc * w);
+    let body = [
+        corner(-0.2, -0.3),
+        corner(0.45, -0.3),
+        corner(0.45, 0.3),
+        corner(-0.2, 0.3),
+        corner(-0.2, -0.3),
+    ];
+    chart.draw_series(LineSeries::new(body, PLATFORM.stroke_width(2)))?;
     Ok(())
 }
 

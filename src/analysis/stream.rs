@@ -1,5 +1,6 @@
 //! The metrics of [`super::metrics`] computed while streaming the file, so memory stays flat
-//! in its length: the same numbers, bit for bit (`tests/analyze.rs` compares the two on whole,
+//! in its length, and then the figures and CSV from one more pass ([`analyze_file`]). The
+//! metrics are the same numbers, bit for bit (`tests/analyze.rs` compares the two on whole,
 //! cut and stripped recordings). Every sum runs in the order the in-memory path runs it:
 //!
 //! * pairs (tool sample k + 1 with desired entry k, θd with θ, e with Δe) are matched across
@@ -13,10 +14,13 @@
 
 use std::collections::VecDeque;
 use std::io::Read;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use prost::Message;
 
+use super::csv::TimeSeriesCsv;
+use super::figures::Figures;
+use super::series::{stream_samples, Extent};
 use super::{no_firings, ErrorMetrics, Metrics, Needs, RuleFiring};
 use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
 use crate::error::{Error, Result};
@@ -29,12 +33,69 @@ use crate::wire;
 /// [`super::metrics`] of a file, streamed: one pass for everything but joints 1 and 2's
 /// rule firings, one pass each for those.
 pub fn metrics_of_file(path: &Path) -> Result<Metrics> {
-    stream(&mut || crate::read::open(path), path)
+    analyze(&mut || crate::read::open(path), path, &Outputs::default()).map(|(m, _)| m)
 }
 
 /// [`metrics_of_file`] for a file in memory.
 pub fn metrics_of_bytes(bytes: &[u8], path: &Path) -> Result<Metrics> {
-    stream(&mut || Ok(std::io::Cursor::new(bytes)), path)
+    analyze(&mut || Ok(std::io::Cursor::new(bytes)), path, &Outputs::default()).map(|(m, _)| m)
+}
+
+/// What to write besides the metrics.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Outputs<'a> {
+    /// Draw the figures and heat maps into this directory.
+    pub plots: Option<&'a Path>,
+    /// Write the CSV files into this directory.
+    pub csv: Option<&'a Path>,
+}
+
+/// The metrics of a file, and the figures and CSV `outputs` asks for, all streamed: the
+/// metrics' passes, then one more that feeds every sample to the CSV rows and to the figures'
+/// decimation ([`super::figures`]). Returns the metrics and the files written.
+pub fn analyze_file(path: &Path, outputs: &Outputs) -> Result<(Metrics, Vec<PathBuf>)> {
+    analyze(&mut || crate::read::open(path), path, outputs)
+}
+
+/// [`analyze_file`] for a file in memory.
+pub fn analyze_bytes(bytes: &[u8], path: &Path, outputs: &Outputs) -> Result<(Metrics, Vec<PathBuf>)> {
+    analyze(&mut || Ok(std::io::Cursor::new(bytes)), path, outputs)
+}
+
+fn analyze<R: Read>(
+    open: &mut dyn FnMut() -> Result<R>,
+    path: &Path,
+    outputs: &Outputs,
+) -> Result<(Metrics, Vec<PathBuf>)> {
+    let loaded = crate::read::load_embedded(open()?, path)?;
+    let (metrics, extent) = stream(open, path, &loaded)?;
+    if outputs.plots.is_none() && outputs.csv.is_none() {
+        return Ok((metrics, Vec::new()));
+    }
+    let s = &loaded.scenario;
+    let mut figures = outputs.plots.map(|_| {
+        Figures::new(
+            extent,
+            s.timing.arm_period_nanos as f64 * 1e-9,
+            s.arm.link_lengths_m,
+        )
+    });
+    let mut csv = outputs.csv.map(TimeSeriesCsv::create).transpose()?;
+    stream_samples(open()?, path, &loaded, extent, &mut |sample| {
+        if let Some(f) = &mut figures {
+            f.add(sample);
+        }
+        csv.as_mut().map_or(Ok(()), |c| c.row(sample))
+    })?;
+    let mut written = Vec::new();
+    if let (Some(f), Some(dir)) = (&figures, outputs.plots) {
+        written.extend(super::plots::draw(f, &metrics, dir)?);
+    }
+    if let (Some(c), Some(dir)) = (csv, outputs.csv) {
+        written.push(c.finish()?);
+        written.extend(super::csv::write_firings(&metrics, dir)?);
+    }
+    Ok((metrics, written))
 }
 
 /// Two sequences matched element by element, like `zip` over the whole of both.
@@ -310,19 +371,23 @@ fn pass<R: Read>(
     Ok(damage.map(|d| d.to_string()))
 }
 
-fn stream<R: Read>(open: &mut dyn FnMut() -> Result<R>, path: &Path) -> Result<Metrics> {
-    let loaded = crate::read::load_embedded(open()?, path)?;
+/// The metrics, and how many samples and desired entries the file holds.
+fn stream<R: Read>(
+    open: &mut dyn FnMut() -> Result<R>,
+    path: &Path,
+    loaded: &LoadedScenario,
+) -> Result<(Metrics, Extent)> {
     let s = &loaded.scenario;
     let mut precompensator_firing = no_firings(&loaded.precompensator_rules.block);
     let platform_rules = &loaded.platform_rules;
     let platform_firing = no_firings(&platform_rules.block);
     let mut p = Pass {
-        loaded: &loaded,
+        loaded,
         arm_period_s: s.timing.arm_period_nanos as f64 * 1e-9,
         t: Totals::default(),
         tracking: Pairs::default(),
         joints: Pairs::default(),
-        firing_joint0: Firing::new(&loaded, 0, &mut precompensator_firing),
+        firing_joint0: Firing::new(loaded, 0, &mut precompensator_firing),
         firing_buffer: vec![0.0; platform_firing.labels.len()],
         platform_firing,
         platform_controller: PlatformController::new(
@@ -337,7 +402,7 @@ fn stream<R: Read>(open: &mut dyn FnMut() -> Result<R>, path: &Path) -> Result<M
         if totals.precompensator_steps == 0 {
             break;
         }
-        let mut f = Firing::new(&loaded, joint, &mut precompensator_firing);
+        let mut f = Firing::new(loaded, joint, &mut precompensator_firing);
         pass(open, path, &mut |topic, data| {
             if topic == names::PRECOMPENSATOR_OUTPUT {
                 f.add(&wire::PrecompensatorOutput::decode(data).map_err(|e| undecodable(path, topic, e))?);
@@ -346,7 +411,14 @@ fn stream<R: Read>(open: &mut dyn FnMut() -> Result<R>, path: &Path) -> Result<M
         })?;
     }
     let firings = (precompensator_firing, platform_firing);
-    Ok(totals.metrics(&loaded, path, arm_period_s, truncated, firings))
+    let extent = Extent {
+        samples: totals.tool_samples,
+        desired_entries: totals.desired_entries,
+    };
+    Ok((
+        totals.metrics(loaded, path, arm_period_s, truncated, firings),
+        extent,
+    ))
 }
 
 impl Totals {

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use mm::analysis::{self, Recording};
+use mm::analysis;
 
 #[derive(Parser)]
 #[command(version, about = "Metrics and the chapter's figures (12–21) from a recording")]
@@ -22,22 +22,11 @@ struct Args {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let mut written = Vec::new();
-    // Metrics alone stream the file (memory flat in its length); figures and CSV still need
-    // the whole recording in memory.
-    let metrics = if args.plots.is_none() && args.csv.is_none() {
-        analysis::stream::metrics_of_file(&args.file)?
-    } else {
-        let recording = Recording::read(&args.file)?;
-        let metrics = analysis::metrics(&recording);
-        if let Some(dir) = &args.plots {
-            written.extend(analysis::plots::draw_all(&recording, &metrics, dir)?);
-        }
-        if let Some(dir) = &args.csv {
-            written.extend(analysis::csv::write(&recording, &metrics, dir)?);
-        }
-        metrics
+    let outputs = analysis::stream::Outputs {
+        plots: args.plots.as_deref(),
+        csv: args.csv.as_deref(),
     };
+    let (metrics, written) = analysis::stream::analyze_file(&args.file, &outputs)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&metrics)?);
     } else {

@@ -1,0 +1,179 @@
+//! The time series behind the figures and the CSV, one [`Sample`] per plant sample, from either
+//! source: a [`Recording`] in memory, or the file streamed message by message. Both sources
+//! hand the same samples to the same consumers (the CSV writer, the figures' decimation), so
+//! the streamed outputs equal the in-memory ones by construction once the samples do, and
+//! `tests/analyze.rs` checks that they do.
+
+use std::collections::VecDeque;
+use std::io::Read;
+use std::path::Path;
+
+use prost::Message;
+
+use super::Recording;
+use crate::error::{Error, Result};
+use crate::format::{block, names};
+use crate::model::{PlatformParams, PlatformState};
+use crate::read::Walk;
+use crate::wire;
+
+/// One plant sample with what the other channels say about it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// The plant sample's index: 0 is the initial state, n the state after step n − 1.
+    pub n: u64,
+    /// Its time, n × the arm period.
+    pub time_s: f64,
+    /// The tool in the world.
+    pub tool_m: [f64; 3],
+    /// The desired tool position for this sample (none for sample 0, or past the reference's end).
+    pub desired_tool_m: Option<[f64; 3]>,
+    /// Joint angles (zeros when the plant message lacks them).
+    pub q_rad: [f64; 3],
+    /// The platform's O and heading, when recorded.
+    pub platform: Option<[f64; 3]>,
+    /// Point B, the platform's control point, when the platform is recorded.
+    pub b_m: Option<[f64; 2]>,
+    /// Applied torque (zeros when the plant message lacks it).
+    pub applied_torque_nm: [f64; 3],
+}
+
+/// A source's size, known before its samples are handed over: consumers that bin by time need
+/// the count, and the streamed source needs to know how many desired entries to wait for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Extent {
+    /// Plant samples (the initial state included).
+    pub samples: u64,
+    /// Desired tool positions (for samples 1, 2, …).
+    pub desired_entries: u64,
+}
+
+fn b_of(params: &PlatformParams, p: [f64; 3]) -> [f64; 2] {
+    let state = PlatformState {
+        x_o_m: p[0],
+        y_o_m: p[1],
+        heading_rad: p[2],
+        ..Default::default()
+    };
+    let (x, y) = params.control_point_m(&state);
+    [x, y]
+}
+
+impl Recording {
+    /// How many samples [`Recording::for_each_sample`] hands over.
+    pub fn extent(&self) -> Extent {
+        Extent {
+            samples: self.tool_m.len() as u64,
+            desired_entries: self.desired_tool_m.len() as u64,
+        }
+    }
+
+    /// Hands every plant sample over in order.
+    pub fn for_each_sample(&self, each: &mut dyn FnMut(&Sample) -> Result<()>) -> Result<()> {
+        let params = &self.loaded.scenario.platform;
+        for (n, tool) in self.tool_m.iter().enumerate() {
+            let platform = self.platform.get(n).copied();
+            each(&Sample {
+                n: n as u64,
+                time_s: self.time_s(n),
+                tool_m: *tool,
+                desired_tool_m: n.checked_sub(1).and_then(|k| self.desired_tool_m.get(k)).copied(),
+                q_rad: self.q_rad.get(n).copied().unwrap_or_default(),
+                platform,
+                b_m: platform.map(|p| b_of(params, p)),
+                applied_torque_nm: self.applied_torque_nm.get(n).copied().unwrap_or_default(),
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// Plant samples waiting for their desired entry, and desired entries waiting for their
+/// sample. Channels are written step by step, so each queue holds at most about one message
+/// block: memory does not grow with the file.
+struct Joiner<'a> {
+    params: &'a PlatformParams,
+    arm_period_s: f64,
+    extent: Extent,
+    next_n: u64,
+    plant: VecDeque<Sample>,
+    desired: VecDeque<[f64; 3]>,
+}
+
+impl Joiner<'_> {
+    fn plant(&mut self, m: &wire::PlantState) {
+        let q: Vec<[f64; 3]> = block::steps(&m.q_rad).collect();
+        let tau: Vec<[f64; 3]> = block::steps(&m.applied_torque_nm).collect();
+        let platforms = m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len());
+        for (k, tool) in block::steps(&m.tool_m).enumerate() {
+            let n = self.next_n;
+            self.next_n += 1;
+            let platform = (k < platforms).then(|| [m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
+            self.plant.push_back(Sample {
+                n,
+                time_s: n as f64 * self.arm_period_s,
+                tool_m: tool,
+                desired_tool_m: None,
+                q_rad: q.get(k).copied().unwrap_or_default(),
+                platform,
+                b_m: platform.map(|p| b_of(self.params, p)),
+                applied_torque_nm: tau.get(k).copied().unwrap_or_default(),
+            });
+        }
+    }
+
+    /// Hands over every sample that has all it will get.
+    fn drain(&mut self, each: &mut dyn FnMut(&Sample) -> Result<()>) -> Result<()> {
+        while let Some(front) = self.plant.front() {
+            // Sample n ≥ 1 has desired entry n − 1, if the reference reached that far.
+            let wants = front.n >= 1 && front.n - 1 < self.extent.desired_entries;
+            let mut sample = *front;
+            if wants {
+                let Some(d) = self.desired.pop_front() else { break };
+                sample.desired_tool_m = Some(d);
+            }
+            self.plant.pop_front();
+            each(&sample)?;
+        }
+        Ok(())
+    }
+}
+
+/// Hands every plant sample of a file over in order, in one pass over its messages. `extent`
+/// is the file's own (from a pass before, e.g. the metrics'): with it, a sample waits only
+/// for a desired entry that will come.
+pub fn stream_samples<R: Read>(
+    reader: R,
+    path: &Path,
+    loaded: &crate::scenario::LoadedScenario,
+    extent: Extent,
+    each: &mut dyn FnMut(&Sample) -> Result<()>,
+) -> Result<()> {
+    let mut j = Joiner {
+        params: &loaded.scenario.platform,
+        arm_period_s: loaded.scenario.timing.arm_period_nanos as f64 * 1e-9,
+        extent,
+        next_n: 0,
+        plant: VecDeque::new(),
+        desired: VecDeque::new(),
+    };
+    let bad =
+        |topic: &str, e: prost::DecodeError| Error::invalid(path, topic, format!("undecodable message: {e}"));
+    let mut reader = reader;
+    crate::read::scan(&mut reader, path, &mut |topic, _t, data| {
+        match topic {
+            names::PLANT => j.plant(&wire::PlantState::decode(data).map_err(|e| bad(topic, e))?),
+            names::REFERENCE => {
+                let m = wire::Reference::decode(data).map_err(|e| bad(topic, e))?;
+                j.desired.extend(block::steps(&m.desired_tool_m));
+            }
+            _ => return Ok(Walk::Continue(())),
+        }
+        j.drain(each)?;
+        Ok(Walk::Continue(()))
+    })?;
+    // Only a file that changed between the passes leaves samples waiting: hand them over as
+    // they are rather than lose them.
+    j.extent.desired_entries = 0;
+    j.drain(each)
+}
