@@ -78,5 +78,67 @@ fn recorder_throughput(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, scenario_with_and_without_recording, recorder_throughput);
+/// The recorder against the bare `mcap::Writer` on the same messages: every message of the
+/// default recording (one per controller step), written in order by one `mcap::Writer` with
+/// the same options (zstd level, chunk size) and the chunk closed at the same simulated
+/// seconds, on one thread. The recorder's cost is its run minus the bare run
+/// (`default_scenario/*`); `README.md` sets the two side by side.
+fn bare_writer_on_the_recorders_messages(c: &mut Criterion) {
+    let loaded = LoadedScenario::default_scenario().unwrap();
+    let mut out = Cursor::new(Vec::new());
+    mm::record::record_to(&loaded, &mut out, None).ok().unwrap();
+    let bytes = out.into_inner();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let messages: Vec<(mcap::records::MessageHeader, Vec<u8>)> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| {
+            let m = m.unwrap();
+            let header = mcap::records::MessageHeader {
+                channel_id: m.channel.id,
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+            };
+            (header, m.data.to_vec())
+        })
+        .collect();
+    let scenario = &loaded.scenario;
+    let epoch = scenario.timing.epoch_nanos;
+    let chunk_period = scenario.recording.chunk_period_nanos;
+    let mut group = c.benchmark_group("same_messages");
+    group.sample_size(20);
+    group.throughput(Throughput::Elements(messages.len() as u64));
+    group.bench_function("bare_mcap_writer", |b| {
+        b.iter(|| {
+            let mut w = mm::record::write_options(scenario)
+                .create(Cursor::new(Vec::with_capacity(16 << 20)))
+                .unwrap();
+            for channel in summary.channels.values() {
+                let schema = channel.schema.as_ref().unwrap();
+                let id = w
+                    .add_schema(&schema.name, &schema.encoding, &schema.data)
+                    .unwrap();
+                w.add_channel(id, &channel.topic, &channel.message_encoding, &channel.metadata)
+                    .unwrap();
+            }
+            let mut next_chunk = epoch + chunk_period;
+            for (header, data) in &messages {
+                if header.log_time > next_chunk {
+                    w.flush().unwrap();
+                    next_chunk += chunk_period;
+                }
+                w.write_to_known_channel(header, data).unwrap();
+            }
+            black_box(w.finish().unwrap());
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    scenario_with_and_without_recording,
+    recorder_throughput,
+    bare_writer_on_the_recorders_messages
+);
 criterion_main!(benches);

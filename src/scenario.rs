@@ -244,6 +244,9 @@ impl Default for MetricsConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct RecordingConfig {
     /// Arm-rate steps per message on the arm-rate channels (see schemas/mm/v1/recording.proto).
+    /// 1, the default, gives one message per controller step at that step's time, which a
+    /// viewer plots as it is; larger blocks make smaller files that a viewer cannot plot per
+    /// step (a message path indexes the block, not the step).
     pub arm_steps_per_message: u32,
     /// Foxglove channels (/tf, /viz/*, the target) are written at this period.
     pub visual_period_nanos: u64,
@@ -267,7 +270,7 @@ pub struct RecordingConfig {
 impl Default for RecordingConfig {
     fn default() -> Self {
         RecordingConfig {
-            arm_steps_per_message: 20,
+            arm_steps_per_message: 1,
             visual_period_nanos: 20_000_000,
             scene_period_nanos: 500_000_000,
             path_sample_period_nanos: 100_000_000,

@@ -438,7 +438,9 @@ fn check_layout(layout_file: &str, bytes: &[u8]) -> usize {
         if let Some(paths) = config["paths"].as_array() {
             for p in paths {
                 let value = p["value"].as_str().unwrap();
-                let (topic, field) = value.split_once('.').unwrap();
+                let (topic, path) = value.split_once('.').unwrap();
+                // `torque_nm[0]`: the field is the name before the index.
+                let field = path.split('[').next().unwrap();
                 let schema = schema_of(topic);
                 let fds = prost_types::FileDescriptorSet::decode(&schema.data[..]).unwrap();
                 let message = schema.name.rsplit('.').next().unwrap();

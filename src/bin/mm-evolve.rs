@@ -44,9 +44,27 @@ struct Args {
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
+    /// Serve the generations live over the Foxglove WebSocket protocol at HOST:PORT, :PORT or
+    /// PORT (host 127.0.0.1 unless named; port 0 picks a free one).
+    #[arg(long, value_name = "ADDR", value_parser = mm::record::live::parse_address)]
+    live: Option<std::net::SocketAddr>,
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
+    // The server first: an address that cannot be served is refused before anything is
+    // written.
+    let live = match args.live {
+        Some(address) => {
+            let server = mm::record::live::LiveServer::start(address, "--live")?;
+            println!(
+                "live: {} (in Foxglove: Open connection → Foxglove WebSocket)",
+                server.url()
+            );
+            std::io::stdout().flush()?;
+            Some(std::sync::Arc::new(server))
+        }
+        None => None,
+    };
     let options = JobOptions {
         algorithm: match args.algorithm {
             Which::Ga => Algorithm::Ga,
@@ -58,6 +76,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         threads: args.threads.unwrap_or_else(mm::evolve::parallel::default_threads),
         seed: args.seed,
         force: args.force,
+        live,
     };
     let show = !args.quiet && std::io::stderr().is_terminal();
     let started = Instant::now();

@@ -1,12 +1,13 @@
 //! mm-record: run a scenario and record every controller step into one MCAP file.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use clap::Parser;
-use mm::record::{record_file, RecordOptions};
+use mm::record::{live, record_file, LiveOptions, RecordOptions};
 use mm::scenario::{LoadedScenario, RuleOverrides};
 
 #[derive(Parser)]
@@ -27,6 +28,22 @@ struct Args {
     /// Platform rule base (FCL), instead of the scenario's.
     #[arg(long)]
     rules_platform: Option<PathBuf>,
+    /// Serve the run live over the Foxglove WebSocket protocol at HOST:PORT, :PORT or PORT
+    /// (host 127.0.0.1 unless named; port 0 picks a free one) while recording it.
+    #[arg(long, value_name = "ADDR", value_parser = live::parse_address)]
+    live: Option<std::net::SocketAddr>,
+    /// With --live: simulated seconds per wall second (1 real time, 0 as fast as it can).
+    #[arg(long, requires = "live", default_value_t = 1.0, value_parser = speed)]
+    speed: f64,
+}
+
+fn speed(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!(
+            "`{text}` is not a speed: give a number ≥ 0 (1 is real time, 0 unpaced)"
+        )),
+    }
 }
 
 fn run(args: Args) -> mm::Result<()> {
@@ -43,6 +60,23 @@ fn run(args: Args) -> mm::Result<()> {
     let out = args
         .out
         .unwrap_or_else(|| PathBuf::from(format!("{}.mcap", loaded.scenario.name)));
+    // The server first: an address that cannot be served is refused before anything is
+    // written.
+    let live = match args.live {
+        Some(address) => {
+            let server = Arc::new(live::LiveServer::start(address, "--live")?);
+            println!(
+                "live: {} (in Foxglove: Open connection → Foxglove WebSocket)",
+                server.url()
+            );
+            let _ = std::io::stdout().flush();
+            Some(LiveOptions {
+                server,
+                speed: args.speed,
+            })
+        }
+        None => None,
+    };
     // Ctrl-C ends the run at the next step and the file is finished with its summary.
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -53,6 +87,7 @@ fn run(args: Args) -> mm::Result<()> {
         &RecordOptions {
             force: args.force,
             stop: Some(stop),
+            live: live.clone(),
         },
     )?;
     print!(
@@ -68,6 +103,17 @@ fn run(args: Args) -> mm::Result<()> {
         report.messages,
         report.bytes as f64 / 1e6
     );
+    if let Some(p) = &report.pace {
+        println!(
+            "live at {}x: {} coordinator ticks, lateness mean {:.3} ms, max {:.3} ms",
+            p.speed,
+            p.ticks,
+            p.mean_lateness_s * 1e3,
+            p.max_lateness_s * 1e3
+        );
+    }
+    // Dropping the server closes the clients' connections.
+    drop(live);
     Ok(())
 }
 

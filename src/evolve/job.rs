@@ -46,6 +46,8 @@ pub struct JobOptions {
     pub seed: Option<u64>,
     /// Overwrite existing output files.
     pub force: bool,
+    /// Serve the generations live, as they come, over the Foxglove WebSocket protocol.
+    pub live: Option<std::sync::Arc<crate::record::live::LiveServer>>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -131,10 +133,23 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         )?),
         None => None,
     };
+    if let Some(live) = &options.live {
+        live.advertise(&[super::record::live_channel()])
+            .map_err(|e| Error::invalid(&options.out, "--live", e))?;
+    }
+    let epoch_nanos = loaded.scenario.timing.epoch_nanos;
     let mut write_error = None;
     let mut last_generation = 0;
     let mut on_generation = |g: &Generation| {
         last_generation = g.generation;
+        if let Some(live) = &options.live {
+            let (t, message) = super::record::generation_message(options.algorithm.name(), epoch_nanos, g);
+            live.log(
+                super::record::LIVE_CHANNEL_ID,
+                t,
+                &prost::Message::encode_to_vec(&message),
+            );
+        }
         if let (Some(r), None) = (recorder.as_mut(), &write_error) {
             if let Err(e) = r.write(g) {
                 write_error = Some(e);

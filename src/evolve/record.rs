@@ -39,6 +39,40 @@ pub struct EvolutionHeader<'a> {
     pub epoch_nanos: u64,
 }
 
+/// A generation as the file and the live view carry it, with its log_time.
+pub fn generation_message(
+    algorithm: &str,
+    epoch_nanos: u64,
+    g: &Generation,
+) -> (u64, wire::EvolutionGeneration) {
+    let message = wire::EvolutionGeneration {
+        generation: g.generation,
+        algorithm: algorithm.into(),
+        evaluations: g.evaluations,
+        best_fitness: g.best,
+        mean_fitness: g.mean,
+        worst_fitness: g.worst,
+        diversity: g.diversity,
+        best_consequents: g.best_consequents.clone(),
+        best_sigmas_deg: g.best_sigmas.clone(),
+    };
+    (epoch_nanos + u64::from(g.generation) * GENERATION_NANOS, message)
+}
+
+/// The live view's one channel: the file's, under the id it has there.
+pub fn live_channel() -> crate::record::live::ChannelInfo {
+    crate::record::live::ChannelInfo {
+        id: LIVE_CHANNEL_ID,
+        topic: GENERATION.into(),
+        schema_name: "mm.v1.EvolutionGeneration".into(),
+        schema_encoding: "protobuf".into(),
+        schema_data: EVOLUTION_DESCRIPTOR_SET.to_vec(),
+    }
+}
+
+/// The id [`live_channel`] has (any id works for one channel).
+pub const LIVE_CHANNEL_ID: u16 = 1;
+
 /// Writes an evolution run's MCAP file, one generation at a time.
 pub struct EvolutionRecorder<W: Write + Seek> {
     path: PathBuf,
@@ -64,9 +98,6 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
         let fail = |e: RecordError| e.at(path);
         let mut writer = pinned_write_options(1).create(out).map_err(|e| fail(e.into()))?;
         let open = |writer: &mut mcap::Writer<W>| -> std::result::Result<u16, RecordError> {
-            let schema =
-                writer.add_schema("mm.v1.EvolutionGeneration", "protobuf", EVOLUTION_DESCRIPTOR_SET)?;
-            let channel = writer.add_channel(schema, GENERATION, "protobuf", &BTreeMap::new())?;
             let metadata = [
                 ("algorithm", header.algorithm.to_string()),
                 ("seed", header.seed.to_string()),
@@ -89,6 +120,12 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
                 media_type: "application/toml".into(),
                 data: std::borrow::Cow::Borrowed(header.config_toml.as_bytes()),
             })?;
+            // The schema and channel last: they open the first chunk, which the first
+            // generation then fills (a chunk without messages would start the viewer's time
+            // range at 0).
+            let schema =
+                writer.add_schema("mm.v1.EvolutionGeneration", "protobuf", EVOLUTION_DESCRIPTOR_SET)?;
+            let channel = writer.add_channel(schema, GENERATION, "protobuf", &BTreeMap::new())?;
             Ok(channel)
         };
         let channel = open(&mut writer).map_err(fail)?;
@@ -105,18 +142,7 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
 
     /// Writes one generation.
     pub fn write(&mut self, g: &Generation) -> Result<()> {
-        let message = wire::EvolutionGeneration {
-            generation: g.generation,
-            algorithm: self.algorithm.into(),
-            evaluations: g.evaluations,
-            best_fitness: g.best,
-            mean_fitness: g.mean,
-            worst_fitness: g.worst,
-            diversity: g.diversity,
-            best_consequents: g.best_consequents.clone(),
-            best_sigmas_deg: g.best_sigmas.clone(),
-        };
-        let t = self.epoch_nanos + u64::from(g.generation) * GENERATION_NANOS;
+        let (t, message) = generation_message(self.algorithm, self.epoch_nanos, g);
         self.last_time_nanos = t;
         let header = mcap::records::MessageHeader {
             channel_id: self.channel,

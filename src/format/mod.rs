@@ -15,8 +15,11 @@ pub mod convert;
 /// Revision of the mm.v1 schemas this program writes ([`crate::wire::RunHeader::format_version`]).
 /// 2: `/reference` blocks follow the plant samples (entry k is sample `first_step + k`, from
 /// sample 1), written with `/plant/state`; in 1 they rode with the joint blocks, one sample
-/// late, and the last sample's was lost.
-pub const FORMAT_VERSION: u32 = 2;
+/// late, and the last sample's was lost. 3: the metadata and attachments come before the first
+/// chunk, so every chunk holds messages (in 2 the first chunk held only schemas and channels,
+/// and viewers started the time range at 0), and one message per controller step by default.
+/// Readers take 2 and 3 alike.
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Every run file's FileDescriptorSet for `schemas/` (imports included), as MCAP schema data.
 pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_descriptor_set.bin"));

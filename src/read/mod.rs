@@ -56,8 +56,8 @@ pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenari
                     metadata.insert(m.name, m.metadata);
                     Walk::Continue(())
                 }
-                // The writer puts its three metadata records right after the first chunk (the
-                // schemas and channels); the messages come after them.
+                // Format 3 writes its three metadata records before the first chunk, format 2
+                // right after a first chunk of schemas and channels; the messages follow.
                 mcap::records::Record::Chunk { .. } if metadata.len() >= 3 => Walk::Break(()),
                 _ => Walk::Continue(()),
             })

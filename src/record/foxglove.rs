@@ -54,7 +54,9 @@ pub(super) fn frame_transforms(
     }
 }
 
-/// The target: a sphere at the desired tool position.
+/// The target: a sphere at the desired tool position. The tool tracks it to well under a
+/// millimetre, so a sphere the size of the tool would hide inside the last link: it is a
+/// 12 cm translucent halo, in a colour nothing else in the scene has.
 pub(super) fn target(desired_m: [f64; 3], ts: Option<fg::Timestamp>) -> fg::SceneUpdate {
     let d = desired_m;
     fg::SceneUpdate {
@@ -67,11 +69,11 @@ pub(super) fn target(desired_m: [f64; 3], ts: Option<fg::Timestamp>) -> fg::Scen
             spheres: vec![fg::SpherePrimitive {
                 pose: Some(pose([d[0], d[1], d[2]], identity())),
                 size: Some(fg::Vector3 {
-                    x: 0.04,
-                    y: 0.04,
-                    z: 0.04,
+                    x: 0.12,
+                    y: 0.12,
+                    z: 0.12,
                 }),
-                color: Some(color(0.9, 0.2, 0.2, 0.9)),
+                color: Some(color(1.0, 0.85, 0.1, 0.45)),
             }],
             ..Default::default()
         }],

@@ -5,6 +5,7 @@
 //! pinned options, conversions) is [`crate::format`]'s; this module only writes it.
 
 mod foxglove;
+pub mod live;
 mod recorder;
 mod writer;
 
@@ -36,6 +37,8 @@ pub struct RecordReport {
     pub messages: u64,
     /// The file's size.
     pub bytes: u64,
+    /// With a paced live view: how close to its pace the run kept.
+    pub pace: Option<live::PaceReport>,
 }
 
 /// Options for [`record_file`].
@@ -45,6 +48,18 @@ pub struct RecordOptions {
     pub force: bool,
     /// Set (by a Ctrl-C handler) to end the run early; the file is still finished cleanly.
     pub stop: Option<Arc<AtomicBool>>,
+    /// Serve the run live while recording it.
+    pub live: Option<LiveOptions>,
+}
+
+/// A live view of a run: the server, and the pace (simulated seconds per wall second; 0 runs
+/// as fast as it can).
+#[derive(Debug, Clone)]
+pub struct LiveOptions {
+    /// The running server.
+    pub server: Arc<live::LiveServer>,
+    /// Simulated seconds per wall second; 0 for no pacing.
+    pub speed: f64,
 }
 
 /// Runs the scenario and records it to `path`. An existing file is refused unless `force`.
@@ -52,10 +67,11 @@ pub struct RecordOptions {
 /// chunk) stays readable.
 pub fn record_file(loaded: &LoadedScenario, path: &Path, options: &RecordOptions) -> Result<RecordReport> {
     let file = create_output(path, options.force, "--out")?;
-    let (summary, messages) = record_to(
+    let (summary, messages, pace) = record_with(
         loaded,
         BufWriter::with_capacity(1 << 20, file),
         options.stop.clone(),
+        options.live.as_ref(),
     )
     .map_err(|e| e.at(path))?;
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
@@ -64,6 +80,7 @@ pub fn record_file(loaded: &LoadedScenario, path: &Path, options: &RecordOptions
         summary,
         messages,
         bytes,
+        pace,
     })
 }
 
@@ -77,20 +94,41 @@ pub fn record_to<W: Write + Seek + Send>(
     out: W,
     stop: Option<Arc<AtomicBool>>,
 ) -> std::result::Result<(RunSummary, u64), RecordError> {
+    record_with(loaded, out, stop, None).map(|(summary, messages, _)| (summary, messages))
+}
+
+/// [`record_to`], optionally serving the run live (the writer thread hands every message it
+/// writes to the server too) and pacing it.
+fn record_with<W: Write + Seek + Send>(
+    loaded: &LoadedScenario,
+    out: W,
+    stop: Option<Arc<AtomicBool>>,
+    live: Option<&LiveOptions>,
+) -> std::result::Result<(RunSummary, u64, Option<live::PaceReport>), RecordError> {
     let (writer, channels) = writer::open_writer(loaded, out)?;
+    if let Some(l) = live {
+        l.server.advertise(&channels.infos).map_err(RecordError::Live)?;
+    }
     let (tx, rx) = std::sync::mpsc::sync_channel(64);
     let failed = Arc::new(AtomicBool::new(false));
+    let server = live.map(|l| &*l.server);
+    let side = live.map(|l| recorder::LiveSide {
+        pacer: (l.speed > 0.0).then(|| live::Pacer::new(l.speed)),
+        coordinator_period_nanos: loaded.scenario.timing.coordinator_period_nanos,
+    });
     std::thread::scope(|scope| {
         let writer_failed = failed.clone();
         let writing = std::thread::Builder::new()
             .name("mm-writer".into())
-            .spawn_scoped(scope, move || writer::write_batches(writer, rx, &writer_failed))
+            .spawn_scoped(scope, move || {
+                writer::write_batches(writer, rx, &writer_failed, server)
+            })
             .map_err(RecordError::Io)?;
-        let mut recorder = Recorder::new(loaded, channels, tx, failed.clone(), stop);
+        let mut recorder = Recorder::new(loaded, channels, tx, failed.clone(), stop, side);
         let summary = crate::sim::run(loaded, &mut recorder);
-        let messages = recorder.finish(&summary);
+        let (messages, pace) = recorder.finish(&summary);
         let written = writing.join().expect("the writer thread does not panic");
-        written.map(|()| (summary, messages))
+        written.map(|()| (summary, messages, pace))
     })
 }
 

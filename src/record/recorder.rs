@@ -13,6 +13,7 @@ use foxglove::Encode;
 use prost::Message;
 
 use super::foxglove::{self as viz, Geometry};
+use super::live::{PaceReport, Pacer};
 use super::writer::{Batch, Channels, Outgoing, BATCH};
 use crate::control::{NetworkInput, NetworkOutput, PlatformControlInput, PlatformControlOutput};
 use crate::format::{convert, program_version, FORMAT_VERSION};
@@ -51,6 +52,15 @@ pub struct Recorder {
     saturated: [bool; 3],
     messages: u64,
     stop: Option<Arc<AtomicBool>>,
+    /// With a live view: hand each coordinator tick's messages over at once (not a batch of
+    /// 1024 later), and, when paced, wait for the tick's due time.
+    live: Option<LiveSide>,
+}
+
+/// What a live view adds to the recorder.
+pub(super) struct LiveSide {
+    pub(super) pacer: Option<Pacer>,
+    pub(super) coordinator_period_nanos: u64,
 }
 
 impl Recorder {
@@ -60,6 +70,7 @@ impl Recorder {
         tx: SyncSender<Batch>,
         failed: Arc<AtomicBool>,
         stop: Option<Arc<AtomicBool>>,
+        live: Option<LiveSide>,
     ) -> Self {
         let s = &loaded.scenario;
         let epoch = s.timing.epoch_nanos;
@@ -93,6 +104,7 @@ impl Recorder {
             saturated: [false; 3],
             messages: 0,
             stop,
+            live,
             scenario: s.clone(),
         };
         let total_steps = crate::sim::total_ticks(&s.timing);
@@ -320,8 +332,9 @@ impl Recorder {
         }
     }
 
-    /// Writes what is still buffered, the run's last log line and the summary section.
-    pub(super) fn finish(mut self, summary: &RunSummary) -> u64 {
+    /// Writes what is still buffered, the run's last log line and the summary section;
+    /// returns the messages written and, when paced, how close to its pace the run kept.
+    pub(super) fn finish(mut self, summary: &RunSummary) -> (u64, Option<PaceReport>) {
         self.flush_joint_blocks();
         self.flush_plant_block();
         let t = summary.arm_steps * self.arm_period_nanos;
@@ -346,7 +359,12 @@ impl Recorder {
         self.send_batch();
         // Dropping the sender ends the writer thread's loop; it then writes the summary.
         self.tx = None;
-        self.messages
+        let pace = self
+            .live
+            .as_ref()
+            .and_then(|l| l.pacer.as_ref())
+            .map(Pacer::report);
+        (self.messages, pace)
     }
 }
 
@@ -501,6 +519,14 @@ impl Observer for Recorder {
         if s.time_nanos >= self.next_chunk_nanos {
             self.next_chunk_nanos += r.chunk_period_nanos;
             self.close_chunk();
+        }
+        if let Some(period) = self.live.as_ref().map(|l| l.coordinator_period_nanos) {
+            if s.time_nanos % period == 0 {
+                self.send_batch();
+                if let Some(pacer) = self.live.as_mut().and_then(|l| l.pacer.as_mut()) {
+                    pacer.wait_until(s.time_nanos);
+                }
+            }
         }
     }
 

@@ -11,6 +11,7 @@ use std::sync::mpsc::Receiver;
 use foxglove::messages as fg;
 use foxglove::Encode;
 
+use super::live::{ChannelInfo, LiveServer};
 use crate::error::Error;
 use crate::format::{names, program_version, write_options, DESCRIPTOR_SET, FORMAT_VERSION};
 use crate::scenario::LoadedScenario;
@@ -22,6 +23,8 @@ pub enum RecordError {
     Io(std::io::Error),
     /// The MCAP writer refused (for example a record too large).
     Mcap(mcap::McapError),
+    /// The live view could not serve the file's channels.
+    Live(String),
 }
 
 impl RecordError {
@@ -30,6 +33,7 @@ impl RecordError {
         match self {
             RecordError::Io(source) => Error::io(path, source),
             RecordError::Mcap(m) => Error::invalid(path, "mcap", m.to_string()),
+            RecordError::Live(m) => Error::invalid(path, "--live", m),
         }
     }
 }
@@ -72,6 +76,7 @@ pub(super) fn write_batches<W: Write + Seek>(
     mut writer: mcap::Writer<W>,
     rx: Receiver<Batch>,
     failed: &AtomicBool,
+    live: Option<&LiveServer>,
 ) -> Result<(), RecordError> {
     let mut result: Result<(), RecordError> = Ok(());
     for batch in rx {
@@ -81,7 +86,11 @@ pub(super) fn write_batches<W: Write + Seek>(
         for item in batch.items {
             let step = match item {
                 Outgoing::Message { header, bytes } => {
-                    writer.write_to_known_channel(&header, &batch.bytes[bytes])
+                    let data = &batch.bytes[bytes];
+                    if let Some(live) = live {
+                        live.log(header.channel_id, header.log_time, data);
+                    }
+                    writer.write_to_known_channel(&header, data)
                 }
                 Outgoing::CloseChunk => writer.flush(),
             };
@@ -97,8 +106,10 @@ pub(super) fn write_batches<W: Write + Seek>(
     result.and_then(|()| writer.finish().map(|_| ()).map_err(RecordError::from))
 }
 
-/// The channel ids of a run file, in the order they are created.
+/// The channel ids of a run file, in the order they are created, and what a live view
+/// advertises of them.
 pub(super) struct Channels {
+    pub(super) infos: Vec<ChannelInfo>,
     pub(super) run: u16,
     pub(super) precomp_in: u16,
     pub(super) precomp_out: u16,
@@ -120,51 +131,47 @@ pub(super) struct Channels {
     pub(super) viz_joints: u16,
 }
 
+/// Adds a protobuf channel with its schema, and notes it for a live view.
+pub(crate) fn add_channel(
+    writer: &mut mcap::Writer<impl Write + Seek>,
+    infos: &mut Vec<ChannelInfo>,
+    topic: &str,
+    (schema_name, schema_data): (&str, &[u8]),
+) -> Result<u16, RecordError> {
+    let schema = writer.add_schema(schema_name, "protobuf", schema_data)?;
+    let id = writer.add_channel(schema, topic, "protobuf", &BTreeMap::new())?;
+    infos.push(ChannelInfo {
+        id,
+        topic: topic.into(),
+        schema_name: schema_name.into(),
+        schema_encoding: "protobuf".into(),
+        schema_data: schema_data.to_vec(),
+    });
+    Ok(id)
+}
+
 /// A channel of one of Foxglove's types, with the schema the `foxglove` crate publishes.
 fn foxglove_channel<T: Encode>(
     writer: &mut mcap::Writer<impl Write + Seek>,
+    infos: &mut Vec<ChannelInfo>,
     topic: &str,
 ) -> Result<u16, RecordError> {
     let schema = T::get_schema().expect("foxglove types carry their schema");
-    let id = writer.add_schema(&schema.name, &schema.encoding, &schema.data)?;
-    Ok(writer.add_channel(id, topic, "protobuf", &BTreeMap::new())?)
+    add_channel(writer, infos, topic, (&schema.name, &schema.data))
 }
 
 /// Creates the writer with the pinned options and writes everything that precedes the run:
-/// schemas, channels, the scenario and rule bases as metadata and attachments.
+/// the scenario and rule bases as metadata and attachments, then the schemas and channels.
 pub(super) fn open_writer<W: Write + Seek>(
     loaded: &LoadedScenario,
     out: W,
 ) -> Result<(mcap::Writer<W>, Channels), RecordError> {
     let s = &loaded.scenario;
     let mut writer = write_options(s).create(out)?;
-    let no_meta = BTreeMap::new();
-    let mm_channel = |w: &mut mcap::Writer<W>, message: &str, topic: &str| -> Result<u16, RecordError> {
-        let schema = w.add_schema(&format!("mm.v1.{message}"), "protobuf", DESCRIPTOR_SET)?;
-        Ok(w.add_channel(schema, topic, "protobuf", &no_meta)?)
-    };
-    use names::*;
-    let ch = Channels {
-        run: mm_channel(&mut writer, "RunHeader", RUN)?,
-        precomp_in: mm_channel(&mut writer, "PrecompensatorInput", PRECOMPENSATOR_INPUT)?,
-        precomp_out: mm_channel(&mut writer, "PrecompensatorOutput", PRECOMPENSATOR_OUTPUT)?,
-        pid_in: mm_channel(&mut writer, "PidInput", PID_INPUT)?,
-        pid_out: mm_channel(&mut writer, "PidOutput", PID_OUTPUT)?,
-        platform_in: mm_channel(&mut writer, "PlatformControlInput", PLATFORM_INPUT)?,
-        platform_out: mm_channel(&mut writer, "PlatformControlOutput", PLATFORM_OUTPUT)?,
-        network_in: mm_channel(&mut writer, "NetworkInput", NETWORK_INPUT)?,
-        network_out: mm_channel(&mut writer, "NetworkOutput", NETWORK_OUTPUT)?,
-        plant: mm_channel(&mut writer, "PlantState", PLANT)?,
-        reference: mm_channel(&mut writer, "Reference", REFERENCE)?,
-        snapshot: mm_channel(&mut writer, "Snapshot", SNAPSHOT)?,
-        viz_tool: mm_channel(&mut writer, "ToolTracking", VIZ_TOOL)?,
-        viz_joints: mm_channel(&mut writer, "JointAngles", VIZ_JOINTS)?,
-        tf: foxglove_channel::<fg::FrameTransforms>(&mut writer, TF)?,
-        scene: foxglove_channel::<fg::SceneUpdate>(&mut writer, SCENE)?,
-        tool_path: foxglove_channel::<fg::PosesInFrame>(&mut writer, TOOL_PATH)?,
-        platform_path: foxglove_channel::<fg::PosesInFrame>(&mut writer, PLATFORM_PATH)?,
-        log: foxglove_channel::<fg::Log>(&mut writer, LOG)?,
-    };
+    // The header records first, while no chunk is open: metadata and attachments close the
+    // open chunk, and a chunk of schemas and channels alone would give viewers a time range
+    // from 0 (ARCHITECTURE.md, "The file"). The schemas and channels then open the first
+    // chunk, with the first messages.
     let epoch = s.timing.epoch_nanos;
     // Self-contained: the scenario with every default written out, both rule bases, and
     // the program, as metadata (for tools) and attachments (for people, in Foxglove).
@@ -226,5 +233,45 @@ pub(super) fn open_writer<W: Write + Seek>(
         })?;
     }
 
+    let mut infos = Vec::new();
+    let mut mm = |w: &mut mcap::Writer<W>, message: &str, topic: &str| -> Result<u16, RecordError> {
+        add_channel(
+            w,
+            &mut infos,
+            topic,
+            (&format!("mm.v1.{message}"), DESCRIPTOR_SET),
+        )
+    };
+    use names::*;
+    let w = &mut writer;
+    let mut ch = Channels {
+        infos: Vec::new(),
+        run: mm(w, "RunHeader", RUN)?,
+        precomp_in: mm(w, "PrecompensatorInput", PRECOMPENSATOR_INPUT)?,
+        precomp_out: mm(w, "PrecompensatorOutput", PRECOMPENSATOR_OUTPUT)?,
+        pid_in: mm(w, "PidInput", PID_INPUT)?,
+        pid_out: mm(w, "PidOutput", PID_OUTPUT)?,
+        platform_in: mm(w, "PlatformControlInput", PLATFORM_INPUT)?,
+        platform_out: mm(w, "PlatformControlOutput", PLATFORM_OUTPUT)?,
+        network_in: mm(w, "NetworkInput", NETWORK_INPUT)?,
+        network_out: mm(w, "NetworkOutput", NETWORK_OUTPUT)?,
+        plant: mm(w, "PlantState", PLANT)?,
+        reference: mm(w, "Reference", REFERENCE)?,
+        snapshot: mm(w, "Snapshot", SNAPSHOT)?,
+        viz_tool: mm(w, "ToolTracking", VIZ_TOOL)?,
+        viz_joints: mm(w, "JointAngles", VIZ_JOINTS)?,
+        tf: 0,
+        scene: 0,
+        tool_path: 0,
+        platform_path: 0,
+        log: 0,
+    };
+    ch.infos = infos;
+    let infos = &mut ch.infos;
+    ch.tf = foxglove_channel::<fg::FrameTransforms>(w, infos, TF)?;
+    ch.scene = foxglove_channel::<fg::SceneUpdate>(w, infos, SCENE)?;
+    ch.tool_path = foxglove_channel::<fg::PosesInFrame>(w, infos, TOOL_PATH)?;
+    ch.platform_path = foxglove_channel::<fg::PosesInFrame>(w, infos, PLATFORM_PATH)?;
+    ch.log = foxglove_channel::<fg::Log>(w, infos, LOG)?;
     Ok((writer, ch))
 }

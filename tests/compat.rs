@@ -1,0 +1,57 @@
+//! Files of an earlier format version still replay and analyse: `fixtures/compat/` keeps a
+//! version-2 recording (metadata after a first chunk of schemas, 20 steps per message) of
+//! `fixtures/scenarios/chapter-kinematic.toml`, made by the program before format 3.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use mm::analysis;
+use mm::replay::{verify_file, ReplayOptions};
+use mm::scenario::LoadedScenario;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn v2() -> PathBuf {
+    root().join("fixtures/compat/format-2-chapter-kinematic.mcap")
+}
+
+#[test]
+fn a_format_2_file_replays_bit_for_bit_and_analyses_as_today_s_recording_of_it() {
+    let bytes = std::fs::read(v2()).unwrap();
+    let build = mcap::read::LinearReader::new(&bytes)
+        .unwrap()
+        .find_map(|r| match r.unwrap() {
+            mcap::records::Record::Metadata(m) if m.name == "mm.build" => Some(m.metadata),
+            _ => None,
+        })
+        .unwrap();
+    assert_eq!(build["format_version"], "2");
+
+    let report = verify_file(&v2(), &ReplayOptions::default()).unwrap();
+    assert!(!report.diverged(), "{report}");
+    assert!(report.truncated.is_none());
+    let steps = report.verified_steps["pid"];
+    assert!(steps >= 1000, "{steps} steps");
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+        .arg(v2())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    // Today's recording of the same scenario: other bytes (format 3, one message per step),
+    // the same run, so the same metrics to the last bit.
+    let scenario = root().join("fixtures/scenarios/chapter-kinematic.toml");
+    let loaded = LoadedScenario::load(&scenario, &Default::default()).unwrap();
+    let mut out = std::io::Cursor::new(Vec::new());
+    mm::record::record_to(&loaded, &mut out, None).ok().unwrap();
+    let today = out.into_inner();
+    assert_ne!(today, bytes);
+    let path = Path::new("x.mcap");
+    let mut old = analysis::stream::metrics_of_bytes(&bytes, path).unwrap();
+    let new = analysis::stream::metrics_of_bytes(&today, path).unwrap();
+    old.file = new.file.clone();
+    assert_eq!(old, new);
+    assert!(old.missing.is_empty(), "{:?}", old.missing);
+}
