@@ -32,8 +32,13 @@ fn a_format_2_file_replays_bit_for_bit_and_analyses_as_today_s_recording_of_it()
     let report = verify_file(&v2(), &ReplayOptions::default()).unwrap();
     assert!(!report.diverged(), "{report}");
     assert!(report.truncated.is_none());
-    let steps = report.verified_steps["pid"];
-    assert!(steps >= 1000, "{steps} steps");
+    // Kinematic coordination: the network and the platform controller run, 50 Hz for 1 s.
+    assert!(
+        report.verified_steps.values().all(|&n| n >= 50),
+        "{:?}",
+        report.verified_steps
+    );
+    assert!(!report.verified_steps.is_empty());
     let out = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
         .arg(v2())
         .output()
@@ -53,5 +58,6 @@ fn a_format_2_file_replays_bit_for_bit_and_analyses_as_today_s_recording_of_it()
     let new = analysis::stream::metrics_of_bytes(&today, path).unwrap();
     old.file = new.file.clone();
     assert_eq!(old, new);
-    assert!(old.missing.is_empty(), "{:?}", old.missing);
+    // Kinematic coordination has no joint controllers; the tool's tracking is there.
+    assert!(old.ee_error_rms_m.is_some() && old.platform_path_length_m.is_some());
 }

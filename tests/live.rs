@@ -133,7 +133,7 @@ fn replays(path: &Path) {
 fn a_live_client_gets_every_subscribed_message_and_ctrl_c_leaves_a_file_that_replays() {
     let dir = scratch("client");
     let file = dir.join("live.mcap");
-    let (child, url, stdout) = start(&file, "1", &[]);
+    let (child, url, stdout) = start(&file, "1", &["--wait"]);
     let mut ws = connect(&url);
     let channels = advertised(&mut ws, &["/tf", "/arm/pid/output"]);
     subscribe(&mut ws, &[(1, channels["/tf"]), (2, channels["/arm/pid/output"])]);
@@ -230,11 +230,20 @@ fn a_stalled_client_and_bogus_subscriptions_do_not_stop_the_run() {
     assert!(rest.contains("wrote") && !rest.contains("interrupted"), "{rest}");
     drop((stalled, bogus));
     replays(&file);
+    // Paced and served, the file is the one an unpaced run without a server writes.
+    let plain = dir.join("plain.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-record"))
+        .args(["--scenario", scenario.to_str().unwrap(), "--force", "--out"])
+        .arg(&plain)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert!(std::fs::read(&plain).unwrap() == std::fs::read(&file).unwrap());
     let messages = mcap::MessageStream::new(&std::fs::read(&file).unwrap())
         .unwrap()
         .count();
-    // Every step of the 1.2 s run is in the file (7 messages per arm step and more).
-    assert!(messages > 7 * 1200, "{messages}");
+    // Every step of the 1.2 s run is in the file (6 messages per arm step, and more).
+    assert!(messages > 6 * 1200, "{messages}");
 }
 
 #[test]
@@ -279,7 +288,7 @@ fn mm_evolve_live_streams_the_generations_the_file_records() {
             .args([
                 "ga", "--config", "ga.toml", "--out", "ga.fcl", "--record", "ga.mcap",
             ])
-            .args(["--force", "--quiet", "--threads", "1", "--live", ":0"])
+            .args(["--force", "--quiet", "--threads", "1", "--live", ":0", "--wait"])
             .current_dir(&dir),
     );
     let mut ws = connect(&url);
@@ -293,7 +302,8 @@ fn mm_evolve_live_streams_the_generations_the_file_records() {
         }
     }
     finish(child, stdout);
-    // What arrived is what the file holds for those generations, consecutive to the last one.
+    // With --wait the run started on the subscription: every generation arrived, as the file
+    // holds it.
     let bytes = std::fs::read(dir.join("ga.mcap")).unwrap();
     let in_file: Vec<Vec<u8>> = mcap::MessageStream::new(&bytes)
         .unwrap()
@@ -301,7 +311,7 @@ fn mm_evolve_live_streams_the_generations_the_file_records() {
         .collect();
     assert!(!received.is_empty(), "no generation arrived");
     assert_eq!(in_file.len(), 151, "generations 0..=150");
-    assert_eq!(&in_file[in_file.len() - received.len()..], &received[..]);
+    assert_eq!(in_file, received);
     let last = mm::wire::EvolutionGeneration::decode(&received[received.len() - 1][..]).unwrap();
     assert_eq!(last.generation, 150);
 }

@@ -150,19 +150,7 @@ impl Recording {
     /// B, the platform's control point, per plant sample.
     pub fn platform_b_m(&self) -> Vec<[f64; 2]> {
         let params = &self.loaded.scenario.platform;
-        self.platform
-            .iter()
-            .map(|p| {
-                let state = crate::model::PlatformState {
-                    x_o_m: p[0],
-                    y_o_m: p[1],
-                    heading_rad: p[2],
-                    ..Default::default()
-                };
-                let (x, y) = params.control_point_m(&state);
-                [x, y]
-            })
-            .collect()
+        self.platform.iter().map(|p| series::b_of(params, *p)).collect()
     }
 }
 

@@ -48,7 +48,8 @@ pub struct Extent {
     pub desired_entries: u64,
 }
 
-fn b_of(params: &PlatformParams, p: [f64; 3]) -> [f64; 2] {
+/// B of a recorded platform pose [x_O, y_O, φ] (eq. 10–11).
+pub(crate) fn b_of(params: &PlatformParams, p: [f64; 3]) -> [f64; 2] {
     let state = PlatformState {
         x_o_m: p[0],
         y_o_m: p[1],

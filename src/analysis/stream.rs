@@ -321,13 +321,7 @@ impl Pass<'_> {
         }
         let params = &self.loaded.scenario.platform;
         for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
-            let state = crate::model::PlatformState {
-                x_o_m: m.x_o_m[k],
-                y_o_m: m.y_o_m[k],
-                heading_rad: m.heading_rad[k],
-                ..Default::default()
-            };
-            let (x, y) = params.control_point_m(&state);
+            let [x, y] = super::series::b_of(params, [m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
             if let Some([px, py]) = self.t.last_b {
                 self.t.path_length_m += crate::math::hypot(x - px, y - py);
             }

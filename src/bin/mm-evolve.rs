@@ -48,6 +48,9 @@ struct Args {
     /// PORT (host 127.0.0.1 unless named; port 0 picks a free one).
     #[arg(long, value_name = "ADDR", value_parser = mm::record::live::parse_address)]
     live: Option<std::net::SocketAddr>,
+    /// With --live: start evolving when the first client subscribes.
+    #[arg(long, requires = "live")]
+    wait: bool,
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -77,6 +80,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         seed: args.seed,
         force: args.force,
         live,
+        wait_for_subscriber: args.wait,
     };
     let show = !args.quiet && std::io::stderr().is_terminal();
     let started = Instant::now();

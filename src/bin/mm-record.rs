@@ -35,6 +35,9 @@ struct Args {
     /// With --live: simulated seconds per wall second (1 real time, 0 as fast as it can).
     #[arg(long, requires = "live", default_value_t = 1.0, value_parser = speed)]
     speed: f64,
+    /// With --live: start the run when the first client subscribes (Ctrl-C gives up).
+    #[arg(long, requires = "live")]
+    wait: bool,
 }
 
 fn speed(text: &str) -> Result<f64, String> {
@@ -73,6 +76,7 @@ fn run(args: Args) -> mm::Result<()> {
             Some(LiveOptions {
                 server,
                 speed: args.speed,
+                wait_for_subscriber: args.wait,
             })
         }
         None => None,

@@ -48,6 +48,8 @@ pub struct JobOptions {
     pub force: bool,
     /// Serve the generations live, as they come, over the Foxglove WebSocket protocol.
     pub live: Option<std::sync::Arc<crate::record::live::LiveServer>>,
+    /// With `live`: start evolving once a client has subscribed.
+    pub wait_for_subscriber: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -136,6 +138,9 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
     if let Some(live) = &options.live {
         live.advertise(&[super::record::live_channel()])
             .map_err(|e| Error::invalid(&options.out, "--live", e))?;
+        if options.wait_for_subscriber {
+            live.wait_for_subscriber(None);
+        }
     }
     let epoch_nanos = loaded.scenario.timing.epoch_nanos;
     let mut write_error = None;

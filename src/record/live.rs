@@ -9,9 +9,11 @@
 
 use std::net::{IpAddr, SocketAddr};
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
+use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
 
 use crate::error::{Error, Result};
@@ -54,9 +56,20 @@ pub fn parse_address(text: &str) -> std::result::Result<SocketAddr, String> {
         .map_err(|_| format!("`{text}` is not an address: give HOST:PORT, :PORT or PORT"))
 }
 
+/// Notes that some client subscribed to something, for [`LiveServer::wait_for_subscriber`].
+#[derive(Default)]
+struct Subscribed(AtomicBool);
+
+impl ServerListener for Subscribed {
+    fn on_subscribe(&self, _client: Client, _channel: ChannelView) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
 /// A running server with the run's channels.
 pub struct LiveServer {
     context: Arc<Context>,
+    subscribed: Arc<Subscribed>,
     handle: Option<WebSocketServerHandle>,
     address: SocketAddr,
     /// Indexed by the file's channel id; set once, when the file's channels are known.
@@ -76,7 +89,9 @@ impl LiveServer {
     /// `what` names the option in errors.
     pub fn start(address: SocketAddr, what: &str) -> Result<LiveServer> {
         let context = Context::new();
+        let subscribed = Arc::new(Subscribed::default());
         let handle = WebSocketServer::new()
+            .listener(subscribed.clone())
             .name(format!("mm {}", env!("CARGO_PKG_VERSION")))
             .bind(address.ip().to_string(), address.port())
             .message_backlog_size(CLIENT_BACKLOG_MESSAGES)
@@ -92,6 +107,7 @@ impl LiveServer {
         let address = SocketAddr::new(address.ip(), handle.port());
         Ok(LiveServer {
             context,
+            subscribed,
             handle: Some(handle),
             address,
             channels: OnceLock::new(),
@@ -144,6 +160,20 @@ impl LiveServer {
                     log_time: Some(log_time_nanos),
                 },
             );
+        }
+    }
+
+    /// Blocks until a client has subscribed to a channel, or `stop` is set (Ctrl-C); returns
+    /// whether a client did. For runs that would be over before anyone could look.
+    pub fn wait_for_subscriber(&self, stop: Option<&AtomicBool>) -> bool {
+        loop {
+            if self.subscribed.0.load(Ordering::Relaxed) {
+                return true;
+            }
+            if stop.is_some_and(|s| s.load(Ordering::Relaxed)) {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(5));
         }
     }
 

@@ -60,6 +60,8 @@ pub struct LiveOptions {
     pub server: Arc<live::LiveServer>,
     /// Simulated seconds per wall second; 0 for no pacing.
     pub speed: f64,
+    /// Start the run only once a client has subscribed (a Ctrl-C meanwhile runs nothing).
+    pub wait_for_subscriber: bool,
 }
 
 /// Runs the scenario and records it to `path`. An existing file is refused unless `force`.
@@ -108,6 +110,10 @@ fn record_with<W: Write + Seek + Send>(
     let (writer, channels) = writer::open_writer(loaded, out)?;
     if let Some(l) = live {
         l.server.advertise(&channels.infos).map_err(RecordError::Live)?;
+        if l.wait_for_subscriber {
+            // Ctrl-C while waiting: the run stops at its first step; the file is still whole.
+            l.server.wait_for_subscriber(stop.as_deref());
+        }
     }
     let (tx, rx) = std::sync::mpsc::sync_channel(64);
     let failed = Arc::new(AtomicBool::new(false));
