@@ -56,7 +56,8 @@ fn the_shipped_suite_matches_its_golden_files() {
         .unwrap()
         .map(|e| e.unwrap().metadata().unwrap().len())
         .sum();
-    assert!(total < 5_000_000, "golden files take {total} bytes");
+    // One message per controller step (format 3) made them 6.5 MB, from 4.7 MB.
+    assert!(total < 8_000_000, "golden files take {total} bytes");
 }
 
 #[test]
@@ -81,12 +82,16 @@ fn a_changed_consequent_is_a_regression_named_down_to_the_field() {
         1,
         "only the scenario using it: {stdout}"
     );
-    // The first message to differ carries step 1's measured angle: the correction changed
-    // at step 0, so the arm is elsewhere one step later.
-    assert!(stdout.contains("/arm/precompensator/input message 0"), "{stdout}");
-    assert!(stdout.contains("step 1, joint 0"), "{stdout}");
+    // The first message to differ is step 0's correction itself: the changed centre rule
+    // fires at the start, where e = Δe = 0 (one message per step, so step 0's output comes
+    // before step 1's input).
     assert!(
-        stdout.contains("field measured_rad[3]: golden 0.0, fresh "),
+        stdout.contains("/arm/precompensator/output message 0"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("step 0, joint 0"), "{stdout}");
+    assert!(
+        stdout.contains("field correction_rad[0]: golden 0.0, fresh "),
         "{stdout}"
     );
     assert!(
@@ -104,9 +109,9 @@ fn a_changed_consequent_is_a_regression_named_down_to_the_field() {
         .find(|c| c["scenario"] == "precompensator-evolved")
         .unwrap();
     assert_eq!(case["status"], "regression");
-    assert_eq!(case["difference"]["channel"], "/arm/precompensator/input");
-    assert_eq!(case["difference"]["step"], 1);
-    assert_eq!(case["difference"]["field"], "measured_rad[3]");
+    assert_eq!(case["difference"]["channel"], "/arm/precompensator/output");
+    assert_eq!(case["difference"]["step"], 0);
+    assert_eq!(case["difference"]["field"], "correction_rad[0]");
 
     // Blessing shows the change, rewrites the golden file, and then the suite passes.
     let out = regress_bin(&["scenarios", "--bless"], &root);
@@ -117,7 +122,7 @@ fn a_changed_consequent_is_a_regression_named_down_to_the_field() {
         "{stdout}"
     );
     assert!(
-        stdout.contains("measured_rad[3]"),
+        stdout.contains("correction_rad[0]"),
         "bless shows what changes: {stdout}"
     );
     assert_eq!(

@@ -18,9 +18,13 @@ fn record(s: Scenario) -> Vec<u8> {
     out.into_inner()
 }
 
+/// Two seconds in blocks of 20 steps per message: the tampering below addresses steps inside
+/// blocks, which keeps block files' replay covered; the default, one message per step, is
+/// verified by `a_fresh_recording_verifies_bit_for_bit`.
 fn short() -> Scenario {
     let mut s = Scenario::default();
     s.timing.duration_s = 2.0;
+    s.recording.arm_steps_per_message = 20;
     s
 }
 

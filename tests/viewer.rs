@@ -137,8 +137,8 @@ fn foxglove_s_readers_see_the_run_and_every_layout_path_plots() {
         .count() as u64;
     assert_eq!(field(&summary, "messages"), messages);
     assert!(field(&summary, "paths_checked") >= 20, "{summary}");
-    // The 1 kHz plots resolve on each of the 20 000 controller steps.
-    assert!(field(&summary, "values_checked") >= 20 * 20_000, "{summary}");
+    // The 1 kHz plots (five panels, three joints each) resolve on each of the 20 000 steps.
+    assert!(field(&summary, "values_checked") >= 15 * 20_000, "{summary}");
 
     let evolution = common::record_small_ga(env!("CARGO_BIN_EXE_mm-evolve"), &dir.join("ga"));
     let summary = run_viewer_check(&tsx, &evolution, "foxglove-evolution-layout.json");
