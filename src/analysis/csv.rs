@@ -18,7 +18,6 @@ const HEADER: &str = "time_s,desired_x_m,desired_y_m,desired_z_m,x_m,y_m,z_m,err
 pub struct TimeSeriesCsv {
     path: PathBuf,
     out: BufWriter<File>,
-    row: String,
 }
 
 impl TimeSeriesCsv {
@@ -27,52 +26,40 @@ impl TimeSeriesCsv {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let path = dir.join("time_series.csv");
         let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
-        let mut csv = TimeSeriesCsv {
-            out: BufWriter::new(file),
-            path,
-            row: String::new(),
-        };
-        csv.write(HEADER)?;
-        Ok(csv)
-    }
-
-    fn write(&mut self, text: &str) -> Result<()> {
-        self.out
-            .write_all(text.as_bytes())
-            .map_err(|e| Error::io(&self.path, e))
+        let mut out = BufWriter::new(file);
+        out.write_all(HEADER.as_bytes())
+            .map_err(|e| Error::io(&path, e))?;
+        Ok(TimeSeriesCsv { path, out })
     }
 
     /// Writes one sample's row.
     pub fn row(&mut self, s: &Sample) -> Result<()> {
-        let (t, r) = (s.tool_m, &mut self.row);
-        r.clear();
-        let _ = write!(r, "{}", s.time_s);
+        self.write_row(s).map_err(|e| Error::io(&self.path, e))
+    }
+
+    fn write_row(&mut self, s: &Sample) -> std::io::Result<()> {
+        let (t, w) = (s.tool_m, &mut self.out);
+        write!(w, "{}", s.time_s)?;
         // Sample 0 (the initial state) has no desired position: its cells stay empty.
         match s.desired_tool_m {
             Some(d) => {
                 let e = [t[0] - d[0], t[1] - d[1], t[2] - d[2]];
-                let _ = write!(
-                    r,
+                write!(
+                    w,
                     ",{},{},{},{},{},{},{},{},{}",
                     d[0], d[1], d[2], t[0], t[1], t[2], e[0], e[1], e[2]
-                );
+                )?;
             }
-            None => {
-                let _ = write!(r, ",,,,{},{},{},,,", t[0], t[1], t[2]);
-            }
+            None => write!(w, ",,,,{},{},{},,,", t[0], t[1], t[2])?,
         }
         let (q, tau) = (s.q_rad, s.applied_torque_nm);
         let phi = s.platform.map_or(f64::NAN, |p| p[2]);
         let b = s.b_m.unwrap_or([f64::NAN; 2]);
-        let _ = writeln!(
-            r,
+        writeln!(
+            w,
             ",{},{},{},{},{},{},{},{},{}",
             q[0], q[1], q[2], phi, b[0], b[1], tau[0], tau[1], tau[2]
-        );
-        let row = std::mem::take(&mut self.row);
-        let written = self.write(&row);
-        self.row = row;
-        written
+        )
     }
 
     /// Flushes the file; returns its path.

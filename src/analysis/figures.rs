@@ -203,6 +203,8 @@ pub struct Figures {
     pub b_bounds: Bounds<2>,
     /// The samples Figure 21 draws the robot at.
     pub robot: Vec<Sample>,
+    /// Their indexes, k (N − 1) / 5 for k = 0 … 5.
+    robot_at: [u64; 6],
 }
 
 impl Figures {
@@ -224,6 +226,7 @@ impl Figures {
             desired_bounds: Bounds::default(),
             b_bounds: Bounds::default(),
             robot: Vec::new(),
+            robot_at: std::array::from_fn(|k| k as u64 * extent.samples.saturating_sub(1) / 5),
         }
     }
 
@@ -249,8 +252,7 @@ impl Figures {
             self.b_bounds.add(b);
         }
         self.path.add(s);
-        let last = self.samples.saturating_sub(1);
-        if (0..6u64).any(|k| k * last / 5 == n) && s.platform.is_some() {
+        if self.robot_at.contains(&n) && s.platform.is_some() {
             self.robot.push(*s);
         }
     }

@@ -103,8 +103,6 @@ struct Joiner<'a> {
 
 impl Joiner<'_> {
     fn plant(&mut self, m: &wire::PlantState) {
-        let q: Vec<[f64; 3]> = block::steps(&m.q_rad).collect();
-        let tau: Vec<[f64; 3]> = block::steps(&m.applied_torque_nm).collect();
         let platforms = m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len());
         for (k, tool) in block::steps(&m.tool_m).enumerate() {
             let n = self.next_n;
@@ -115,10 +113,10 @@ impl Joiner<'_> {
                 time_s: n as f64 * self.arm_period_s,
                 tool_m: tool,
                 desired_tool_m: None,
-                q_rad: q.get(k).copied().unwrap_or_default(),
+                q_rad: block::joints_at(&m.q_rad, k).unwrap_or_default(),
                 platform,
                 b_m: platform.map(|p| b_of(self.params, p)),
-                applied_torque_nm: tau.get(k).copied().unwrap_or_default(),
+                applied_torque_nm: block::joints_at(&m.applied_torque_nm, k).unwrap_or_default(),
             });
         }
     }

@@ -66,7 +66,7 @@ pub fn live_channel() -> crate::record::live::ChannelInfo {
         topic: GENERATION.into(),
         schema_name: "mm.v1.EvolutionGeneration".into(),
         schema_encoding: "protobuf".into(),
-        schema_data: EVOLUTION_DESCRIPTOR_SET.to_vec(),
+        schema_data: std::borrow::Cow::Borrowed(EVOLUTION_DESCRIPTOR_SET),
     }
 }
 

@@ -34,8 +34,8 @@ pub struct ChannelInfo {
     pub schema_name: String,
     /// Its schema's encoding (`protobuf`).
     pub schema_encoding: String,
-    /// Its schema's bytes (a FileDescriptorSet).
-    pub schema_data: Vec<u8>,
+    /// Its schema's bytes (a FileDescriptorSet; borrowed when static, as mm's are).
+    pub schema_data: std::borrow::Cow<'static, [u8]>,
 }
 
 /// Parses `HOST:PORT`, `:PORT` or `PORT`; the host defaults to 127.0.0.1, so nothing is served

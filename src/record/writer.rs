@@ -2,6 +2,7 @@
 //! precedes the run (schemas, channels, metadata, attachments), and the thread that
 //! compresses and writes the batches the recorder hands over, in order.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 use std::path::Path;
@@ -131,33 +132,43 @@ pub(super) struct Channels {
     pub(super) viz_joints: u16,
 }
 
-/// Adds a protobuf channel with its schema, and notes it for a live view.
-pub(crate) fn add_channel(
-    writer: &mut mcap::Writer<impl Write + Seek>,
-    infos: &mut Vec<ChannelInfo>,
-    topic: &str,
-    (schema_name, schema_data): (&str, &[u8]),
-) -> Result<u16, RecordError> {
-    let schema = writer.add_schema(schema_name, "protobuf", schema_data)?;
-    let id = writer.add_channel(schema, topic, "protobuf", &BTreeMap::new())?;
-    infos.push(ChannelInfo {
-        id,
-        topic: topic.into(),
-        schema_name: schema_name.into(),
-        schema_encoding: "protobuf".into(),
-        schema_data: schema_data.to_vec(),
-    });
-    Ok(id)
+/// Adds the file's channels, each with its schema, and notes them for a live view.
+struct Registry<'w, W: Write + Seek> {
+    writer: &'w mut mcap::Writer<W>,
+    infos: Vec<ChannelInfo>,
 }
 
-/// A channel of one of Foxglove's types, with the schema the `foxglove` crate publishes.
-fn foxglove_channel<T: Encode>(
-    writer: &mut mcap::Writer<impl Write + Seek>,
-    infos: &mut Vec<ChannelInfo>,
-    topic: &str,
-) -> Result<u16, RecordError> {
-    let schema = T::get_schema().expect("foxglove types carry their schema");
-    add_channel(writer, infos, topic, (&schema.name, &schema.data))
+impl<W: Write + Seek> Registry<'_, W> {
+    fn add(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema_data: Cow<'static, [u8]>,
+    ) -> Result<u16, RecordError> {
+        let schema = self.writer.add_schema(schema_name, "protobuf", &schema_data)?;
+        let id = self
+            .writer
+            .add_channel(schema, topic, "protobuf", &BTreeMap::new())?;
+        self.infos.push(ChannelInfo {
+            id,
+            topic: topic.into(),
+            schema_name: schema_name.into(),
+            schema_encoding: "protobuf".into(),
+            schema_data,
+        });
+        Ok(id)
+    }
+
+    /// A channel of one of mm's messages.
+    fn mm(&mut self, message: &str, topic: &str) -> Result<u16, RecordError> {
+        self.add(topic, &format!("mm.v1.{message}"), Cow::Borrowed(DESCRIPTOR_SET))
+    }
+
+    /// A channel of one of Foxglove's types, with the schema the `foxglove` crate publishes.
+    fn foxglove<T: Encode>(&mut self, topic: &str) -> Result<u16, RecordError> {
+        let schema = T::get_schema().expect("foxglove types carry their schema");
+        self.add(topic, &schema.name, schema.data)
+    }
 }
 
 /// Creates the writer with the pinned options and writes everything that precedes the run:
@@ -233,45 +244,32 @@ pub(super) fn open_writer<W: Write + Seek>(
         })?;
     }
 
-    let mut infos = Vec::new();
-    let mut mm = |w: &mut mcap::Writer<W>, message: &str, topic: &str| -> Result<u16, RecordError> {
-        add_channel(
-            w,
-            &mut infos,
-            topic,
-            (&format!("mm.v1.{message}"), DESCRIPTOR_SET),
-        )
-    };
     use names::*;
-    let w = &mut writer;
-    let mut ch = Channels {
+    let mut r = Registry {
+        writer: &mut writer,
         infos: Vec::new(),
-        run: mm(w, "RunHeader", RUN)?,
-        precomp_in: mm(w, "PrecompensatorInput", PRECOMPENSATOR_INPUT)?,
-        precomp_out: mm(w, "PrecompensatorOutput", PRECOMPENSATOR_OUTPUT)?,
-        pid_in: mm(w, "PidInput", PID_INPUT)?,
-        pid_out: mm(w, "PidOutput", PID_OUTPUT)?,
-        platform_in: mm(w, "PlatformControlInput", PLATFORM_INPUT)?,
-        platform_out: mm(w, "PlatformControlOutput", PLATFORM_OUTPUT)?,
-        network_in: mm(w, "NetworkInput", NETWORK_INPUT)?,
-        network_out: mm(w, "NetworkOutput", NETWORK_OUTPUT)?,
-        plant: mm(w, "PlantState", PLANT)?,
-        reference: mm(w, "Reference", REFERENCE)?,
-        snapshot: mm(w, "Snapshot", SNAPSHOT)?,
-        viz_tool: mm(w, "ToolTracking", VIZ_TOOL)?,
-        viz_joints: mm(w, "JointAngles", VIZ_JOINTS)?,
-        tf: 0,
-        scene: 0,
-        tool_path: 0,
-        platform_path: 0,
-        log: 0,
     };
-    ch.infos = infos;
-    let infos = &mut ch.infos;
-    ch.tf = foxglove_channel::<fg::FrameTransforms>(w, infos, TF)?;
-    ch.scene = foxglove_channel::<fg::SceneUpdate>(w, infos, SCENE)?;
-    ch.tool_path = foxglove_channel::<fg::PosesInFrame>(w, infos, TOOL_PATH)?;
-    ch.platform_path = foxglove_channel::<fg::PosesInFrame>(w, infos, PLATFORM_PATH)?;
-    ch.log = foxglove_channel::<fg::Log>(w, infos, LOG)?;
+    let ch = Channels {
+        run: r.mm("RunHeader", RUN)?,
+        precomp_in: r.mm("PrecompensatorInput", PRECOMPENSATOR_INPUT)?,
+        precomp_out: r.mm("PrecompensatorOutput", PRECOMPENSATOR_OUTPUT)?,
+        pid_in: r.mm("PidInput", PID_INPUT)?,
+        pid_out: r.mm("PidOutput", PID_OUTPUT)?,
+        platform_in: r.mm("PlatformControlInput", PLATFORM_INPUT)?,
+        platform_out: r.mm("PlatformControlOutput", PLATFORM_OUTPUT)?,
+        network_in: r.mm("NetworkInput", NETWORK_INPUT)?,
+        network_out: r.mm("NetworkOutput", NETWORK_OUTPUT)?,
+        plant: r.mm("PlantState", PLANT)?,
+        reference: r.mm("Reference", REFERENCE)?,
+        snapshot: r.mm("Snapshot", SNAPSHOT)?,
+        viz_tool: r.mm("ToolTracking", VIZ_TOOL)?,
+        viz_joints: r.mm("JointAngles", VIZ_JOINTS)?,
+        tf: r.foxglove::<fg::FrameTransforms>(TF)?,
+        scene: r.foxglove::<fg::SceneUpdate>(SCENE)?,
+        tool_path: r.foxglove::<fg::PosesInFrame>(TOOL_PATH)?,
+        platform_path: r.foxglove::<fg::PosesInFrame>(PLATFORM_PATH)?,
+        log: r.foxglove::<fg::Log>(LOG)?,
+        infos: r.infos,
+    };
     Ok((writer, ch))
 }
