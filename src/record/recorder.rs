@@ -217,15 +217,18 @@ impl Recorder {
         step * self.arm_period_nanos
     }
 
-    /// Hands a full block to the writer and starts an empty one.
-    fn write_block<M: Message + Default>(
-        &mut self,
-        channel: u16,
-        time_nanos: u64,
-        pick: fn(&mut Blocks) -> &mut M,
-    ) {
-        let block = std::mem::take(pick(&mut self.blocks));
-        self.write_mm(channel, time_nanos, block);
+    /// Encodes a full block and empties it in place: `clear` keeps the vectors' capacity,
+    /// so with one step per message the blocks are not reallocated and freed at 1 kHz
+    /// (that churn cost the simulation thread more than the encoding; ARCHITECTURE.md,
+    /// "Recording cost").
+    fn write_block<M: Message>(&mut self, channel: u16, time_nanos: u64, pick: fn(&mut Blocks) -> &mut M) {
+        let start = self.batch.bytes.len();
+        let block = pick(&mut self.blocks);
+        block
+            .encode(&mut self.batch.bytes)
+            .expect("a Vec grows as needed");
+        block.clear();
+        self.queue(channel, time_nanos, start);
     }
 
     /// The log time of a block: its last step's.
