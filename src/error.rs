@@ -42,6 +42,11 @@ pub enum Error {
         /// What is wrong with it.
         message: String,
     },
+
+    /// Standard output was closed by its reader: the tool stops quietly
+    /// ([`crate::cli::failure`]).
+    #[error("standard output was closed")]
+    StdoutClosed,
 }
 
 impl Error {
@@ -73,9 +78,61 @@ pub fn line_column(text: &str, byte_offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-/// Reads a whole text file, mapping failure to [`Error::Io`] with the path.
+/// Opens an input that must be a regular file: a device or FIFO (`/dev/zero`) would be read
+/// for ever, a directory not at all.
+pub fn open_regular(path: &std::path::Path) -> Result<std::fs::File> {
+    let not_regular = || {
+        Error::invalid(
+            path,
+            "file",
+            "is not a regular file (a directory, device or FIFO); give a file",
+        )
+    };
+    // Looked at before opening: opening a FIFO blocks until someone writes to it.
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(not_regular());
+    }
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    match file.metadata() {
+        Ok(m) if m.is_file() => Ok(file),
+        Ok(_) => Err(not_regular()),
+        Err(e) => Err(Error::io(path, e)),
+    }
+}
+
+/// Largest text input (rule base, scenario, config, points file, report): a thousand times
+/// any real one, and far below the memory budget.
+pub const MAX_TEXT_BYTES: u64 = 16 << 20;
+
+/// Reads a whole text file: a regular file (a device or FIFO such as `/dev/zero` would be
+/// read forever) of at most [`MAX_TEXT_BYTES`], in UTF-8; each refusal names the file, and
+/// invalid UTF-8 its line and column.
 pub fn read_text(path: &std::path::Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
+    use std::io::Read;
+    let file = open_regular(path)?;
+    let mut bytes = Vec::new();
+    file.take(MAX_TEXT_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > MAX_TEXT_BYTES {
+        return Err(Error::invalid(
+            path,
+            "file",
+            format!("is larger than {MAX_TEXT_BYTES} bytes, the limit for a text input"),
+        ));
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        let valid = e.utf8_error().valid_up_to();
+        let text = String::from_utf8_lossy(&e.as_bytes()[..valid]);
+        let (line, column) = line_column(&text, valid);
+        Error::Parse {
+            path: path.to_path_buf(),
+            line,
+            column,
+            message: "not valid UTF-8".into(),
+        }
+    })
 }
 
 /// Parses TOML into `T`; syntax errors and unknown keys name the line and column.
@@ -86,7 +143,14 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, path: &std::path::
             path: path.to_path_buf(),
             line,
             column,
-            message: e.message().trim().to_string(),
+            // One line: toml's messages can run on ("duplicate key" adds where the first was).
+            message: e
+                .message()
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .collect::<Vec<_>>()
+                .join("; "),
         }
     })
 }

@@ -315,6 +315,18 @@ impl RuleBase {
         Self::parse(text, path.to_path_buf())
     }
 
+    /// Refuses a rule base the precompensator cannot run (inputs `e`, `de`; output `m`),
+    /// the same way in every tool that takes one.
+    pub fn expect_precompensator(&self) -> Result<()> {
+        self.expect_signature(&["e", "de"], &["m"], "precompensator")
+    }
+
+    /// Refuses a rule base the platform controller cannot run (inputs `rho`, `theta`;
+    /// output `gamma`).
+    pub fn expect_platform(&self) -> Result<()> {
+        self.expect_signature(&["rho", "theta"], &["gamma"], "platform")
+    }
+
     /// Checks the variable names a controller expects, so a wrong file fails at load.
     fn expect_signature(&self, inputs: &[&str], outputs: &[&str], role: &str) -> Result<()> {
         let names = |v: Vec<&str>| v.join(", ");
@@ -363,6 +375,24 @@ pub struct RuleOverrides {
 }
 
 impl LoadedScenario {
+    /// `<name>.mcap` in the working directory, the output when none is named. Only a plain
+    /// name qualifies ([`crate::fsutil::is_plain_name`]): a name with a path in it would
+    /// write elsewhere.
+    pub fn default_output(&self) -> Result<PathBuf> {
+        let name = &self.scenario.name;
+        if crate::fsutil::is_plain_name(name) {
+            Ok(PathBuf::from(format!("{name}.mcap")))
+        } else {
+            Err(Error::invalid(
+                &self.origin,
+                "name",
+                format!(
+                    "{name:?} is not a plain file name (letters, digits, `.`, `_`, `-`); pass --out to name the recording"
+                ),
+            ))
+        }
+    }
+
     /// The built-in default scenario with the shipped rule bases.
     pub fn default_scenario() -> Result<Self> {
         Self::from_scenario(
@@ -454,8 +484,8 @@ impl LoadedScenario {
         precompensator_rules: RuleBase,
         platform_rules: RuleBase,
     ) -> Result<Self> {
-        precompensator_rules.expect_signature(&["e", "de"], &["m"], "precompensator")?;
-        platform_rules.expect_signature(&["rho", "theta"], &["gamma"], "platform")?;
+        precompensator_rules.expect_precompensator()?;
+        platform_rules.expect_platform()?;
         Ok(LoadedScenario {
             origin,
             scenario,
@@ -500,26 +530,6 @@ impl Checker<'_> {
         }
     }
 
-    fn non_negative(&self, field: &str, v: f64) -> Result<()> {
-        if self.finite(field, v)? >= 0.0 {
-            Ok(())
-        } else {
-            Err(self.err(field, format!("must not be negative, got {v}")))
-        }
-    }
-
-    fn each<const N: usize>(
-        &self,
-        field: &str,
-        v: &[f64; N],
-        f: impl Fn(&Self, &str, f64) -> Result<()>,
-    ) -> Result<()> {
-        for (i, x) in v.iter().enumerate() {
-            f(self, &format!("{field}[{i}]"), *x)?;
-        }
-        Ok(())
-    }
-
     /// A period the simulation can keep exactly: a positive multiple of the arm period.
     fn multiple_of_arm_period(&self, field: &str, period_nanos: u64, arm_period_nanos: u64) -> Result<()> {
         if period_nanos == 0 || period_nanos % arm_period_nanos != 0 {
@@ -531,10 +541,47 @@ impl Checker<'_> {
         Ok(())
     }
 
-    fn finite_each<const N: usize>(&self, field: &str, v: &[f64; N]) -> Result<()> {
-        self.each(field, v, |c, f, x| c.finite(f, x).map(|_| ()))
+    /// A value within the physically meaningful `[lo, hi]` (which also keeps every product
+    /// the simulation forms of them finite: ARCHITECTURE.md, "Finite numbers").
+    fn within(&self, field: &str, v: f64, lo: f64, hi: f64) -> Result<()> {
+        if self.finite(field, v)? >= lo && v <= hi {
+            Ok(())
+        } else {
+            Err(self.err(
+                field,
+                format!(
+                    "must be between {} and {}, got {}",
+                    readable(lo),
+                    readable(hi),
+                    readable(v)
+                ),
+            ))
+        }
+    }
+
+    /// [`Checker::within`] for each element.
+    fn within_each<const N: usize>(&self, field: &str, v: &[f64; N], lo: f64, hi: f64) -> Result<()> {
+        for (i, x) in v.iter().enumerate() {
+            self.within(&format!("{field}[{i}]"), *x, lo, hi)?;
+        }
+        Ok(())
     }
 }
+
+/// A bound as a reader writes it: plain from 0.001 to 10⁶, scientific beyond.
+fn readable(x: f64) -> String {
+    if x == 0.0 || (1e-3..1e6).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+/// Positions in the world: a kilometre either way is far more than any shop floor.
+const WORLD_M: f64 = 1e3;
+/// The smallest positive length, mass, gain or time accepted: below it the dynamics are
+/// singular in all but name.
+const TINY: f64 = 1e-6;
 
 /// Every field in a physically meaningful range, in file order: the first problem is the
 /// one reported.
@@ -574,13 +621,13 @@ fn validate_timing(c: &Checker, s: &Scenario) -> Result<()> {
 
 /// The line and the start pose.
 fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
-    c.finite_each("task.start_m", &s.task.start_m)?;
-    c.finite_each("task.goal_m", &s.task.goal_m)?;
-    c.non_negative("task.move_duration_s", s.task.move_duration_s)?;
-    c.positive("initial.reach_m", s.initial.reach_m)?;
-    c.finite("initial.arm_yaw_rad", s.initial.arm_yaw_rad)?;
+    c.within_each("task.start_m", &s.task.start_m, -WORLD_M, WORLD_M)?;
+    c.within_each("task.goal_m", &s.task.goal_m, -WORLD_M, WORLD_M)?;
+    c.within("task.move_duration_s", s.task.move_duration_s, 0.0, 1e7)?;
+    c.within("initial.reach_m", s.initial.reach_m, TINY, 100.0)?;
+    c.within("initial.arm_yaw_rad", s.initial.arm_yaw_rad, -100.0, 100.0)?;
     if let Some(h) = s.initial.heading_rad {
-        c.finite("initial.heading_rad", h)?;
+        c.within("initial.heading_rad", h, -100.0, 100.0)?;
     }
     Ok(())
 }
@@ -588,71 +635,83 @@ fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
 /// The arm's and the platform's physical parameters.
 fn validate_plant(c: &Checker, s: &Scenario) -> Result<()> {
     let a = &s.arm;
-    c.each("arm.link_lengths_m", &a.link_lengths_m, Checker::positive)?;
-    c.each("arm.link_masses_kg", &a.link_masses_kg, Checker::positive)?;
-    c.positive("arm.link1_radius_m", a.link1_radius_m)?;
-    c.each(
+    // Ranges wide enough for any arm a lab builds (links of 1 mm to 100 m, masses of 1 mg
+    // to 100 t), narrow enough that M(q), its inverse and the torques stay finite.
+    c.within_each("arm.link_lengths_m", &a.link_lengths_m, 1e-3, 100.0)?;
+    c.within_each("arm.link_masses_kg", &a.link_masses_kg, TINY, 1e5)?;
+    c.within("arm.link1_radius_m", a.link1_radius_m, 1e-4, 10.0)?;
+    c.within_each(
         "arm.viscous_friction_nms_per_rad",
         &a.viscous_friction_nms_per_rad,
-        Checker::non_negative,
+        0.0,
+        1e4,
     )?;
-    c.each(
-        "arm.coulomb_friction_nm",
-        &a.coulomb_friction_nm,
-        Checker::non_negative,
+    c.within_each("arm.coulomb_friction_nm", &a.coulomb_friction_nm, 0.0, 1e4)?;
+    c.within(
+        "arm.coulomb_smoothing_rad_per_s",
+        a.coulomb_smoothing_rad_per_s,
+        TINY,
+        1e3,
     )?;
-    c.positive("arm.coulomb_smoothing_rad_per_s", a.coulomb_smoothing_rad_per_s)?;
-    c.non_negative("arm.gravity_mps2", a.gravity_mps2)?;
+    c.within("arm.gravity_mps2", a.gravity_mps2, 0.0, 100.0)?;
     let p = &s.platform;
-    c.positive("platform.wheel_radius_m", p.wheel_radius_m)?;
-    c.positive("platform.half_track_m", p.half_track_m)?;
-    c.non_negative("platform.control_point_offset_m", p.control_point_offset_m)?;
-    c.positive(
+    c.within("platform.wheel_radius_m", p.wheel_radius_m, 1e-3, 10.0)?;
+    c.within("platform.half_track_m", p.half_track_m, 1e-3, 100.0)?;
+    c.within(
+        "platform.control_point_offset_m",
+        p.control_point_offset_m,
+        0.0,
+        100.0,
+    )?;
+    c.within(
         "platform.wheel_speed_limit_rad_per_s",
         p.wheel_speed_limit_rad_per_s,
+        TINY,
+        1e4,
     )?;
     Ok(())
 }
 
 /// PID, precompensator, platform controller, network, metrics, coordination.
 fn validate_controllers(c: &Checker, s: &Scenario) -> Result<()> {
-    c.positive("pid.beta_rad_per_s", s.pid.beta_rad_per_s)?;
+    // Poles from 1 mrad/s to 10⁴ rad/s: the arm period (≥ 1 ns) resolves them all.
+    c.within("pid.beta_rad_per_s", s.pid.beta_rad_per_s, 1e-3, 1e4)?;
     if c.finite("pid.pole_ratio", s.pid.pole_ratio)? <= 1.0 {
         return Err(c.err(
             "pid.pole_ratio",
             format!("must be greater than 1 (eq. 27), got {}", s.pid.pole_ratio),
         ));
     }
-    c.each("pid.torque_limit_nm", &s.pid.torque_limit_nm, Checker::positive)?;
+    c.within("pid.pole_ratio", s.pid.pole_ratio, 1.0, 1e3)?;
+    c.within_each("pid.torque_limit_nm", &s.pid.torque_limit_nm, TINY, 1e6)?;
     let pc = &s.precompensator;
-    c.each(
-        "precompensator.error_scale_rad",
-        &pc.error_scale_rad,
-        Checker::positive,
-    )?;
-    c.each(
+    c.within_each("precompensator.error_scale_rad", &pc.error_scale_rad, TINY, 1e3)?;
+    c.within_each(
         "precompensator.delta_error_scale_rad",
         &pc.delta_error_scale_rad,
-        Checker::positive,
+        TINY,
+        1e3,
     )?;
-    c.each(
-        "precompensator.output_scale_rad",
-        &pc.output_scale_rad,
-        Checker::non_negative,
-    )?;
+    c.within_each("precompensator.output_scale_rad", &pc.output_scale_rad, 0.0, 1e3)?;
     let pl = &s.platform_controller;
     let n = &s.network;
-    for (field, v) in [
-        ("platform_controller.reach_time_s", pl.reach_time_s),
-        ("platform_controller.steering_time_s", pl.steering_time_s),
-        ("platform_controller.max_speed_mps", pl.max_speed_mps),
-        ("network.learning_rate", n.learning_rate),
-        ("network.rate_increase", n.rate_increase),
-        ("network.rate_decrease", n.rate_decrease),
-        ("network.rate_min", n.rate_min),
-        ("network.rate_max", n.rate_max),
+    // Learning rates reach down to 1e-9 (the default floor of the adaptive rate).
+    for (field, v, lo, hi) in [
+        ("platform_controller.reach_time_s", pl.reach_time_s, TINY, 1e6),
+        (
+            "platform_controller.steering_time_s",
+            pl.steering_time_s,
+            TINY,
+            1e6,
+        ),
+        ("platform_controller.max_speed_mps", pl.max_speed_mps, TINY, 1e3),
+        ("network.learning_rate", n.learning_rate, 1e-15, 1e6),
+        ("network.rate_increase", n.rate_increase, TINY, 1e3),
+        ("network.rate_decrease", n.rate_decrease, TINY, 1e3),
+        ("network.rate_min", n.rate_min, 1e-15, 1e6),
+        ("network.rate_max", n.rate_max, 1e-15, 1e6),
     ] {
-        c.positive(field, v)?;
+        c.within(field, v, lo, hi)?;
     }
     if n.rate_min > n.rate_max {
         return Err(c.err(
@@ -660,11 +719,21 @@ fn validate_controllers(c: &Checker, s: &Scenario) -> Result<()> {
             format!("must not exceed network.rate_max ({})", n.rate_max),
         ));
     }
-    c.non_negative("network.tolerance_m", n.tolerance_m)?;
-    c.non_negative("network.lm_damping", n.lm_damping)?;
-    c.non_negative("metrics.settle_s", s.metrics.settle_s)?;
-    c.finite_each("coordination.arm_step_rad", &s.coordination.arm_step_rad)?;
-    c.non_negative("coordination.arm_step_time_s", s.coordination.arm_step_time_s)?;
+    c.within("network.tolerance_m", n.tolerance_m, 0.0, 1.0)?;
+    c.within("network.lm_damping", n.lm_damping, 0.0, 1e12)?;
+    c.within("metrics.settle_s", s.metrics.settle_s, 0.0, 1e7)?;
+    c.within_each(
+        "coordination.arm_step_rad",
+        &s.coordination.arm_step_rad,
+        -100.0,
+        100.0,
+    )?;
+    c.within(
+        "coordination.arm_step_time_s",
+        s.coordination.arm_step_time_s,
+        0.0,
+        1e7,
+    )?;
     Ok(())
 }
 

@@ -233,6 +233,69 @@ pub struct RunSummary {
     pub arm_q_min_rad: [f64; 3],
     /// Largest θ per joint over the run.
     pub arm_q_max_rad: [f64; 3],
+    /// The run stopped at the first non-finite state or output (ARCHITECTURE.md, "Finite
+    /// numbers"): the step and the quantity.
+    pub non_finite: Option<NonFinite>,
+}
+
+/// Where a run's numbers stopped being finite.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NonFinite {
+    /// The arm step whose sample holds it.
+    pub step: u64,
+    /// The quantity, with its element (`q_rad[2]`).
+    pub quantity: String,
+    /// Its value (NaN or ±∞).
+    pub value: f64,
+}
+
+impl RunSummary {
+    /// The error for a run that went non-finite, naming the step and the quantity; `None`
+    /// for a finite run. `origin` is the scenario's file.
+    pub fn non_finite_error(&self, origin: &std::path::Path) -> Option<crate::Error> {
+        self.non_finite.as_ref().map(|n| {
+            crate::Error::invalid(
+                origin,
+                n.quantity.as_str(),
+                format!(
+                    "became {} at step {} (t = {:.3} s); the run stopped there and its recording is finished up to that step",
+                    n.value,
+                    n.step,
+                    self.duration_s
+                ),
+            )
+        })
+    }
+}
+
+/// The first non-finite number of a sample: its name and value.
+fn first_non_finite(s: &PlantSample) -> Option<(String, f64)> {
+    let vectors: [(&str, &Vector3<f64>); 6] = [
+        ("q_rad", &s.arm.q_rad),
+        ("qd_rad_per_s", &s.arm.qd_rad_per_s),
+        ("qdd_rad_per_s2", &s.qdd_rad_per_s2),
+        ("applied_torque_nm", &s.applied_torque_nm),
+        ("friction_torque_nm", &s.friction_torque_nm),
+        ("tool_world_m", &s.tool_world_m),
+    ];
+    for (name, v) in vectors {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Some((format!("{name}[{i}]"), v[i]));
+        }
+    }
+    let p = &s.platform;
+    for (name, value) in [
+        ("platform.x_o_m", p.x_o_m),
+        ("platform.y_o_m", p.y_o_m),
+        ("platform.heading_rad", p.heading_rad),
+        ("wheels.right_rad_per_s", s.wheels.right_rad_per_s),
+        ("wheels.left_rad_per_s", s.wheels.left_rad_per_s),
+    ] {
+        if !value.is_finite() {
+            return Some((name.into(), value));
+        }
+    }
+    None
 }
 
 /// Every controller of a run, built from a scenario and its rule bases: the simulation runs
@@ -663,6 +726,15 @@ impl Simulation {
             self.step(observer);
             let sample = self.sample();
             observer.plant(&sample);
+            // The sample is recorded, then the run ends: nothing after it would be a number.
+            if let Some((quantity, value)) = first_non_finite(&sample) {
+                summary.non_finite = Some(NonFinite {
+                    step: self.tick,
+                    quantity,
+                    value,
+                });
+                break;
+            }
             let error = sample.tool_world_m - sample.desired_tool_world_m;
             summary.whole_run.add(&error);
             if Self::seconds(sample.time_nanos) >= settle_s {

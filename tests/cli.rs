@@ -88,7 +88,7 @@ fn negative_length_names_the_field() {
     assert_eq!(
         line,
         format!(
-            "mm-record: {}: arm.link_lengths_m[1]: must be positive, got -0.4",
+            "mm-record: {}: arm.link_lengths_m[1]: must be between 0.001 and 100, got -0.4",
             path.display()
         )
     );
@@ -238,7 +238,10 @@ fn fuzzy_eval_rejects_bad_points_with_their_place() {
     let line = assert_bad_input(&out);
     assert_eq!(
         line,
-        format!("mm-fuzzy: {}:3:5: `forty` is not a number", points.display())
+        format!(
+            "mm-fuzzy: {}:3:5: `forty` is not a finite number",
+            points.display()
+        )
     );
 
     std::fs::write(&points, "rho speed\n1 2\n").unwrap();

@@ -18,6 +18,7 @@ const HEADER: &str = "time_s,desired_x_m,desired_y_m,desired_z_m,x_m,y_m,z_m,err
 pub struct TimeSeriesCsv {
     path: PathBuf,
     out: BufWriter<File>,
+    output: crate::fsutil::Output,
 }
 
 impl TimeSeriesCsv {
@@ -25,11 +26,12 @@ impl TimeSeriesCsv {
     pub fn create(dir: &Path) -> Result<TimeSeriesCsv> {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let path = dir.join("time_series.csv");
-        let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
-        let mut out = BufWriter::new(file);
+        // Rewritten in place on a re-run, but renamed into place only when whole.
+        let output = crate::fsutil::Output::new(&path, true, "--csv")?;
+        let mut out = BufWriter::new(output.create()?);
         out.write_all(HEADER.as_bytes())
             .map_err(|e| Error::io(&path, e))?;
-        Ok(TimeSeriesCsv { path, out })
+        Ok(TimeSeriesCsv { path, out, output })
     }
 
     /// Writes one sample's row.
@@ -62,10 +64,11 @@ impl TimeSeriesCsv {
         )
     }
 
-    /// Flushes the file; returns its path.
+    /// Flushes the file and moves it into place; returns its path.
     pub fn finish(mut self) -> Result<PathBuf> {
         self.out.flush().map_err(|e| Error::io(&self.path, e))?;
-        Ok(self.path)
+        drop(self.out);
+        self.output.commit()
     }
 }
 
@@ -88,8 +91,12 @@ pub fn write_firings(m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
     ] {
         if let Some(f) = f {
             let path = dir.join(format!("rules_{name}.csv"));
-            std::fs::write(&path, firing_csv(f)).map_err(|e| Error::io(&path, e))?;
-            written.push(path);
+            written.push(crate::fsutil::write_output(
+                &path,
+                true,
+                "--csv",
+                firing_csv(f).as_bytes(),
+            )?);
         }
     }
     Ok(written)

@@ -38,14 +38,17 @@ pub(crate) fn png(
     draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Draw,
 ) -> Result<PathBuf> {
     fonts();
-    let root = BitMapBackend::new(path, size).into_drawing_area();
+    // Figures are rewritten in place (a re-run refreshes them), but never left half-drawn.
+    let output = crate::fsutil::Output::new(path, true, "png")?;
+    let root = BitMapBackend::new(output.path(), size).into_drawing_area();
     let result = root
         .fill(&WHITE)
         .map_err(|e| e.into())
         .and_then(|()| draw(&root))
         .and_then(|()| root.present().map_err(|e| e.into()));
+    drop(root);
     result.map_err(|e| Error::invalid(path, "png", e.to_string()))?;
-    Ok(path.to_path_buf())
+    output.commit()
 }
 
 /// The range of values with a margin, never empty.
@@ -551,7 +554,15 @@ pub fn control_surface(rules: &crate::scenario::RuleBase, path: &Path, resolutio
         })
     };
     let (r0, r1) = (range(&block.inputs[0]), range(&block.inputs[1]));
-    let n = resolution.max(2);
+    // The grid is resolution² evaluations: 1000² draws in seconds, 10⁶² never would.
+    if !(2..=1000).contains(&resolution) {
+        return Err(Error::invalid(
+            path,
+            "--resolution",
+            format!("must be 2 to 1000 points per input, got {resolution}"),
+        ));
+    }
+    let n = resolution;
     let grid = |(lo, hi): (f64, f64)| (0..n).map(move |k| lo + (hi - lo) * k as f64 / (n - 1) as f64);
     let output = &block.outputs[0];
     let fallback = output.default.unwrap_or(0.0);

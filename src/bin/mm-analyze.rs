@@ -28,22 +28,23 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     let (metrics, written) = analysis::stream::analyze_file(&args.file, &outputs)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&metrics)?);
+        mm::outln!("{}", serde_json::to_string_pretty(&metrics)?)?;
     } else {
-        print!("{}", analysis::metrics_text(&metrics));
+        mm::out!("{}", analysis::metrics_text(&metrics))?;
         for path in &written {
-            println!("wrote {}", path.display());
+            mm::outln!("wrote {}", path.display())?;
         }
     }
     Ok(())
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
+    let args = match mm::cli::parse_args::<Args>("mm-analyze") {
+        Ok(args) => args,
+        Err(code) => return code,
+    };
+    match run(args) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mm-analyze: {e}");
-            ExitCode::from(2)
-        }
+        Err(e) => mm::cli::failure("mm-analyze", &*e),
     }
 }

@@ -59,10 +59,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let live = match args.live {
         Some(address) => {
             let server = mm::record::live::LiveServer::start(address, "--live")?;
-            println!(
+            mm::outln!(
                 "live: {} (in Foxglove: Open connection → Foxglove WebSocket)",
                 server.url()
-            );
+            )?;
             std::io::stdout().flush()?;
             Some(std::sync::Arc::new(server))
         }
@@ -98,33 +98,34 @@ fn run(args: Args) -> anyhow::Result<()> {
         eprintln!();
     }
     let seconds = started.elapsed().as_secs_f64();
-    println!(
+    mm::outln!(
         "{}: {} generations, {} evaluations in {seconds:.1} s ({:.0}/s), seed {}",
         report.algorithm.name(),
         report.generations,
         report.evaluations,
         report.evaluations as f64 / seconds.max(1e-9),
         report.seed
-    );
-    println!(
+    )?;
+    mm::outln!(
         "fitness (cost, lower is better): evolved {:.6}, base {} {:.6}",
         report.best_fitness,
         report.base_origin.display(),
         report.base_fitness
-    );
-    println!("wrote {}", options.out.display());
+    )?;
+    mm::outln!("wrote {}", options.out.display())?;
     if let Some(r) = &options.record {
-        println!("wrote {}", r.display());
+        mm::outln!("wrote {}", r.display())?;
     }
     Ok(())
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
+    let args = match mm::cli::parse_args::<Args>("mm-evolve") {
+        Ok(args) => args,
+        Err(code) => return code,
+    };
+    match run(args) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mm-evolve: {e}");
-            ExitCode::from(2)
-        }
+        Err(e) => mm::cli::failure("mm-evolve", &*e),
     }
 }

@@ -1,6 +1,5 @@
 //! mm-fuzzy: probe a rule base.
 
-use std::io::Read;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -40,19 +39,23 @@ fn run(args: Args) -> mm::Result<()> {
     match args.command {
         Command::Eval { rules, points } => {
             let rule_base = RuleBase::read(&rules)?;
-            let (text, origin) = match &points {
-                Some(p) => (mm::error::read_text(p)?, p.clone()),
-                None => {
-                    let mut text = String::new();
-                    std::io::stdin()
-                        .read_to_string(&mut text)
-                        .map_err(|e| mm::Error::io("<stdin>", e))?;
-                    (text, PathBuf::from("<stdin>"))
+            // Rows are read, evaluated and printed one at a time: any length of stdin runs
+            // in the memory of one line.
+            let stdout = std::io::stdout();
+            let mut out = std::io::BufWriter::new(stdout.lock());
+            let (b, e) = (&rule_base.block, &rule_base.engine);
+            match &points {
+                Some(p) => {
+                    let file = mm::error::open_regular(p)?;
+                    let mut source = std::io::BufReader::new(file);
+                    fld::eval_stream(&mut source, p, b, e, &mut out, &mm::cli::stdout_error)
                 }
-            };
-            let table = fld::parse(&text, &origin, &rule_base.block)?;
-            print!("{}", fld::evaluate(&table, &rule_base.block, &rule_base.engine));
-            Ok(())
+                None => {
+                    let mut source = std::io::stdin().lock();
+                    let origin = PathBuf::from("<stdin>");
+                    fld::eval_stream(&mut source, &origin, b, e, &mut out, &mm::cli::stdout_error)
+                }
+            }
         }
         Command::Surface {
             rules,
@@ -61,18 +64,19 @@ fn run(args: Args) -> mm::Result<()> {
         } => {
             let rule_base = RuleBase::read(&rules)?;
             let written = mm::analysis::plots::control_surface(&rule_base, &png, resolution)?;
-            println!("wrote {}", written.display());
+            mm::outln!("wrote {}", written.display())?;
             Ok(())
         }
     }
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
+    let args = match mm::cli::parse_args::<Args>("mm-fuzzy") {
+        Ok(args) => args,
+        Err(code) => return code,
+    };
+    match run(args) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mm-fuzzy: {e}");
-            ExitCode::from(2)
-        }
+        Err(e) => mm::cli::failure("mm-fuzzy", &e),
     }
 }

@@ -60,18 +60,19 @@ fn run(args: Args) -> mm::Result<()> {
             LoadedScenario::from_scenario(Default::default(), PathBuf::from("<default>"), None, &overrides)?
         }
     };
-    let out = args
-        .out
-        .unwrap_or_else(|| PathBuf::from(format!("{}.mcap", loaded.scenario.name)));
+    let out = match args.out {
+        Some(out) => out,
+        None => loaded.default_output()?,
+    };
     // The server first: an address that cannot be served is refused before anything is
     // written.
     let live = match args.live {
         Some(address) => {
             let server = Arc::new(live::LiveServer::start(address, "--live")?);
-            println!(
+            mm::outln!(
                 "live: {} (in Foxglove: Open connection → Foxglove WebSocket)",
                 server.url()
-            );
+            )?;
             let _ = std::io::stdout().flush();
             Some(LiveOptions {
                 server,
@@ -94,27 +95,32 @@ fn run(args: Args) -> mm::Result<()> {
             live: live.clone(),
         },
     )?;
-    print!(
+    mm::out!(
         "{}",
         mm::report::summary_text(&loaded.scenario.name, &report.summary)
-    );
-    if report.summary.stopped_early {
-        println!("interrupted: the run stopped early and the recording was finished cleanly");
+    )?;
+    // The file is whole up to the step where the numbers stopped; the run is an error.
+    if let Some(e) = report.summary.non_finite_error(&loaded.origin) {
+        mm::outln!("wrote {} (up to the non-finite step)", report.path.display())?;
+        return Err(e);
     }
-    println!(
+    if report.summary.stopped_early {
+        mm::outln!("interrupted: the run stopped early and the recording was finished cleanly")?;
+    }
+    mm::outln!(
         "wrote {} ({} messages, {:.2} MB)",
         report.path.display(),
         report.messages,
         report.bytes as f64 / 1e6
-    );
+    )?;
     if let Some(p) = &report.pace {
-        println!(
+        mm::outln!(
             "live at {}x: {} coordinator ticks, lateness mean {:.3} ms, max {:.3} ms",
             p.speed,
             p.ticks,
             p.mean_lateness_s * 1e3,
             p.max_lateness_s * 1e3
-        );
+        )?;
     }
     // Dropping the server closes the clients' connections.
     drop(live);
@@ -122,11 +128,12 @@ fn run(args: Args) -> mm::Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
+    let args = match mm::cli::parse_args::<Args>("mm-record") {
+        Ok(args) => args,
+        Err(code) => return code,
+    };
+    match run(args) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mm-record: {e}");
-            ExitCode::from(2)
-        }
+        Err(e) => mm::cli::failure("mm-record", &e),
     }
 }

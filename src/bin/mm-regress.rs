@@ -1,6 +1,6 @@
 //! mm-regress: every scenario of the suite recorded afresh and compared with its golden file.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -46,18 +46,18 @@ enum Command {
     },
 }
 
-fn read_report(path: &PathBuf) -> anyhow::Result<(PathBuf, SuiteReport)> {
-    let text = std::fs::read_to_string(path).map_err(|e| mm::Error::io(path, e))?;
+fn read_report(path: &Path) -> anyhow::Result<(PathBuf, SuiteReport)> {
+    let text = mm::error::read_text(path)?;
     let report = serde_json::from_str(&text)
         .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
-    Ok((path.clone(), report))
+    Ok((path.to_path_buf(), report))
 }
 
 fn print(report: &SuiteReport, json: bool) -> anyhow::Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(report)?);
+        mm::outln!("{}", serde_json::to_string_pretty(report)?)?;
     } else {
-        print!("{}", regress::report_text(report));
+        mm::out!("{}", regress::report_text(report))?;
     }
     Ok(())
 }
@@ -67,7 +67,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
         Some(Command::Merge { reports, json }) => {
             let reports = reports
                 .iter()
-                .map(read_report)
+                .map(|p| read_report(p))
                 .collect::<anyhow::Result<Vec<_>>>()?;
             let merged = regress::merge(&reports)?;
             print(&merged, json)?;
@@ -86,18 +86,19 @@ fn run(args: Args) -> anyhow::Result<u8> {
     };
     if let Some(path) = &args.report {
         let text = serde_json::to_string_pretty(&report)?;
-        std::fs::write(path, text + "\n").map_err(|e| mm::Error::io(path, e))?;
+        mm::fsutil::write_output(path, true, "--report", (text + "\n").as_bytes())?;
     }
     print(&report, args.json)?;
     Ok(report.exit_code())
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
+    let args = match mm::cli::parse_args::<Args>("mm-regress") {
+        Ok(args) => args,
+        Err(code) => return code,
+    };
+    match run(args) {
         Ok(code) => ExitCode::from(code),
-        Err(e) => {
-            eprintln!("mm-regress: {e}");
-            ExitCode::from(2)
-        }
+        Err(e) => mm::cli::failure("mm-regress", &*e),
     }
 }

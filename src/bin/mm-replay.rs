@@ -51,28 +51,26 @@ fn run(args: &Args) -> mm::Result<ReplayReport> {
     verify_file(&args.file, &options)
 }
 
+/// Prints the report; the exit code is its verdict's (README, "Exit codes").
+fn print(args: &Args, report: &ReplayReport) -> mm::Result<ExitCode> {
+    if args.json {
+        mm::outln!(
+            "{}",
+            serde_json::to_string_pretty(report).expect("the report serialises")
+        )?;
+    } else {
+        mm::out!("{}", report.text())?;
+    }
+    Ok(ExitCode::from(report.exit_code(args.fail_on_diff)))
+}
+
 fn main() -> ExitCode {
-    let args = Args::parse();
-    match run(&args) {
-        Ok(report) => {
-            if args.json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&report).expect("the report serialises")
-                );
-            } else {
-                print!("{}", report.text());
-            }
-            let differs = args.fail_on_diff && report.comparisons.values().any(|c| c.differs());
-            if report.diverged() || differs {
-                ExitCode::from(1)
-            } else {
-                ExitCode::SUCCESS
-            }
-        }
-        Err(e) => {
-            eprintln!("mm-replay: {e}");
-            ExitCode::from(2)
-        }
+    let args = match mm::cli::parse_args::<Args>("mm-replay") {
+        Ok(args) => args,
+        Err(code) => return code,
+    };
+    match run(&args).and_then(|report| print(&args, &report)) {
+        Ok(code) => code,
+        Err(e) => mm::cli::failure("mm-replay", &e),
     }
 }

@@ -303,9 +303,9 @@ impl EvolveConfig {
 
     fn validate_ga(&self, c: &Check) -> Result<()> {
         let ga = &self.ga;
-        c.at_least("ga.population", ga.population, 2)?;
-        c.at_least("ga.generations", ga.generations, 1)?;
-        c.at_least("ga.tournament_size", ga.tournament_size, 1)?;
+        c.count("ga.population", ga.population, 2, MAX_POPULATION)?;
+        c.count("ga.generations", ga.generations, 1, MAX_GENERATIONS)?;
+        c.count("ga.tournament_size", ga.tournament_size, 1, MAX_POPULATION)?;
         if ga.tournament_size > ga.population {
             c.err(
                 "ga.tournament_size",
@@ -336,7 +336,9 @@ impl EvolveConfig {
         for (k, t) in ga.fitness.trajectories.iter().enumerate() {
             let field = |name: &str| format!("ga.fitness.trajectories[{k}].{name}");
             match t {
-                ArmTrajectory::Scenario { duration_s } => c.positive(&field("duration_s"), *duration_s)?,
+                ArmTrajectory::Scenario { duration_s } => {
+                    c.seconds(&field("duration_s"), *duration_s, false)?
+                }
                 ArmTrajectory::Move {
                     offset_rad,
                     move_s,
@@ -351,8 +353,8 @@ impl EvolveConfig {
                             "is all zero: the move would not move the arm".into(),
                         )?;
                     }
-                    c.positive(&field("move_s"), *move_s)?;
-                    c.non_negative(&field("hold_s"), *hold_s)?;
+                    c.seconds(&field("move_s"), *move_s, false)?;
+                    c.seconds(&field("hold_s"), *hold_s, true)?;
                 }
             }
         }
@@ -362,9 +364,9 @@ impl EvolveConfig {
 
     fn validate_ep(&self, c: &Check) -> Result<()> {
         let ep = &self.ep;
-        c.at_least("ep.mu", ep.mu, 1)?;
-        c.at_least("ep.lambda", ep.lambda, 1)?;
-        c.at_least("ep.generations", ep.generations, 1)?;
+        c.count("ep.mu", ep.mu, 1, MAX_POPULATION)?;
+        c.count("ep.lambda", ep.lambda, 1, MAX_POPULATION)?;
+        c.count("ep.generations", ep.generations, 1, MAX_GENERATIONS)?;
         c.positive("ep.initial_sigma_deg", ep.initial_sigma_deg)?;
         c.positive("ep.min_sigma_deg", ep.min_sigma_deg)?;
         let f = &ep.fitness;
@@ -406,15 +408,22 @@ impl EvolveConfig {
             }
         }
         c.non_negative("ep.fitness.track_weight", f.track_weight)?;
-        c.non_negative("ep.fitness.scenario_duration_s", f.scenario_duration_s)?;
+        c.seconds("ep.fitness.scenario_duration_s", f.scenario_duration_s, true)?;
         c.non_negative("ep.fitness.scenario_weight_per_mm", f.scenario_weight_per_mm)?;
-        c.positive("ep.fitness.max_time_s", f.max_time_s)?;
+        c.seconds("ep.fitness.max_time_s", f.max_time_s, false)?;
         c.positive("ep.fitness.tolerance_m", f.tolerance_m)?;
         c.non_negative("ep.fitness.path_weight", f.path_weight)?;
         c.non_negative("ep.fitness.failure_penalty", f.failure_penalty)?;
         Ok(())
     }
 }
+
+/// Largest population, μ or λ.
+pub const MAX_POPULATION: usize = 10_000;
+/// Most generations.
+pub const MAX_GENERATIONS: usize = 100_000;
+/// Longest simulated test case, in seconds.
+pub const MAX_TEST_SECONDS: f64 = 3600.0;
 
 /// The range checks of [`EvolveConfig::validate`], each an error naming the field.
 struct Check<'a> {
@@ -450,11 +459,28 @@ impl Check<'_> {
         }
     }
 
-    fn at_least(&self, field: &str, v: usize, min: usize) -> Result<()> {
-        if v >= min {
+    /// A count in `min..=max`: the upper bound keeps memory and time finite (a population
+    /// of 10⁹ would ask for tens of gigabytes).
+    fn count(&self, field: &str, v: usize, min: usize, max: usize) -> Result<()> {
+        if (min..=max).contains(&v) {
             Ok(())
         } else {
-            self.err(field, format!("must be at least {min}, got {v}"))
+            self.err(field, format!("must be {min} to {max}, got {v}"))
+        }
+    }
+
+    /// A duration of simulated time: positive (or zero when `zero_ok`) and at most
+    /// [`MAX_TEST_SECONDS`], since every fitness evaluation simulates it.
+    fn seconds(&self, field: &str, v: f64, zero_ok: bool) -> Result<()> {
+        let low_ok = if zero_ok { v >= 0.0 } else { v > 0.0 };
+        if v.is_finite() && low_ok && v <= MAX_TEST_SECONDS {
+            Ok(())
+        } else {
+            let low = if zero_ok { "0" } else { "above 0" };
+            self.err(
+                field,
+                format!("must be {low} and at most {MAX_TEST_SECONDS} s, got {v}"),
+            )
         }
     }
 

@@ -7,7 +7,7 @@ use super::config::EvolveConfig;
 use super::record::{EvolutionHeader, EvolutionRecorder};
 use super::{ep, ga, Generation};
 use crate::error::{Error, Result};
-use crate::fsutil::create_output;
+use crate::fsutil::{same_file, Output};
 use crate::scenario::{LoadedScenario, RuleOverrides};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -117,7 +117,17 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         ),
     };
     // Outputs are opened before the run, so a bad path fails now rather than after it.
-    let mut out = create_output(&options.out, options.force, "--out")?;
+    if let Some(record) = &options.record {
+        if same_file(record, &options.out) {
+            return Err(Error::invalid(
+                record,
+                "--record",
+                "is the same file as --out; give the recording its own name",
+            ));
+        }
+    }
+    let out_file = Output::new(&options.out, options.force, "--out")?;
+    let mut out = out_file.create()?;
     let config_toml = config.to_toml();
     let scenario_toml = crate::scenario::to_toml(&loaded.scenario);
     let mut recorder = match &options.record {
@@ -181,6 +191,8 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
     out.write_all(text.as_bytes())
         .and_then(|()| out.flush())
         .map_err(|e| Error::io(&options.out, e))?;
+    drop(out);
+    out_file.commit()?;
     // The rule base is written even when the recording failed: the run is not lost.
     if let Some(e) = write_error {
         return Err(e);

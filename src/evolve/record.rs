@@ -14,7 +14,7 @@ use super::Generation;
 use crate::error::{Error, Result};
 pub use crate::format::names::{ATTACH_CONFIG, ATTACH_RESULT, GENERATION, META_EVOLUTION};
 use crate::format::{names, pinned_write_options, program_version, EVOLUTION_DESCRIPTOR_SET};
-use crate::fsutil::create_output;
+use crate::fsutil::Output;
 use crate::record::RecordError;
 use crate::wire;
 
@@ -82,13 +82,17 @@ pub struct EvolutionRecorder<W: Write + Seek> {
     epoch_nanos: u64,
     sequence: u32,
     last_time_nanos: u64,
+    /// A file output, renamed into place by [`EvolutionRecorder::finish`].
+    output: Option<Output>,
 }
 
 impl EvolutionRecorder<BufWriter<File>> {
     /// Creates the file (refused if it exists, unless `force`) and writes the header records.
     pub fn create(path: &Path, force: bool, header: &EvolutionHeader) -> Result<Self> {
-        let file = create_output(path, force, "--record")?;
-        Self::new(path, BufWriter::new(file), header)
+        let output = Output::new(path, force, "--record")?.keep_partial();
+        let mut recorder = Self::new(path, BufWriter::new(output.create()?), header)?;
+        recorder.output = Some(output);
+        Ok(recorder)
     }
 }
 
@@ -137,6 +141,7 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
             epoch_nanos: header.epoch_nanos,
             sequence: 0,
             last_time_nanos: header.epoch_nanos,
+            output: None,
         })
     }
 
@@ -159,6 +164,7 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
     /// Attaches the evolved rule base and writes the summary.
     pub fn finish(mut self, evolved_fcl: &str) -> Result<()> {
         let path = self.path.clone();
+        let output = self.output.take();
         let t = self.last_time_nanos;
         self.writer
             .attach(&mcap::Attachment {
@@ -171,6 +177,11 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
             .and_then(|()| self.writer.finish().map(|_| ()))
             .map_err(|e| RecordError::from(e).at(&path))?;
         let mut out = self.writer.into_inner();
-        out.flush().map_err(|e| Error::io(&path, e))
+        out.flush().map_err(|e| Error::io(&path, e))?;
+        drop(out);
+        match output {
+            Some(o) => o.commit().map(drop),
+            None => Ok(()),
+        }
     }
 }

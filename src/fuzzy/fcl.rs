@@ -9,6 +9,9 @@ use std::path::Path;
 use super::model::*;
 use crate::error::{Error, Result};
 
+/// The largest magnitude of any number in a rule base.
+pub const MAX_MAGNITUDE: f64 = 1e9;
+
 /// Parses FCL text; `path` only names the source in errors.
 pub fn parse(text: &str, path: &Path) -> Result<FunctionBlock> {
     let tokens = lex(text, path)?;
@@ -283,6 +286,14 @@ impl<'a> Parser<'a> {
                 tok: Tok::Number(v), ..
             }) => {
                 let v = *v;
+                // Every number of a rule base (ranges, points, singletons, defaults,
+                // weights) is bounded, so no evaluation on finite inputs can overflow to
+                // ∞ or NaN (COG's moments stay below 1e27).
+                if !(v.is_finite() && v.abs() <= MAX_MAGNITUDE) {
+                    return Err(self.error(format!(
+                        "{v:e} is out of range: numbers in a rule base must be finite and at most {MAX_MAGNITUDE:e} in magnitude"
+                    )));
+                }
                 self.pos += 1;
                 Ok(v)
             }

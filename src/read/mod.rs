@@ -2,23 +2,25 @@
 //! streaming chunk walker ([`walker`]) and the scenario and rule bases a recording carries
 //! ([`load_embedded`]). Damage is a typed [`Damage`], turned into text only by reports.
 
+pub mod summary;
 pub mod walker;
 
 use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-pub use walker::{records, scan, ChunkDamage, Damage, OnMessage, Walk};
+pub use walker::{records, scan, scan_tallied, ChunkDamage, Damage, DataEnd, OnMessage, Tally, Walk};
 
 use crate::error::{Error, Result};
 use crate::format::{names, FORMAT_VERSION};
 use crate::scenario::{LoadedScenario, RuleBase};
 
-/// Opens a file for streaming with a large buffer (the walker reads records of any size).
+/// Opens a recording for streaming with a large buffer. Only a regular file: the tools read
+/// a recording more than once (its metadata, then its messages, then its summary), which a
+/// FIFO or device cannot give, so those are refused by name rather than blocked on.
 pub fn open(path: &Path) -> Result<std::io::BufReader<std::fs::File>> {
-    std::fs::File::open(path)
-        .map(|f| std::io::BufReader::with_capacity(1 << 20, f))
-        .map_err(|e| Error::io(path, e))
+    let file = crate::error::open_regular(path)?;
+    Ok(std::io::BufReader::with_capacity(1 << 20, file))
 }
 
 /// Whether the file ends with the MCAP magic (a finished file does; one cut short does not).

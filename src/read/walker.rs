@@ -15,8 +15,10 @@ use crate::error::{Error, Result};
 /// Largest sane expansion of a chunk. Ours expand about 1.5×; a header claiming more than this
 /// is corrupt, and decompressing it would ask for an absurd allocation.
 pub const MAX_CHUNK_EXPANSION: u64 = 4096;
-/// Largest record or uncompressed chunk accepted.
-pub const MAX_CHUNK_BYTES: u64 = 1 << 30;
+/// Largest record or uncompressed chunk accepted. mm's writer closes a chunk at 16 MiB (one
+/// simulated second is about 0.6 MiB); a larger claim is damage or a bomb, and refusing it
+/// keeps every reader's memory bounded.
+pub const MAX_CHUNK_BYTES: u64 = 64 << 20;
 
 /// Where and why a file stops being readable before its data section ends properly.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -143,11 +145,46 @@ pub type Walk = std::ops::ControlFlow<()>;
 /// Receives (topic, log_time, data) of each message; `Break` stops the walk.
 pub type OnMessage<'a> = dyn FnMut(&str, u64, &[u8]) -> Result<Walk> + 'a;
 
+/// What a walk saw of the file's structure, to hold against the file's own summary
+/// ([`super::summary`]): a walk that reached the data-end record has seen every chunk.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Tally {
+    /// Messages per channel id.
+    pub messages: BTreeMap<u16, u64>,
+    /// Topics by channel id, as the channel records name them.
+    pub topics: BTreeMap<u16, String>,
+    /// Start offsets of the chunk records, in file order.
+    pub chunk_offsets: Vec<u64>,
+    /// The data-end record, when the walk reached it.
+    pub data_end: Option<DataEnd>,
+}
+
+/// The data-end record and the CRC it vouches for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DataEnd {
+    /// The offset just past it, where the summary section starts.
+    pub end_offset: u64,
+    /// The data section CRC it stores (0: not computed by the writer).
+    pub stored_crc: u32,
+    /// The CRC of every byte before it, magic included (the MCAP spec's data section CRC).
+    pub computed_crc: u32,
+}
+
 /// Calls `on_message(topic, log_time, data)` for every message in file order, until it
 /// breaks. Returns where and why the file stops being readable, if it does.
 pub fn scan(source: &mut impl Read, path: &Path, on_message: &mut OnMessage<'_>) -> Result<Option<Damage>> {
+    scan_tallied(source, path, on_message, &mut Tally::default())
+}
+
+/// [`scan`], noting the file's structure in `tally` as it goes.
+pub fn scan_tallied(
+    source: &mut impl Read,
+    path: &Path,
+    on_message: &mut OnMessage<'_>,
+    tally: &mut Tally,
+) -> Result<Option<Damage>> {
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    records(
+    let damage = records_tallied(
         source,
         path,
         &mut |record| {
@@ -165,7 +202,10 @@ pub fn scan(source: &mut impl Read, path: &Path, on_message: &mut OnMessage<'_>)
             Ok(Walk::Continue(()))
         },
         true,
-    )
+        tally,
+    )?;
+    tally.topics = topics;
+    Ok(damage)
 }
 
 /// Walks the data section's records one at a time, unpacking chunks when `unpack_chunks`,
@@ -178,6 +218,36 @@ pub fn records(
     each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,
     unpack_chunks: bool,
 ) -> Result<Option<Damage>> {
+    records_tallied(source, path, each, unpack_chunks, &mut Tally::default())
+}
+
+/// A reader that hashes what passes through it (the data section CRC).
+struct Hashing<'r, R> {
+    inner: &'r mut R,
+    hasher: crc32fast::Hasher,
+}
+
+impl<R: Read> Read for Hashing<'_, R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.hasher.update(&buf[..n]);
+        Ok(n)
+    }
+}
+
+/// [`records`], noting chunks, messages and the data-end record in `tally`.
+pub fn records_tallied(
+    source: &mut impl Read,
+    path: &Path,
+    each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,
+    unpack_chunks: bool,
+    tally: &mut Tally,
+) -> Result<Option<Damage>> {
+    let mut source = Hashing {
+        inner: source,
+        hasher: crc32fast::Hasher::new(),
+    };
+    let source = &mut source;
     let mut magic = [0u8; 8];
     if source.read_exact(&mut magic).is_err() || magic != *mcap::MAGIC {
         return Err(Error::invalid(
@@ -190,13 +260,28 @@ pub fn records(
     let mut body = Vec::new();
     loop {
         let at = offset;
+        let before = source.hasher.clone();
         let op = match read_record(source, &mut body, at).map_err(|e| Error::io(path, e))? {
             Ok(op) => op,
             Err(damage) => return Ok(Some(damage)),
         };
         offset += 9 + body.len() as u64;
-        if op == mcap::records::op::DATA_END || op == mcap::records::op::FOOTER {
+        if op == mcap::records::op::DATA_END {
+            tally.data_end = Some(DataEnd {
+                end_offset: offset,
+                stored_crc: body
+                    .get(..4)
+                    .map_or(0, |b| u32::from_le_bytes(b.try_into().expect("4 bytes"))),
+                computed_crc: before.finalize(),
+            });
             return Ok(None);
+        }
+        if op == mcap::records::op::FOOTER {
+            // A footer where the data section should go on: the summary check says so.
+            return Ok(None);
+        }
+        if op == mcap::records::op::CHUNK {
+            tally.chunk_offsets.push(at);
         }
         let record = match mcap::parse_record(op, &body) {
             Ok(r) => r,
@@ -209,12 +294,23 @@ pub fn records(
         };
         let flow = match record {
             mcap::records::Record::Chunk { header, data } if unpack_chunks => {
-                match unpack_chunk(&header, &data, each)? {
+                let mut counted = |r: mcap::records::Record<'_>| {
+                    if let mcap::records::Record::Message { header, .. } = &r {
+                        *tally.messages.entry(header.channel_id).or_default() += 1;
+                    }
+                    each(r)
+                };
+                match unpack_chunk(&header, &data, &mut counted)? {
                     Ok(flow) => flow,
                     Err(reason) => return Ok(Some(Damage::CorruptChunk { offset: at, reason })),
                 }
             }
-            other => each(other)?,
+            other => {
+                if let mcap::records::Record::Message { header, .. } = &other {
+                    *tally.messages.entry(header.channel_id).or_default() += 1;
+                }
+                each(other)?
+            }
         };
         if flow.is_break() {
             return Ok(None);
@@ -235,8 +331,11 @@ fn read_record(source: &mut impl Read, body: &mut Vec<u8>, at: u64) -> std::io::
     if length > MAX_CHUNK_BYTES {
         return Ok(Err(Damage::RecordTooLong { offset: at, length }));
     }
-    body.resize(length as usize, 0);
-    if read_fully(source, body)? != body.len() {
+    // Grown as the bytes arrive, so a length the file does not back costs what the file
+    // holds, not what it claims.
+    body.clear();
+    let got = source.take(length).read_to_end(body)?;
+    if got as u64 != length {
         return Ok(Err(Damage::CutInRecord { offset: at }));
     }
     Ok(Ok(head[0]))

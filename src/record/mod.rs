@@ -17,7 +17,6 @@ use std::sync::Arc;
 pub use crate::format::{
     names, pinned_write_options, program_version, write_options, DESCRIPTOR_SET, FORMAT_VERSION,
 };
-pub use crate::fsutil::create_output;
 pub use recorder::Recorder;
 pub use writer::RecordError;
 
@@ -68,17 +67,21 @@ pub struct LiveOptions {
 /// On a write failure the error names the file; what was written before it (every closed
 /// chunk) stays readable.
 pub fn record_file(loaded: &LoadedScenario, path: &Path, options: &RecordOptions) -> Result<RecordReport> {
-    let file = create_output(path, options.force, "--out")?;
+    // Written under a temporary name and renamed when finished (ARCHITECTURE.md, "Output
+    // files"); a failed or killed run keeps that file, and the error names it.
+    let output = crate::fsutil::Output::new(path, options.force, "--out")?.keep_partial();
+    let file = output.create()?;
     let (summary, messages, pace) = record_with(
         loaded,
         BufWriter::with_capacity(1 << 20, file),
         options.stop.clone(),
         options.live.as_ref(),
     )
-    .map_err(|e| e.at(path))?;
-    let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    .map_err(|e| e.at(output.path()))?;
+    let path = output.commit()?;
+    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     Ok(RecordReport {
-        path: path.to_path_buf(),
+        path,
         summary,
         messages,
         bytes,

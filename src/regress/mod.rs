@@ -315,11 +315,12 @@ fn run_case(suite: &Suite, path: &Path, bless: bool) -> CaseReport {
             ),
         )),
         (true, _, previous) => {
+            // A golden file is replaced whole or not at all, even by two blessings at once.
             let written = std::fs::create_dir_all(&suite.golden_dir)
-                .and_then(|()| std::fs::write(&golden_file, &fresh))
-                .map_err(|e| Error::io(&golden_file, e));
+                .map_err(|e| Error::io(&suite.golden_dir, e))
+                .and_then(|()| crate::fsutil::write_output(&golden_file, true, "--bless", &fresh));
             match written {
-                Ok(()) => Outcome::Blessed { previous },
+                Ok(_) => Outcome::Blessed { previous },
                 Err(e) => error(e),
             }
         }

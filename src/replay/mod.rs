@@ -8,13 +8,14 @@ mod alternative;
 pub mod report;
 mod verifier;
 
-use std::io::Read;
+use std::io::{Read, Seek};
 use std::path::Path;
 
 pub use crate::math::ulps;
 pub use crate::read::load_embedded;
 pub use report::{
     Comparison, DifferenceStats, FieldSummary, Mismatch, ReplayReport, ResimComparison, TrackingMetrics,
+    Verdict,
 };
 
 use crate::error::Result;
@@ -42,6 +43,8 @@ pub struct ReplayOptions {
 /// Verifies a recording file, streaming it chunk by chunk (memory does not grow with the
 /// file). Bad files are errors (exit 2); divergences are in the report.
 pub fn verify_file(path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
+    // Refused by name before anything opens it (opening a FIFO would block).
+    drop(crate::read::open(path)?);
     verify(
         &mut || crate::read::open(path),
         path,
@@ -60,19 +63,41 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
     )
 }
 
-/// Reads the file twice: once for its scenario and rule bases, once to verify.
-fn verify<R: Read>(
+/// Reads the file twice: once for its scenario and rule bases, once to verify; then holds
+/// what the walk saw against the file's summary (ARCHITECTURE.md, "Verdicts").
+fn verify<R: Read + Seek>(
     open: &mut dyn FnMut() -> Result<R>,
     path: &Path,
     options: &ReplayOptions,
     ends_with_magic: bool,
 ) -> Result<ReplayReport> {
+    // Another rule base is refused as `mm-record` refuses it, before anything is read.
+    if let Some(r) = &options.compare_precompensator {
+        r.expect_precompensator()?;
+    }
+    if let Some(r) = &options.compare_platform {
+        r.expect_platform()?;
+    }
     let loaded = load_embedded(open()?, path)?;
     let mut verifier = verifier::Verifier::new(&loaded, path, options);
-    let damage = crate::read::scan(&mut open()?, path, &mut |topic, log_time, data| {
-        verifier.message(topic, log_time, data)
-    })?;
-    verifier.finish(damage, ends_with_magic)
+    let mut tally = crate::read::Tally::default();
+    let mut source = open()?;
+    let damage = crate::read::scan_tallied(
+        &mut source,
+        path,
+        &mut |topic, log_time, data| verifier.message(topic, log_time, data),
+        &mut tally,
+    )?;
+    // A walk the verifier stopped at a mismatch saw only part of the file: nothing to hold
+    // against the summary. A file without its end magic has no summary to read.
+    let stopped = verifier.stopped_early();
+    let summary = if ends_with_magic && !stopped {
+        let read = crate::read::summary::read(&mut source).map_err(|e| crate::Error::io(path, e))?;
+        Some(read.map(|s| crate::read::summary::disagreements(&tally, &s)))
+    } else {
+        None
+    };
+    verifier.finish(damage, ends_with_magic, summary)
 }
 
 /// `--resim` with `--rules-*`: the recorded run and a run on the other rule bases, both closed

@@ -86,9 +86,48 @@ pub struct FieldSummary {
     pub last_step: u64,
 }
 
+/// What a replay can vouch for (ARCHITECTURE.md, "Verdicts"); the binary's exit code is
+/// [`Verdict::exit_code`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// The whole file was read, it agrees with its own summary, and every controller output
+    /// it declares was recomputed bit for bit. Exit 0.
+    Verified,
+    /// A recomputed output differs from the recorded one. Exit 1.
+    Diverged,
+    /// Damage before the file's end, a disagreement with its summary, a gap or reordering,
+    /// or a controller that could not be checked: `problems` says which. Exit 1.
+    #[default]
+    Damaged,
+    /// The file was cut short at its tail (a crash, a copy in progress): everything that is
+    /// there was verified, up to [`ReplayReport::verified_to_step`]. Exit 3.
+    CutShort,
+}
+
+impl Verdict {
+    /// 0 verified, 1 diverged or damaged, 3 cut short (2 is a bad input, before any verdict).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Verdict::Verified => 0,
+            Verdict::Diverged | Verdict::Damaged => 1,
+            Verdict::CutShort => 3,
+        }
+    }
+}
+
 /// Everything a replay found.
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct ReplayReport {
+    /// What the replay vouches for.
+    pub verdict: Verdict,
+    /// Why the file is not verified whole (with [`Verdict::Damaged`] or
+    /// [`Verdict::CutShort`]): each names the place and what could not be checked.
+    pub problems: Vec<String>,
+    /// Every controller was verified from the start step up to (not including) this step.
+    pub verified_to_step: u64,
+    /// The run's steps, from its header.
+    pub total_steps: u64,
     /// The file replayed.
     pub file: PathBuf,
     /// Its scenario's name.
@@ -155,6 +194,16 @@ impl ReplayReport {
         self.mismatch_count > 0
     }
 
+    /// The exit code `mm-replay` ends with: the verdict's, or 1 for `--fail-on-diff` when
+    /// another rule base's outputs differ.
+    pub fn exit_code(&self, fail_on_diff: bool) -> u8 {
+        let differs = fail_on_diff && self.comparisons.values().any(|c| c.differs());
+        match self.verdict.exit_code() {
+            0 if differs => 1,
+            code => code,
+        }
+    }
+
     /// The report as text (the same as its [`Display`](fmt::Display)).
     pub fn text(&self) -> String {
         self.to_string()
@@ -174,8 +223,16 @@ impl fmt::Display for ReplayReport {
         for (controller, steps) in &self.verified_steps {
             writeln!(f, "  {controller:<16} {steps:>8} steps verified")?;
         }
-        if let Some(t) = &self.truncated {
+        // Damage before the end is among the problems; "cut short" is for a tail cut.
+        if let Some(t) = self
+            .truncated
+            .as_ref()
+            .filter(|_| self.verdict != Verdict::Damaged)
+        {
             writeln!(f, "  file cut short: {t}")?;
+        }
+        for p in &self.problems {
+            writeln!(f, "  not verified: {p}")?;
         }
         for (controller, c) in &self.comparisons {
             write_comparison(f, controller, c)?;
@@ -184,7 +241,25 @@ impl fmt::Display for ReplayReport {
             write_resimulation(f, r)?;
         }
         match &self.first_mismatch {
-            None => writeln!(f, "all recomputed outputs equal the recorded ones bit for bit"),
+            None => match self.verdict {
+                Verdict::Verified if self.verified_to_step < self.total_steps => writeln!(
+                    f,
+                    "all recomputed outputs equal the recorded ones bit for bit; the run was stopped at step {} of {}",
+                    self.verified_to_step, self.total_steps
+                ),
+                Verdict::Verified => writeln!(f, "all recomputed outputs equal the recorded ones bit for bit"),
+                Verdict::CutShort => writeln!(
+                    f,
+                    "verified up to step {} of {}: the file is cut short; everything in it equals the recomputation bit for bit",
+                    self.verified_to_step, self.total_steps
+                ),
+                _ => writeln!(
+                    f,
+                    "NOT VERIFIED: the file is damaged or incomplete ({} problem{}); what was checked matched",
+                    self.problems.len(),
+                    if self.problems.len() == 1 { "" } else { "s" }
+                ),
+            },
             Some(m) => {
                 writeln!(
                     f,

@@ -10,7 +10,7 @@ use std::path::Path;
 use prost::Message;
 
 use super::alternative::Alternative;
-use super::report::{Comparison, FieldSummary, Mismatch, ReplayReport};
+use super::report::{Comparison, FieldSummary, Mismatch, ReplayReport, Verdict};
 use super::ReplayOptions;
 use crate::control::{PlatformController, Precompensator};
 use crate::error::{Error, Result};
@@ -186,6 +186,17 @@ pub(super) struct Verifier<'a> {
     alt_platform: Option<Alternative<PlatformController>>,
     /// `--resim`: the whole run again, stepped along as the recorded plant states arrive.
     resim: Option<Simulation>,
+    /// Per controller, the step its next recorded block or tick must start at: a gap or a
+    /// reordering (swapped chunks, a lost one) stops the verification instead of pairing
+    /// inputs with the wrong outputs.
+    next_step: BTreeMap<&'static str, u64>,
+    /// Arm steps per coordinator tick.
+    steps_per_tick: u64,
+    /// A gap or reordering found, which ends the walk.
+    out_of_order: Option<String>,
+    /// The step after the last one any controller input in the file covers: where the
+    /// recorded run ends (before the scenario's end when it was interrupted).
+    end_step: u64,
 }
 
 impl<'a> Verifier<'a> {
@@ -194,6 +205,9 @@ impl<'a> Verifier<'a> {
         // Snapshots are written every `snapshot_period_nanos`; the latest at or before
         // --from-step is the one to start from.
         let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
+        let total_steps = crate::sim::total_ticks(&s.timing);
+        // The latest snapshot at or before --from-step, also when that step is past the run.
+        let from_step = options.from_step.min(total_steps.saturating_sub(1));
         Verifier {
             loaded,
             path,
@@ -214,12 +228,42 @@ impl<'a> Verifier<'a> {
             last_time_nanos: 0,
             required_seen: [false; 4],
             snapshot_every,
-            start_step: options.from_step / snapshot_every * snapshot_every,
-            total_steps: crate::sim::total_ticks(&s.timing),
+            start_step: from_step / snapshot_every * snapshot_every,
+            total_steps,
             alt_precompensator: None,
             alt_platform: None,
             resim: options.resim.then(|| Simulation::new(loaded)),
+            next_step: BTreeMap::new(),
+            steps_per_tick: (s.timing.coordinator_period_nanos / s.timing.arm_period_nanos).max(1),
+            out_of_order: None,
+            end_step: 0,
         }
+    }
+
+    /// Notes that the file's run reaches `end` (exclusive).
+    fn reaches(&mut self, end: u64) {
+        self.end_step = self.end_step.max(end.min(self.total_steps));
+    }
+
+    /// Whether the walk was stopped before the file's end (a mismatch without
+    /// `--keep-going`, or a gap): then it has not seen the whole file.
+    pub(super) fn stopped_early(&self) -> bool {
+        self.out_of_order.is_some()
+            || (self.checker.report.first_mismatch.is_some() && !self.options.keep_going)
+    }
+
+    /// Checks that `controller`'s next record starts at `step`, the one after the last it
+    /// verified, and notes where the one after this must start (`step + steps`).
+    fn in_order(&mut self, controller: &'static str, topic: &str, step: u64, steps: u64) -> Walk {
+        let expected = *self.next_step.entry(controller).or_insert(self.start_step);
+        if step != expected {
+            self.out_of_order = Some(format!(
+                "{controller}: {topic} holds step {step} where step {expected} comes next (a gap or a reordering)"
+            ));
+            return Walk::Break(());
+        }
+        self.next_step.insert(controller, step + steps);
+        Walk::Continue(())
     }
 
     /// One recorded message, in file order.
@@ -236,26 +280,33 @@ impl<'a> Verifier<'a> {
             names::PLANT if self.resim.is_some() => return self.plant(topic, m.decode("wire::PlantState")?),
             names::SNAPSHOT => self.snapshot(m.decode("wire::Snapshot")?)?,
             names::PRECOMPENSATOR_INPUT => {
-                self.pending.precompensator = Some(m.decode("wire::PrecompensatorInput")?);
+                let input: wire::PrecompensatorInput = m.decode("wire::PrecompensatorInput")?;
+                self.reaches(input.first_step.saturating_add(u64::from(input.steps)));
+                self.pending.precompensator = Some(input);
                 self.required_seen[0] = true;
             }
             names::PRECOMPENSATOR_OUTPUT => {
                 return self.precompensator(topic, m.decode("wire::PrecompensatorOutput")?)
             }
             names::PID_INPUT => {
-                self.pending.pid = Some(m.decode("wire::PidInput")?);
+                let input: wire::PidInput = m.decode("wire::PidInput")?;
+                self.reaches(input.first_step.saturating_add(u64::from(input.steps)));
+                self.pending.pid = Some(input);
                 self.required_seen[1] = true;
             }
             names::PID_OUTPUT => return self.pid(topic, m.decode("wire::PidOutput")?),
             names::NETWORK_INPUT => {
                 let input: wire::NetworkInput = m.decode("wire::NetworkInput")?;
                 self.progress(input.step);
+                self.reaches(input.step.saturating_add(self.steps_per_tick));
                 self.pending.network = Some(input);
                 self.required_seen[2] = true;
             }
             names::NETWORK_OUTPUT => return self.network(topic, m.decode("wire::NetworkOutput")?),
             names::PLATFORM_INPUT => {
-                self.pending.platform = Some(m.decode("wire::PlatformControlInput")?);
+                let input: wire::PlatformControlInput = m.decode("wire::PlatformControlInput")?;
+                self.reaches(input.step.saturating_add(self.steps_per_tick));
+                self.pending.platform = Some(input);
                 self.required_seen[3] = true;
             }
             names::PLATFORM_OUTPUT => return self.platform(topic, m.decode("wire::PlatformControlOutput")?),
@@ -287,6 +338,17 @@ impl<'a> Verifier<'a> {
 
     /// `--resim`: steps the re-run to each recorded plant sample and compares the states.
     fn plant(&mut self, topic: &str, p: wire::PlantState) -> Result<Walk> {
+        // A block past the run's end would have the re-run simulate toward it for ever.
+        if p.first_step.saturating_add(u64::from(p.steps)) > self.total_steps + 1 {
+            return Err(Error::invalid(
+                self.path,
+                topic,
+                format!(
+                    "a plant block at step {} lies past the run's {} steps",
+                    p.first_step, self.total_steps
+                ),
+            ));
+        }
         let sim = self.resim.as_mut().expect("plant is verified only with --resim");
         for k in 0..p.steps as usize {
             let index = p.first_step + k as u64;
@@ -372,9 +434,16 @@ impl<'a> Verifier<'a> {
         (first_step, steps): (u64, u32),
         mut step: impl FnMut(&mut Controllers, &mut Option<AltPrecompensator>, usize, usize) -> StepFields<N>,
     ) -> Result<Walk> {
-        let Some(c) = self.controllers.as_mut() else {
+        if self.controllers.is_none() {
             return Ok(Walk::Continue(()));
-        };
+        }
+        if self
+            .in_order(controller, topic, first_step, u64::from(steps))
+            .is_break()
+        {
+            return Ok(Walk::Break(()));
+        }
+        let c = self.controllers.as_mut().expect("checked above");
         for k in 0..steps as usize {
             for j in 0..JOINTS {
                 let fields = step(c, &mut self.alt_precompensator, k, j).map_err(short(self.path, topic))?;
@@ -396,6 +465,9 @@ impl<'a> Verifier<'a> {
             return Ok(Walk::Continue(()));
         };
         let block = (input.first_step, input.steps);
+        if (out.first_step, out.steps) != block {
+            return Ok(self.unpaired("precompensator", topic, out.first_step, block.0));
+        }
         self.joint_block("precompensator", topic, block, |c, alt, k, j| {
             let i = convert::precompensator_input_at(&input, k, j)?;
             let recorded = &mut c.precompensators[j];
@@ -434,6 +506,9 @@ impl<'a> Verifier<'a> {
             return Ok(Walk::Continue(()));
         };
         let block = (input.first_step, input.steps);
+        if (out.first_step, out.steps) != block {
+            return Ok(self.unpaired("pid", topic, out.first_step, block.0));
+        }
         self.joint_block("pid", topic, block, |c, _, k, j| {
             let r = c.pids[j].step(&convert::pid_input_at(&input, k, j)?);
             let o = convert::pid_output_at(&out, k, j)?;
@@ -455,9 +530,19 @@ impl<'a> Verifier<'a> {
 
     fn network(&mut self, topic: &str, out: wire::NetworkOutput) -> Result<Walk> {
         let input = self.pending.network.take();
-        let (Some(c), Some(input)) = (self.controllers.as_mut(), input) else {
+        let (Some(_), Some(input)) = (self.controllers.as_ref(), input) else {
             return Ok(Walk::Continue(()));
         };
+        if out.step != input.step {
+            return Ok(self.unpaired("network", topic, out.step, input.step));
+        }
+        if self
+            .in_order("network", topic, input.step, self.steps_per_tick)
+            .is_break()
+        {
+            return Ok(Walk::Break(()));
+        }
+        let c = self.controllers.as_mut().expect("checked above");
         let malformed = || Error::invalid(self.path, topic, format!("malformed network step {}", input.step));
         let i = convert::network_input_from_wire(&input).map_err(|_| malformed())?;
         let o = convert::network_output_from_wire(&out).map_err(|_| malformed())?;
@@ -502,9 +587,19 @@ impl<'a> Verifier<'a> {
 
     fn platform(&mut self, topic: &str, out: wire::PlatformControlOutput) -> Result<Walk> {
         let input = self.pending.platform.take();
-        let (Some(c), Some(input)) = (self.controllers.as_ref(), input) else {
+        let (Some(_), Some(input)) = (self.controllers.as_ref(), input) else {
             return Ok(Walk::Continue(()));
         };
+        if out.step != input.step {
+            return Ok(self.unpaired("platform", topic, out.step, input.step));
+        }
+        if self
+            .in_order("platform", topic, input.step, self.steps_per_tick)
+            .is_break()
+        {
+            return Ok(Walk::Break(()));
+        }
+        let c = self.controllers.as_ref().expect("checked above");
         let i = convert::platform_input_from_wire(&input);
         let r = c.platform.step(&i);
         if let Some(alt) = self.alt_platform.as_mut() {
@@ -559,13 +654,54 @@ impl<'a> Verifier<'a> {
         Ok(Walk::Continue(()))
     }
 
+    /// An output whose step is not its pending input's: the file lost or reordered records.
+    fn unpaired(&mut self, controller: &'static str, topic: &str, output_step: u64, input_step: u64) -> Walk {
+        self.out_of_order = Some(format!(
+            "{controller}: {topic} holds step {output_step}, its input step {input_step} (a gap or a reordering)"
+        ));
+        Walk::Break(())
+    }
+
     /// Closes the replay: damage, comparisons, the closed-loop re-run, and the checks that
     /// need the whole file (header, snapshot, required channels).
-    pub(super) fn finish(mut self, damage: Option<Damage>, ends_with_magic: bool) -> Result<ReplayReport> {
+    pub(super) fn finish(
+        mut self,
+        damage: Option<Damage>,
+        ends_with_magic: bool,
+        summary: Option<std::result::Result<Vec<String>, String>>,
+    ) -> Result<ReplayReport> {
         if self.options.progress {
             eprint!("\r\x1b[2K");
         }
         let epoch_nanos = self.loaded.scenario.timing.epoch_nanos;
+        // Cut at the tail: a file without its end magic whose walk ends where the bytes do
+        // (or in the placeholder header of the chunk a crash left open). Anything else that
+        // stops the walk is damage before the end.
+        let tail_cut = !ends_with_magic
+            && matches!(
+                damage,
+                None | Some(
+                    Damage::NoDataEnd { .. }
+                        | Damage::CutInRecordHeader { .. }
+                        | Damage::CutInRecord { .. }
+                        | Damage::RecordTooLong { .. }
+                )
+            );
+        let mut problems = Vec::new();
+        let damage_text = damage.as_ref().map(|d| format!("cannot be read: {d}"));
+        if let Some(d) = &damage {
+            if !tail_cut {
+                problems.push(format!("the file is damaged before its end: {d}"));
+            }
+        } else if let Some(summary) = summary {
+            match summary {
+                Ok(disagreements) => problems.extend(disagreements),
+                Err(why) => problems.push(format!("the file's summary cannot be read: {why}")),
+            }
+        }
+        if let Some(gap) = self.out_of_order.take() {
+            problems.push(gap);
+        }
         let report = &mut self.checker.report;
         if let Some(damage) = damage.filter(|_| report.truncated.is_none()) {
             report.truncated = Some(format!(
@@ -586,8 +722,61 @@ impl<'a> Verifier<'a> {
             report.truncated =
                 Some("the file ends inside its summary section (no footer); every message was read".into());
         }
+        // A walk that stopped before the run header or the start snapshot: the damage is the
+        // cause, not a missing channel.
+        if let Some(d) = &damage_text {
+            if !self.seen_header || self.controllers.is_none() {
+                return Err(Error::invalid(self.path, "file", d.clone()));
+            }
+        }
         self.check_complete()?;
+        // Every controller the mode runs must have been checked for every step of the run
+        // from the start step to where the file's run ends (the scenario's end, or the step
+        // an interrupted run stopped at); how far all of them got is what a cut file verified.
+        let mode = self.loaded.scenario.coordination.mode;
+        let (start, per_tick) = (self.start_step, self.steps_per_tick);
+        let total = self.end_step.max(start);
+        let ticks = |from: u64| total.div_ceil(per_tick).saturating_sub(from.div_ceil(per_tick));
+        let mut verified_to = total;
+        for (controller, needed, per_check) in [
+            ("precompensator", mode.has_arm_control(), 1),
+            ("pid", mode.has_arm_control(), 1),
+            ("network", mode.has_network(), per_tick),
+            ("platform", mode.has_platform_control(), per_tick),
+        ] {
+            if !needed {
+                continue;
+            }
+            let done = self.verified.get(controller).copied().unwrap_or(0);
+            let expected = if per_check == 1 {
+                total - start
+            } else {
+                ticks(start)
+            };
+            verified_to = verified_to.min(start + done * per_check);
+            // A walk stopped at the first mismatch is not incomplete, it is diverged.
+            let stopped_at_mismatch =
+                self.checker.report.first_mismatch.is_some() && !self.options.keep_going;
+            if done < expected && !tail_cut && !stopped_at_mismatch {
+                problems.push(format!(
+                    "{controller}: {done} of its {expected} steps were verified (its records stop at step {})",
+                    start + done * per_check
+                ));
+            }
+        }
         let mut report = self.checker.report;
+        report.verdict = if report.first_mismatch.is_some() && problems.is_empty() {
+            Verdict::Diverged
+        } else if !problems.is_empty() {
+            Verdict::Damaged
+        } else if tail_cut {
+            Verdict::CutShort
+        } else {
+            Verdict::Verified
+        };
+        report.problems = problems;
+        report.verified_to_step = verified_to.min(total);
+        report.total_steps = self.total_steps;
         report.verified_steps = self
             .verified
             .into_iter()

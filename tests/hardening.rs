@@ -1,0 +1,458 @@
+//! Issue 13's classes, each reproduced through the binaries as a hostile user met them:
+//! concurrent writers, names that escape the directory, a closed stdout, one output named
+//! twice, a rule base of the wrong shape, values that pass as numbers but not as physics.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+fn bin(name: &str) -> Command {
+    Command::new(match name {
+        "mm-record" => env!("CARGO_BIN_EXE_mm-record"),
+        "mm-replay" => env!("CARGO_BIN_EXE_mm-replay"),
+        "mm-fuzzy" => env!("CARGO_BIN_EXE_mm-fuzzy"),
+        "mm-evolve" => env!("CARGO_BIN_EXE_mm-evolve"),
+        "mm-analyze" => env!("CARGO_BIN_EXE_mm-analyze"),
+        _ => unreachable!(),
+    })
+}
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+fn scratch(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mm-hardening-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Exit 2, one line on stderr, no panic; returns the line.
+fn bad_input(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(err.lines().count(), 1, "one line, got: {err}");
+    err.trim_end().to_string()
+}
+
+fn scenario_of(dir: &Path, name: &str, duration_s: f64) -> PathBuf {
+    let path = dir.join("short.toml");
+    std::fs::write(
+        &path,
+        format!("name = {name:?}\n[timing]\nduration_s = {duration_s:?}\n[task]\nmove_duration_s = {duration_s:?}\n"),
+    )
+    .unwrap();
+    path
+}
+
+fn short_scenario(dir: &Path, name: &str) -> PathBuf {
+    scenario_of(dir, name, 0.5)
+}
+
+#[test]
+fn concurrent_forced_recordings_of_one_file_each_leave_it_whole() {
+    let dir = scratch("concurrent");
+    // Long enough (3 MB, tens of milliseconds) that the writers overlap.
+    let scenario = scenario_of(&dir, "short", 5.0);
+    let out = dir.join("same.mcap");
+    let children: Vec<_> = (0..3)
+        .map(|_| {
+            bin("mm-record")
+                .arg("--scenario")
+                .arg(&scenario)
+                .arg("--out")
+                .arg(&out)
+                .arg("--force")
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for c in children {
+        let o = c.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let o = bin("mm-replay").arg(&out).output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stdout));
+    let left: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("partial"))
+        .collect();
+    assert!(left.is_empty(), "temporary files left: {left:?}");
+}
+
+#[test]
+fn a_scenario_name_with_a_path_in_it_is_refused_without_out() {
+    let dir = scratch("names");
+    for name in ["../../escaped", "/tmp/absolute", "..", "a/b"] {
+        let scenario = short_scenario(&dir, name);
+        let o = bin("mm-record")
+            .arg("--scenario")
+            .arg(&scenario)
+            .current_dir(&dir)
+            .output()
+            .unwrap();
+        let err = bad_input(&o);
+        assert!(err.contains(": name: ") && err.contains("pass --out"), "{err}");
+    }
+    assert!(!dir.join("../../escaped.mcap").exists());
+    // With --out the name is only a name.
+    let scenario = short_scenario(&dir, "../../escaped");
+    let o = bin("mm-record")
+        .arg("--scenario")
+        .arg(&scenario)
+        .arg("--out")
+        .arg(dir.join("ok.mcap"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+#[test]
+fn a_closed_stdout_ends_every_tool_quietly() {
+    let dir = scratch("pipe");
+    let points = dir.join("points.txt");
+    let mut text = String::from("rho theta\n");
+    for k in 0..200_000 {
+        text.push_str(&format!(
+            "{} {}\n",
+            (k % 100) as f64 * 0.01,
+            (k % 180) as f64 - 90.0
+        ));
+    }
+    std::fs::write(&points, text).unwrap();
+    let mut child = bin("mm-fuzzy")
+        .arg("eval")
+        .arg(fixtures().join("rulebases/platform.fcl"))
+        .arg("--points")
+        .arg(&points)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Read one line, then close the pipe as `head -1` does.
+    let mut stdout = child.stdout.take().unwrap();
+    let mut first = [0u8; 16];
+    stdout.read_exact(&mut first).unwrap();
+    drop(stdout);
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert!(err.is_empty(), "nothing said: {err}");
+}
+
+#[test]
+fn out_and_record_must_differ() {
+    let dir = scratch("same-output");
+    let out = dir.join("x.fcl");
+    let o = bin("mm-evolve")
+        .arg("ep")
+        .arg("--out")
+        .arg(&out)
+        .arg("--record")
+        .arg(dir.join(".").join("x.fcl"))
+        .output()
+        .unwrap();
+    let err = bad_input(&o);
+    assert!(err.contains("--record: is the same file as --out"), "{err}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn replay_refuses_a_rule_base_of_the_wrong_shape_as_record_does() {
+    let dir = scratch("shape");
+    let scenario = short_scenario(&dir, "short");
+    let run = dir.join("run.mcap");
+    let o = bin("mm-record")
+        .arg("--scenario")
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    // The platform rule base (inputs rho, theta) given as the precompensator's.
+    let wrong = fixtures().join("rulebases/platform.fcl");
+    let replay = bad_input(
+        &bin("mm-replay")
+            .arg(&run)
+            .arg("--rules-arm")
+            .arg(&wrong)
+            .output()
+            .unwrap(),
+    );
+    let record = bad_input(
+        &bin("mm-record")
+            .arg("--scenario")
+            .arg(&scenario)
+            .arg("--out")
+            .arg(dir.join("other.mcap"))
+            .arg("--rules-arm")
+            .arg(&wrong)
+            .output()
+            .unwrap(),
+    );
+    let tail = |s: &str| s.split_once(": ").unwrap().1.to_string();
+    assert_eq!(tail(&replay), tail(&record));
+}
+
+#[test]
+fn from_step_past_the_end_starts_at_the_last_snapshot() {
+    let dir = scratch("from-step");
+    let scenario = dir.join("s.toml");
+    std::fs::write(
+        &scenario,
+        "[timing]\nduration_s = 1.2\n[task]\nmove_duration_s = 1.2\n",
+    )
+    .unwrap();
+    let run = dir.join("run.mcap");
+    assert!(bin("mm-record")
+        .arg("--scenario")
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap()
+        .status
+        .success());
+    let o = bin("mm-replay")
+        .arg(&run)
+        .arg("--from-step")
+        .arg("5000")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{text}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        text.contains("started from the state snapshot at step 1000"),
+        "{text}"
+    );
+}
+
+#[test]
+fn numbers_that_parse_but_are_not_physics_are_refused_by_name() {
+    let dir = scratch("ranges");
+    for (section, key, value) in [
+        ("arm", "gravity_mps2", "1e308"),
+        ("pid", "beta_rad_per_s", "5e-324"),
+        ("platform", "half_track_m", "1e308"),
+        ("platform", "wheel_radius_m", "5e-324"),
+        ("arm", "link_masses_kg", "[1e308, 1.0, 1.0]"),
+    ] {
+        let scenario = dir.join("s.toml");
+        std::fs::write(&scenario, format!("[{section}]\n{key} = {value}\n")).unwrap();
+        let o = bin("mm-record")
+            .arg("--scenario")
+            .arg(&scenario)
+            .arg("--out")
+            .arg(dir.join("x.mcap"))
+            .output()
+            .unwrap();
+        let err = bad_input(&o);
+        assert!(
+            err.contains(&format!("{section}.{key}")) && err.contains("must be between"),
+            "{err}"
+        );
+    }
+    let scenario = dir.join("s.toml");
+    std::fs::write(&scenario, "[task]\ngoal_m = [1e308, 0.0, 0.5]\n").unwrap();
+    let err = bad_input(
+        &bin("mm-record")
+            .arg("--scenario")
+            .arg(&scenario)
+            .arg("--out")
+            .arg(dir.join("x.mcap"))
+            .output()
+            .unwrap(),
+    );
+    assert!(err.contains("task.goal_m[0]"), "{err}");
+}
+
+#[test]
+fn a_killed_recording_leaves_its_temporary_file_and_replay_verifies_it_as_cut_short() {
+    let dir = scratch("kill");
+    let scenario = scenario_of(&dir, "long", 3000.0);
+    let out = dir.join("long.mcap");
+    let mut child = bin("mm-record")
+        .arg("--scenario")
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until a few chunks are on disk.
+    let partial = loop {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        let found = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| p.to_string_lossy().contains(".partial-"));
+        if let Some(p) = found.filter(|p| std::fs::metadata(p).map_or(0, |m| m.len()) > 4 << 20) {
+            break p;
+        }
+    };
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(!out.exists(), "the target appears only when the file is whole");
+    assert!(
+        partial.extension().is_some_and(|e| e == "mcap"),
+        "{}",
+        partial.display()
+    );
+    let o = bin("mm-replay").arg(&partial).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(3),
+        "{text}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(text.contains("verified up to step"), "{text}");
+}
+
+#[test]
+fn rule_bases_whose_evaluation_could_overflow_are_refused_and_eval_never_prints_nan() {
+    let dir = scratch("fcl-range");
+    let text = std::fs::read_to_string(fixtures().join("rulebases/platform.fcl")).unwrap();
+    // The issue's case: a RANGE of ±1e308.
+    let start = text.find("RANGE := (").unwrap();
+    let line_end = start + text[start..].find(';').unwrap();
+    let huge = format!(
+        "{}RANGE := (-1e308 .. 1e308){}",
+        &text[..start],
+        &text[line_end..]
+    );
+    let rules = dir.join("huge.fcl");
+    std::fs::write(&rules, huge).unwrap();
+    let points = dir.join("p.txt");
+    std::fs::write(&points, "rho theta\n1 70\n").unwrap();
+    let o = bin("mm-fuzzy")
+        .arg("eval")
+        .arg(&rules)
+        .arg("--points")
+        .arg(&points)
+        .output()
+        .unwrap();
+    let err = bad_input(&o);
+    assert!(err.contains("must be finite and at most 1e9"), "{err}");
+    assert!(
+        err.starts_with(&format!("mm-fuzzy: {}:", rules.display())),
+        "{err}"
+    );
+    // Every shipped rule base on a grid over (and past) its inputs: finite outputs only.
+    for name in [
+        "platform.fcl",
+        "platform-evolved.fcl",
+        "precompensator.fcl",
+        "precompensator-evolved.fcl",
+    ] {
+        let rules = fixtures().join("rulebases").join(name);
+        let header = if name.starts_with("platform") {
+            "rho theta"
+        } else {
+            "e de"
+        };
+        let mut grid = format!("{header}\n");
+        for a in -20..=20 {
+            for b in -20..=20 {
+                grid.push_str(&format!("{} {}\n", a as f64 * 0.37, b as f64 * 11.0));
+            }
+        }
+        std::fs::write(&points, grid).unwrap();
+        let o = bin("mm-fuzzy")
+            .arg("eval")
+            .arg(&rules)
+            .arg("--points")
+            .arg(&points)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert_eq!(out.lines().count(), 1 + 41 * 41);
+        for line in out.lines().skip(1) {
+            for v in line.split_whitespace() {
+                assert!(v.parse::<f64>().unwrap().is_finite(), "{name}: {line}");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_run_stops_at_its_first_non_finite_number_and_says_where() {
+    use mm::scenario::{LoadedScenario, RuleOverrides, Scenario};
+    let mut s = Scenario::default();
+    s.timing.duration_s = 1.0;
+    let mut loaded =
+        LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap();
+    // Past validation (a programmatic caller can do this): one link of infinite mass.
+    loaded.scenario.arm.link_masses_kg[2] = f64::INFINITY;
+    let mut out = std::io::Cursor::new(Vec::new());
+    let (summary, _) = mm::record::record_to(&loaded, &mut out, None).ok().unwrap();
+    let n = summary.non_finite.clone().expect("the run notices");
+    assert_eq!(n.step, summary.arm_steps, "it stops at the step it names");
+    assert!(n.step < 1000);
+    assert!(!n.value.is_finite());
+    let e = summary.non_finite_error(Path::new("s.toml")).unwrap().to_string();
+    assert!(e.starts_with(&format!("s.toml: {}: became", n.quantity)), "{e}");
+    // The recording is finished up to there: it reads back whole.
+    let bytes = out.into_inner();
+    assert!(mcap::Summary::read(&bytes).unwrap().is_some());
+}
+
+#[test]
+fn usage_errors_and_toml_errors_are_one_line() {
+    for (tool, args) in [
+        ("mm-record", vec!["--bogus"]),
+        ("mm-replay", vec![]),
+        ("mm-record", vec!["--speed", "3"]),
+        ("mm-fuzzy", vec!["eval"]),
+    ] {
+        let o = bin(tool).args(&args).output().unwrap();
+        let err = bad_input(&o);
+        assert!(
+            err.starts_with(&format!("{tool}: ")) && err.ends_with("--help)"),
+            "{err}"
+        );
+    }
+    let dir = scratch("toml-dup");
+    let scenario = dir.join("dup.toml");
+    std::fs::write(&scenario, "[arm]\ngravity_mps2 = 1.0\n[arm]\n").unwrap();
+    let err = bad_input(
+        &bin("mm-record")
+            .arg("--scenario")
+            .arg(&scenario)
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        err.contains("dup.toml:3:1: ") && err.contains("duplicate key"),
+        "{err}"
+    );
+    // Invalid UTF-8 is named by line and column.
+    std::fs::write(&scenario, b"name = \"ok\"\n[timing]\nduration_s = 1.0 # \xff\n").unwrap();
+    let err = bad_input(
+        &bin("mm-record")
+            .arg("--scenario")
+            .arg(&scenario)
+            .output()
+            .unwrap(),
+    );
+    assert!(err.contains("dup.toml:3:20: not valid UTF-8"), "{err}");
+    // A device where a text input belongs is refused by name, not read for ever.
+    let err = bad_input(&bin("mm-fuzzy").arg("eval").arg("/dev/zero").output().unwrap());
+    assert!(err.contains("/dev/zero: file: is not a regular file"), "{err}");
+}

@@ -1,0 +1,233 @@
+//! Hostile inputs, seeded and bounded: every tool gets mutated copies of the fixtures it
+//! reads (rule bases, points, scenarios, recordings) and must keep its contract — an exit code
+//! it documents, one line naming the file on a refusal, never a panic, never NaN printed as a
+//! result, and bounded memory (each run is capped at 512 MiB of address space; where GNU time
+//! is installed, peak RSS is also held under 100 MB).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+fn scratch(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mm-hostile-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// xorshift64*: the mutations are the same on every machine.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n.max(1) as u64) as usize
+    }
+}
+
+/// Values that parse as numbers but are hostile as physics.
+const NASTY: [&str; 9] = ["1e308", "-1e308", "5e-324", "nan", "inf", "-0", "1e9", "0", "-1"];
+
+/// One mutation of `original`: a byte flipped, a cut, a number replaced by a nasty one, a
+/// line repeated, or random bytes inserted.
+fn mutate(original: &[u8], rng: &mut Rng, text: bool) -> Vec<u8> {
+    let mut b = original.to_vec();
+    let at = rng.below(b.len());
+    match rng.below(if text { 5 } else { 3 }) {
+        0 => b[at] ^= 1 << rng.below(8),
+        1 => b.truncate(at),
+        2 => {
+            let junk: Vec<u8> = (0..1 + rng.below(16)).map(|_| rng.next() as u8).collect();
+            b.splice(at..at, junk);
+        }
+        3 => {
+            // Replace the number nearest `at` by a nasty value.
+            let s = String::from_utf8_lossy(&b).into_owned();
+            let starts: Vec<usize> = s
+                .char_indices()
+                .filter(|(i, c)| {
+                    c.is_ascii_digit() && (*i == 0 || !s.as_bytes()[i - 1].is_ascii_alphanumeric())
+                })
+                .map(|(i, _)| i)
+                .collect();
+            if let Some(&start) = starts.get(rng.below(starts.len())) {
+                let end = s[start..]
+                    .find(|c: char| !(c.is_ascii_digit() || c == '.' || c == 'e' || c == '-'))
+                    .map_or(s.len(), |e| start + e);
+                let v = NASTY[rng.below(NASTY.len())];
+                b = format!("{}{v}{}", &s[..start], &s[end..]).into_bytes();
+            }
+        }
+        _ => {
+            let s = String::from_utf8_lossy(&b).into_owned();
+            let lines: Vec<&str> = s.lines().collect();
+            let k = rng.below(lines.len());
+            let mut out: Vec<&str> = lines.clone();
+            if let Some(l) = lines.get(k) {
+                out.insert(k, l);
+            }
+            b = (out.join("\n") + "\n").into_bytes();
+        }
+    }
+    b
+}
+
+/// Runs `tool args…` under a 512 MiB address-space cap (and GNU time when present).
+fn run(tool: &str, args: &[&Path]) -> (Output, Option<u64>) {
+    let exe = match tool {
+        "mm-record" => env!("CARGO_BIN_EXE_mm-record"),
+        "mm-replay" => env!("CARGO_BIN_EXE_mm-replay"),
+        "mm-analyze" => env!("CARGO_BIN_EXE_mm-analyze"),
+        "mm-fuzzy" => env!("CARGO_BIN_EXE_mm-fuzzy"),
+        _ => unreachable!(),
+    };
+    let time = Path::new("/usr/bin/time");
+    let mut script = String::from("ulimit -v 524288; exec ");
+    if time.exists() {
+        script.push_str("/usr/bin/time -f 'peak-rss-kb %M' ");
+    }
+    script.push_str("\"$@\"");
+    let o = Command::new("sh")
+        .arg("-c")
+        .arg(script)
+        .arg("sh")
+        .arg(exe)
+        .args(args)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    let peak = stderr
+        .lines()
+        .find_map(|l| l.strip_prefix("peak-rss-kb "))
+        .and_then(|v| v.trim().parse().ok());
+    let rest: String = stderr
+        .lines()
+        .filter(|l| !l.starts_with("peak-rss-kb ") && !l.starts_with("Command exited with non-zero status"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    (
+        Output {
+            status: o.status,
+            stdout: o.stdout,
+            stderr: rest.into_bytes(),
+        },
+        peak,
+    )
+}
+
+/// The contract: a documented exit code; on 2, one line that names `file`; no panic; no NaN
+/// in what is printed as a result; peak RSS under 100 MB.
+fn check(tool: &str, o: &Output, peak_kb: Option<u64>, file: &Path, codes: &[i32], case: &str) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    let out = String::from_utf8_lossy(&o.stdout);
+    let code = o.status.code();
+    assert!(
+        code.is_some_and(|c| codes.contains(&c)),
+        "{tool} {case}: exit {:?}\n{err}",
+        o.status
+    );
+    assert!(!err.contains("panicked"), "{tool} {case}: {err}");
+    if code == Some(2) {
+        assert_eq!(err.lines().count(), 1, "{tool} {case}: {err}");
+        assert!(err.contains(&*file.to_string_lossy()), "{tool} {case}: {err}");
+    }
+    assert!(!out.contains("NaN"), "{tool} {case}: prints NaN:\n{out}");
+    if let Some(kb) = peak_kb {
+        assert!(kb < 100_000, "{tool} {case}: peak RSS {kb} kB");
+    }
+}
+
+#[test]
+fn mutated_rule_bases_and_points_keep_mm_fuzzy_s_contract() {
+    let dir = scratch("fuzzy");
+    let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+    let rules = std::fs::read(fixtures().join("rulebases/platform.fcl")).unwrap();
+    let points = b"rho theta\n1 70\n0.02 -30\n5 0\n0 -180\n9.99 179\n".to_vec();
+    let (rules_path, points_path) = (dir.join("r.fcl"), dir.join("p.txt"));
+    for k in 0..60 {
+        let (r, p) = if k % 2 == 0 {
+            (mutate(&rules, &mut rng, true), points.clone())
+        } else {
+            (rules.clone(), mutate(&points, &mut rng, true))
+        };
+        std::fs::write(&rules_path, &r).unwrap();
+        std::fs::write(&points_path, &p).unwrap();
+        let (o, peak) = run(
+            "mm-fuzzy",
+            &[
+                Path::new("eval"),
+                &rules_path,
+                Path::new("--points"),
+                &points_path,
+            ],
+        );
+        let named = if k % 2 == 0 { &rules_path } else { &points_path };
+        check("mm-fuzzy", &o, peak, named, &[0, 2], &format!("case {k}"));
+    }
+}
+
+#[test]
+fn mutated_scenarios_keep_mm_record_s_contract() {
+    let dir = scratch("record");
+    let mut rng = Rng(0x0123_4567_89ab_cdef);
+    let base = b"name = \"hostile\"\n[timing]\nduration_s = 0.3\n[task]\nstart_m = [2.0, 2.0, 0.5]\ngoal_m = [2.4, 2.3, 0.6]\nmove_duration_s = 0.3\n[arm]\nlink_lengths_m = [0.3, 0.4, 0.35]\nlink_masses_kg = [2.0, 1.5, 1.0]\ngravity_mps2 = 9.81\n[pid]\nbeta_rad_per_s = 30.0\npole_ratio = 3.0\n[platform]\nwheel_radius_m = 0.1\nhalf_track_m = 0.25\n".to_vec();
+    let scenario = dir.join("s.toml");
+    let out = dir.join("out.mcap");
+    for k in 0..40 {
+        std::fs::write(&scenario, mutate(&base, &mut rng, true)).unwrap();
+        let (o, peak) = run(
+            "mm-record",
+            &[
+                Path::new("--scenario"),
+                &scenario,
+                Path::new("--out"),
+                &out,
+                Path::new("--force"),
+            ],
+        );
+        check("mm-record", &o, peak, &scenario, &[0, 2], &format!("case {k}"));
+    }
+}
+
+#[test]
+fn mutated_recordings_keep_mm_replay_s_and_mm_analyze_s_contract() {
+    let dir = scratch("replay");
+    let original = dir.join("original.mcap");
+    let scenario = dir.join("s.toml");
+    std::fs::write(
+        &scenario,
+        "[timing]\nduration_s = 2.0\n[task]\nmove_duration_s = 2.0\n",
+    )
+    .unwrap();
+    let (o, _) = run(
+        "mm-record",
+        &[Path::new("--scenario"), &scenario, Path::new("--out"), &original],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&original).unwrap();
+    let mut rng = Rng(0xdead_beef_cafe_f00d);
+    let file = dir.join("m.mcap");
+    let mut verified = 0;
+    for k in 0..40 {
+        let m = mutate(&bytes, &mut rng, false);
+        std::fs::write(&file, &m).unwrap();
+        let (o, peak) = run("mm-replay", &[&file]);
+        check("mm-replay", &o, peak, &file, &[0, 1, 2, 3], &format!("case {k}"));
+        if o.status.code() == Some(0) {
+            verified += 1;
+        }
+        let (o, peak) = run("mm-analyze", &[&file]);
+        check("mm-analyze", &o, peak, &file, &[0, 2], &format!("case {k}"));
+    }
+    // Every mutation changes the bytes; none may pass as verified.
+    assert_eq!(verified, 0, "a mutated recording verified");
+}

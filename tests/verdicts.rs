@@ -1,0 +1,269 @@
+//! mm-replay's verdicts cannot lie (ARCHITECTURE.md, "Verdicts"): exit 0 only for a whole
+//! file that agrees with its own summary and had every controller output checked; damage
+//! anywhere before the end, a missing controller, a gap or a reordering is exit 1; a file
+//! cut at its tail (the crash case) is exit 3 with how far it verified.
+
+use std::io::Cursor;
+use std::path::Path;
+use std::process::Command;
+
+use mm::record::names;
+use mm::replay::{verify_bytes, ReplayOptions, ReplayReport, Verdict};
+use mm::scenario::{LoadedScenario, RuleOverrides, Scenario};
+
+/// Three seconds, three chunks, 20 steps per message.
+fn recording() -> Vec<u8> {
+    let mut s = Scenario::default();
+    s.timing.duration_s = 3.0;
+    s.recording.arm_steps_per_message = 20;
+    let loaded = LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap();
+    let mut out = Cursor::new(Vec::new());
+    mm::record::record_to(&loaded, &mut out, None).ok().unwrap();
+    out.into_inner()
+}
+
+fn verify(bytes: &[u8]) -> mm::Result<ReplayReport> {
+    verify_bytes(bytes, Path::new("test.mcap"), &ReplayOptions::default())
+}
+
+fn chunk_offsets(bytes: &[u8]) -> Vec<usize> {
+    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
+    summary
+        .chunk_indexes
+        .iter()
+        .map(|c| c.chunk_start_offset as usize)
+        .collect()
+}
+
+#[test]
+fn a_whole_file_is_verified_and_exits_0() {
+    let r = verify(&recording()).unwrap();
+    assert_eq!(r.verdict, Verdict::Verified, "{r}");
+    assert!(r.problems.is_empty());
+    assert_eq!((r.verified_to_step, r.total_steps), (3000, 3000));
+    assert_eq!(r.exit_code(false), 0);
+}
+
+#[test]
+fn a_chunk_opcode_turned_into_data_end_footer_or_unknown_is_damage() {
+    let bytes = recording();
+    let second = chunk_offsets(&bytes)[1];
+    for op in [mcap::records::op::DATA_END, mcap::records::op::FOOTER, 0x42] {
+        let mut damaged = bytes.clone();
+        damaged[second] = op;
+        match verify(&damaged) {
+            Ok(r) => {
+                assert_eq!(r.verdict, Verdict::Damaged, "opcode {op:#x}: {r}");
+                assert_eq!(r.exit_code(false), 1);
+                assert!(!r.problems.is_empty());
+                assert!(
+                    r.verified_to_step < 3000,
+                    "opcode {op:#x}: claims {} steps",
+                    r.verified_to_step
+                );
+            }
+            // A walk may also refuse outright (exit 2); it must never verify.
+            Err(e) => assert!(!e.to_string().is_empty()),
+        }
+    }
+}
+
+#[test]
+fn no_single_bit_flip_anywhere_verifies() {
+    let bytes = recording();
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut outcomes = std::collections::BTreeMap::new();
+    for _ in 0..150 {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let at = (state >> 16) as usize % bytes.len();
+        let mut damaged = bytes.clone();
+        damaged[at] ^= 1 << (state % 8);
+        let outcome = match verify(&damaged) {
+            Ok(r) => {
+                assert_ne!(
+                    r.verdict,
+                    Verdict::Verified,
+                    "a flip at byte {at} of {} verified:\n{r}",
+                    bytes.len()
+                );
+                format!("{:?}", r.verdict)
+            }
+            Err(_) => "refused".to_string(),
+        };
+        *outcomes.entry(outcome).or_insert(0) += 1;
+    }
+    assert!(outcomes.get("Damaged").copied().unwrap_or(0) > 50, "{outcomes:?}");
+}
+
+#[test]
+fn swapped_chunks_are_damage_not_a_partial_pass() {
+    let bytes = recording();
+    let offsets = chunk_offsets(&bytes);
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let (a, b, end) = (offsets[0], offsets[1], offsets[2]);
+    // Each chunk with the message indexes after it, swapped in place.
+    let mut swapped = bytes[..a].to_vec();
+    swapped.extend_from_slice(&bytes[b..end]);
+    swapped.extend_from_slice(&bytes[a..b]);
+    swapped.extend_from_slice(&bytes[end..]);
+    assert_eq!(swapped.len(), bytes.len());
+    let r = verify(&swapped).unwrap();
+    assert_eq!(r.verdict, Verdict::Damaged, "{r}");
+    assert!(
+        r.problems.iter().any(|p| p.contains("gap or a reordering")),
+        "{:?}",
+        r.problems
+    );
+    assert!(summary.chunk_indexes.len() >= 3);
+}
+
+#[test]
+fn a_controller_channel_missing_or_a_block_lost_is_damage() {
+    let bytes = recording();
+    // The recorder's own writer, with one channel's messages or one block left out, so the
+    // file's summary agrees with its data and only the verifier's own checks can tell.
+    let without = |drop: &dyn Fn(&str, u64) -> bool| -> Vec<u8> {
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let mut w = mm::format::pinned_write_options(-5)
+            .create(Cursor::new(Vec::new()))
+            .unwrap();
+        for index in &summary.metadata_indexes {
+            w.write_metadata(&mcap::read::metadata(&bytes, index).unwrap())
+                .unwrap();
+        }
+        let mut ids = std::collections::BTreeMap::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            if drop(&m.channel.topic, m.log_time) {
+                continue;
+            }
+            let id = *ids.entry(m.channel.id).or_insert_with(|| {
+                let s = m.channel.schema.as_ref().unwrap();
+                let schema = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
+                w.add_channel(
+                    schema,
+                    &m.channel.topic,
+                    &m.channel.message_encoding,
+                    &m.channel.metadata,
+                )
+                .unwrap()
+            });
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: id,
+                    sequence: m.sequence,
+                    log_time: m.log_time,
+                    publish_time: m.publish_time,
+                },
+                &m.data,
+            )
+            .unwrap();
+        }
+        w.finish().unwrap();
+        w.into_inner().into_inner()
+    };
+    let same = without(&|_, _| false);
+    assert_eq!(verify(&same).unwrap().verdict, Verdict::Verified);
+
+    let no_pid_output = without(&|topic, _| topic == names::PID_OUTPUT);
+    let r = verify(&no_pid_output).unwrap();
+    assert_eq!(r.verdict, Verdict::Damaged, "{r}");
+    assert!(
+        r.problems
+            .iter()
+            .any(|p| p.starts_with("pid: 0 of its 3000 steps")),
+        "{:?}",
+        r.problems
+    );
+
+    // One precompensator block (input and output) lost in the middle.
+    let epoch = Scenario::default().timing.epoch_nanos;
+    let t = epoch + 1_499_000_000;
+    let lost_block = without(&|topic, log_time| {
+        (topic == names::PRECOMPENSATOR_INPUT || topic == names::PRECOMPENSATOR_OUTPUT) && log_time == t
+    });
+    let r = verify(&lost_block).unwrap();
+    assert_eq!(r.verdict, Verdict::Damaged, "{r}");
+    assert!(
+        r.problems.iter().any(|p| p.contains("gap or a reordering")),
+        "{:?}",
+        r.problems
+    );
+    assert!(r.first_mismatch.is_none(), "a gap is not blamed on a controller");
+}
+
+#[test]
+fn a_tail_cut_verifies_what_is_there_and_exits_3() {
+    let bytes = recording();
+    let offsets = chunk_offsets(&bytes);
+    // Inside the third chunk (a crash while writing it), and inside the summary section.
+    let summary_start = mcap::Summary::read(&bytes)
+        .unwrap()
+        .unwrap()
+        .chunk_indexes
+        .last()
+        .map(|c| (c.chunk_start_offset + c.chunk_length) as usize)
+        .unwrap();
+    for (cut, verified_to) in [(offsets[2] + 100, 2000), (bytes.len() - 20, 3000)] {
+        let r = verify(&bytes[..cut]).unwrap();
+        assert_eq!(r.verdict, Verdict::CutShort, "cut at {cut}: {r}");
+        assert_eq!(r.exit_code(false), 3);
+        assert_eq!(
+            (r.verified_to_step, r.total_steps),
+            (verified_to, 3000),
+            "cut at {cut}"
+        );
+        assert!(
+            r.text()
+                .contains(&format!("verified up to step {verified_to} of 3000")),
+            "{r}"
+        );
+    }
+    assert!(summary_start < bytes.len());
+    // A crash leaves the open chunk's placeholder header (length !0): still a tail cut.
+    let mut crashed = bytes[..offsets[2] + 100].to_vec();
+    crashed[offsets[2] + 1..offsets[2] + 9].copy_from_slice(&u64::MAX.to_le_bytes());
+    assert_eq!(verify(&crashed).unwrap().verdict, Verdict::CutShort);
+}
+
+#[test]
+fn the_binary_exits_0_1_and_3_by_verdict() {
+    let dir = std::env::temp_dir().join(format!("mm-verdicts-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bytes = recording();
+    let second = chunk_offsets(&bytes)[1];
+    let mut damaged = bytes.clone();
+    damaged[second + 200] ^= 0x10;
+    let cut = bytes[..second + 100].to_vec();
+    for (name, data, code) in [
+        ("whole", bytes.clone(), 0),
+        ("damaged", damaged, 1),
+        ("cut", cut, 3),
+    ] {
+        let path = dir.join(format!("{name}.mcap"));
+        std::fs::write(&path, data).unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert_eq!(
+            o.status.code(),
+            Some(code),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stdout)
+        );
+        assert!(o.stderr.is_empty(), "{}", String::from_utf8_lossy(&o.stderr));
+        let json = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+            .arg(&path)
+            .arg("--json")
+            .output()
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
+        let expected =
+            ["verified", "damaged", "cut_short"][[0, 1, 3].iter().position(|&c| c == code).unwrap()];
+        assert_eq!(v["verdict"], expected);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
