@@ -283,14 +283,9 @@ pub fn records_tallied(
         if op == mcap::records::op::CHUNK {
             tally.chunk_offsets.push(at);
         }
-        let record = match mcap::parse_record(op, &body) {
+        let record = match parse_checked(op, &body) {
             Ok(r) => r,
-            Err(e) => {
-                return Ok(Some(Damage::CorruptRecord {
-                    offset: at,
-                    reason: e.to_string(),
-                }))
-            }
+            Err(reason) => return Ok(Some(Damage::CorruptRecord { offset: at, reason })),
         };
         let flow = match record {
             mcap::records::Record::Chunk { header, data } if unpack_chunks => {
@@ -392,16 +387,98 @@ fn unpack_chunk(
             return Ok(Err(ChunkDamage::RecordPastEnd));
         };
         i = start + b.len();
-        match mcap::parse_record(h[0], b) {
+        match parse_checked(h[0], b) {
             Ok(r) => {
                 if each(r)?.is_break() {
                     return Ok(Ok(Walk::Break(())));
                 }
             }
-            Err(e) => return Ok(Err(ChunkDamage::Record(e.to_string()))),
+            Err(e) => return Ok(Err(ChunkDamage::Record(e))),
         }
     }
     Ok(Ok(Walk::Continue(())))
+}
+
+/// Parses the records mm reads (schemas, channels, messages, chunks, metadata) once their
+/// length fields fit their body; every other record is handed over unparsed. `mcap`'s parser
+/// allocates what a length field claims before it reads the bytes, so a 2^31-byte string
+/// claimed inside a 1 KB record would be a 2 GB allocation (found by `fuzz/` mcap_read).
+fn parse_checked(op: u8, body: &[u8]) -> std::result::Result<mcap::records::Record<'_>, String> {
+    use mcap::records::op;
+    // The layouts of the MCAP spec: `s` a u32-length string or byte array, `m` a u32-length
+    // map of strings, `S` a u64-length byte array, digits fixed-width fields.
+    let layout: &[Field] = match op {
+        op::SCHEMA => &[Field::Fixed(2), Field::Bytes32, Field::Bytes32, Field::Bytes32],
+        op::CHANNEL => &[Field::Fixed(4), Field::Bytes32, Field::Bytes32, Field::Map],
+        op::MESSAGE => &[Field::Fixed(22)],
+        op::CHUNK => &[Field::Fixed(28), Field::Bytes32, Field::Bytes64],
+        op::METADATA => &[Field::Bytes32, Field::Map],
+        _ => {
+            return Ok(mcap::records::Record::Unknown {
+                opcode: op,
+                data: std::borrow::Cow::Borrowed(body),
+            })
+        }
+    };
+    let mut at = 0usize;
+    for field in layout {
+        at = field.skip(body, at).ok_or_else(|| {
+            format!(
+                "record {op:#04x}: a length field claims more than the record's {} bytes",
+                body.len()
+            )
+        })?;
+    }
+    mcap::parse_record(op, body).map_err(|e| e.to_string())
+}
+
+/// One field of a record layout, for [`parse_checked`].
+enum Field {
+    Fixed(usize),
+    Bytes32,
+    Bytes64,
+    Map,
+}
+
+impl Field {
+    /// The offset after this field at `at`, or `None` when it claims more than is there.
+    fn skip(&self, body: &[u8], at: usize) -> Option<usize> {
+        let len_at = |width: usize| -> Option<usize> {
+            let b = body.get(at..at.checked_add(width)?)?;
+            let mut v = [0u8; 8];
+            v[..width].copy_from_slice(b);
+            usize::try_from(u64::from_le_bytes(v)).ok()
+        };
+        let end = |width: usize| -> Option<usize> {
+            let n = len_at(width)?;
+            let end = at.checked_add(width)?.checked_add(n)?;
+            (end <= body.len()).then_some(end)
+        };
+        match self {
+            Field::Fixed(n) => {
+                let end = at.checked_add(*n)?;
+                (end <= body.len()).then_some(end)
+            }
+            Field::Bytes32 => end(4),
+            Field::Bytes64 => end(8),
+            Field::Map => {
+                let map_end = end(4)?;
+                // Every key and value inside the map fits the map.
+                let mut i = at + 4;
+                while i < map_end {
+                    for _ in 0..2 {
+                        let n =
+                            usize::try_from(u32::from_le_bytes(body.get(i..i + 4)?.try_into().ok()?)).ok()?;
+                        i = i.checked_add(4)?.checked_add(n)?;
+                        if i > map_end {
+                            return None;
+                        }
+                    }
+                }
+                Some(map_end)
+            }
+        }
+    }
 }
 
 /// `read_exact` that reports how much it got instead of failing at end of file.
@@ -654,6 +731,44 @@ mod tests {
                 }
             })
         );
+    }
+
+    #[test]
+    fn a_length_field_past_its_record_is_damage_not_an_allocation() {
+        // A metadata record whose name claims 2^31 bytes (the fuzz finding's shape), and a
+        // channel whose metadata map holds a key that claims more than the map.
+        let mut name = (1u32 << 31).to_le_bytes().to_vec();
+        name.extend_from_slice(b"mm");
+        let bytes = file(&[header(), record(mcap::records::op::METADATA, &name), data_end()]);
+        let (_, damage) = walk(&bytes);
+        assert!(
+            matches!(&damage, Some(Damage::CorruptRecord { reason, .. }) if reason.contains("claims more")),
+            "{damage:?}"
+        );
+        let mut map = 8u32.to_le_bytes().to_vec();
+        map.extend_from_slice(&1000u32.to_le_bytes());
+        map.extend_from_slice(b"abcd");
+        let body = [
+            1u16.to_le_bytes().to_vec(),
+            0u16.to_le_bytes().to_vec(),
+            string("/a"),
+            string("protobuf"),
+            map,
+        ]
+        .concat();
+        let inner = record(mcap::records::op::CHANNEL, &body);
+        let bytes = file(&[
+            header(),
+            chunk(&inner, crc32fast::hash(&inner), inner.len() as u64),
+            data_end(),
+        ]);
+        let (_, damage) = walk(&bytes);
+        assert!(
+            matches!(&damage, Some(Damage::CorruptChunk { reason: ChunkDamage::Record(r), .. }) if r.contains("claims more")),
+            "{damage:?}"
+        );
+        // The good file still walks.
+        assert_eq!(walk(&file(&[header(), good_chunk(), data_end()])).1, None);
     }
 
     #[test]
