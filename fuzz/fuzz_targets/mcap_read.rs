@@ -1,6 +1,6 @@
 //! The MCAP read path — chunk walker, summary reader, embedded-scenario loader, verifier — on
 //! any bytes: a report or an error, never a panic, and memory bounded by the walker's caps
-//! (run with `-rss_limit_mb=200`).
+//! (tools/fuzz sets libFuzzer's RSS limit).
 #![no_main]
 
 use std::path::Path;
