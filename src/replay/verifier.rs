@@ -533,11 +533,8 @@ impl<'a> Verifier<'a> {
         let (Some(_), Some(input)) = (self.controllers.as_ref(), input) else {
             return Ok(Walk::Continue(()));
         };
-        if out.step != input.step {
-            return Ok(self.unpaired("network", topic, out.step, input.step));
-        }
         if self
-            .in_order("network", topic, input.step, self.steps_per_tick)
+            .tick_in_order("network", topic, out.step, input.step)
             .is_break()
         {
             return Ok(Walk::Break(()));
@@ -590,11 +587,8 @@ impl<'a> Verifier<'a> {
         let (Some(_), Some(input)) = (self.controllers.as_ref(), input) else {
             return Ok(Walk::Continue(()));
         };
-        if out.step != input.step {
-            return Ok(self.unpaired("platform", topic, out.step, input.step));
-        }
         if self
-            .in_order("platform", topic, input.step, self.steps_per_tick)
+            .tick_in_order("platform", topic, out.step, input.step)
             .is_break()
         {
             return Ok(Walk::Break(()));
@@ -652,6 +646,21 @@ impl<'a> Verifier<'a> {
         }
         *self.verified.entry("platform").or_default() += 1;
         Ok(Walk::Continue(()))
+    }
+
+    /// A coordinator-rate output that is its pending input's and follows the previous tick;
+    /// breaks the walk at a gap or reordering.
+    fn tick_in_order(
+        &mut self,
+        controller: &'static str,
+        topic: &str,
+        output_step: u64,
+        input_step: u64,
+    ) -> Walk {
+        if output_step != input_step {
+            return self.unpaired(controller, topic, output_step, input_step);
+        }
+        self.in_order(controller, topic, input_step, self.steps_per_tick)
     }
 
     /// An output whose step is not its pending input's: the file lost or reordered records.
