@@ -456,3 +456,49 @@ fn usage_errors_and_toml_errors_are_one_line() {
     let err = bad_input(&bin("mm-fuzzy").arg("eval").arg("/dev/zero").output().unwrap());
     assert!(err.contains("/dev/zero: file: is not a regular file"), "{err}");
 }
+
+/// `mm-fuzzy export`'s bad input: a resolution out of bounds, an unknown dialect and an
+/// existing `--out` without `--force` are each one line and exit 2, and the existing file keeps
+/// its bytes.
+#[test]
+fn export_refuses_bad_arguments_in_one_line_and_keeps_an_existing_out() {
+    let dir = scratch("export");
+    let rules = fixtures().join("rulebases/precompensator.fcl");
+    let err = bad_input(
+        &bin("mm-fuzzy")
+            .arg("export")
+            .arg(&rules)
+            .args(["--to", "fll", "--resolution", "1"])
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        err.contains("--resolution") && err.contains("between 2 and 1000000"),
+        "{err}"
+    );
+    let err = bad_input(
+        &bin("mm-fuzzy")
+            .arg("export")
+            .arg(&rules)
+            .args(["--to", "jfuzzylogic"])
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        err.starts_with("mm-fuzzy: ") && err.contains("jfuzzylogic"),
+        "{err}"
+    );
+    let out = dir.join("kept.fll");
+    std::fs::write(&out, "mine").unwrap();
+    let err = bad_input(
+        &bin("mm-fuzzy")
+            .arg("export")
+            .arg(&rules)
+            .args(["--to", "fll", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap(),
+    );
+    assert!(err.contains("kept.fll") && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), "mine");
+}

@@ -33,6 +33,23 @@ enum Command {
         #[arg(long, default_value_t = 41)]
         resolution: usize,
     },
+    /// Write the rule base for C++ fuzzylite 6: its FCL dialect or its FLL.
+    Export {
+        rules: PathBuf,
+        /// `fuzzylite-fcl` or `fll`.
+        #[arg(long, value_parser = ["fuzzylite-fcl", "fll"])]
+        to: String,
+        /// Where to write it; standard output when omitted.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing --out.
+        #[arg(long)]
+        force: bool,
+        /// Centroid samples across a COG output's range (FLL only; fuzzylite's FCL importer
+        /// always takes 100).
+        #[arg(long, default_value_t = mm::fuzzy::export::DEFAULT_CENTROID_RESOLUTION)]
+        resolution: u32,
+    },
 }
 
 fn run(args: Args) -> mm::Result<()> {
@@ -65,6 +82,25 @@ fn run(args: Args) -> mm::Result<()> {
             let rule_base = RuleBase::read(&rules)?;
             let written = mm::analysis::plots::control_surface(&rule_base, &png, resolution)?;
             mm::outln!("wrote {}", written.display())?;
+            Ok(())
+        }
+        Command::Export {
+            rules,
+            to,
+            out,
+            force,
+            resolution,
+        } => {
+            use mm::fuzzy::export::{export, Dialect};
+            let rule_base = RuleBase::read(&rules)?;
+            let dialect = Dialect::parse(&to).expect("clap allows only the dialects' names");
+            let text = export(&rule_base.block, dialect, resolution, &rules)?;
+            match out {
+                Some(path) => {
+                    mm::fsutil::write_output(&path, force, "--out", text.as_bytes())?;
+                }
+                None => mm::out!("{text}")?,
+            }
             Ok(())
         }
     }
