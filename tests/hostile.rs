@@ -88,6 +88,7 @@ fn run(tool: &str, args: &[&Path]) -> (Output, Option<u64>) {
         "mm-replay" => env!("CARGO_BIN_EXE_mm-replay"),
         "mm-analyze" => env!("CARGO_BIN_EXE_mm-analyze"),
         "mm-fuzzy" => env!("CARGO_BIN_EXE_mm-fuzzy"),
+        "mm-regress" => env!("CARGO_BIN_EXE_mm-regress"),
         _ => unreachable!(),
     };
     let time = Path::new("/usr/bin/time");
@@ -226,8 +227,119 @@ fn mutated_recordings_keep_mm_replay_s_and_mm_analyze_s_contract() {
             verified += 1;
         }
         let (o, peak) = run("mm-analyze", &[&file]);
-        check("mm-analyze", &o, peak, &file, &[0, 2], &format!("case {k}"));
+        // Analysis judges the file as replay does: a changed file is never "whole" (0).
+        check("mm-analyze", &o, peak, &file, &[1, 2, 3], &format!("case {k}"));
     }
     // Every mutation changes the bytes; none may pass as verified.
     assert_eq!(verified, 0, "a mutated recording verified");
+}
+
+/// A recording's messages followed by 8 M empty ones on a channel of their own, in 32 MiB
+/// chunks without message indexes: under 10 MB on disk, 250 MB of records unpacked. Every
+/// reader must walk it in bounded memory (it once took `mm-regress` to 1 GB, which read both
+/// files' messages whole), and `mm-regress` must walk the golden copy to its end because every
+/// recorded message before the tiny ones is equal.
+#[test]
+fn millions_of_tiny_messages_keep_every_reader_under_100_mb() {
+    use std::borrow::Cow;
+    use std::collections::BTreeMap;
+    use std::sync::Arc;
+    let dir = scratch("tiny");
+    let suite = dir.join("suite");
+    let golden_dir = dir.join("golden");
+    std::fs::create_dir_all(&suite).unwrap();
+    std::fs::create_dir_all(&golden_dir).unwrap();
+    let scenario = suite.join("tiny.toml");
+    std::fs::write(
+        &scenario,
+        "name = \"tiny\"\n[timing]\nduration_s = 0.2\n[task]\nmove_duration_s = 0.2\n",
+    )
+    .unwrap();
+    // The golden file mm-regress would write, blessed, then rebuilt with the flood appended.
+    let o = Command::new(env!("CARGO_BIN_EXE_mm-regress"))
+        .arg(&suite)
+        .arg("--golden")
+        .arg(&golden_dir)
+        .arg("--bless")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    let golden = golden_dir.join("tiny.mcap");
+    let bytes = std::fs::read(&golden).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let channels: BTreeMap<u16, Arc<mcap::Channel>> =
+        summary.channels.iter().map(|(k, v)| (*k, v.clone())).collect();
+    let mut out = std::io::Cursor::new(Vec::new());
+    let mut writer = mcap::WriteOptions::new()
+        .profile("mm")
+        .chunk_size(Some(32 << 20))
+        .emit_message_indexes(false)
+        .compression(Some(mcap::Compression::Zstd))
+        .create(&mut out)
+        .unwrap();
+    let mut last_time = 0;
+    mm::read::records(
+        &mut std::io::Cursor::new(&bytes),
+        &golden,
+        &mut |record| {
+            match record {
+                mcap::records::Record::Metadata(m) => writer.write_metadata(&m).unwrap(),
+                mcap::records::Record::Message { header, data } => {
+                    last_time = header.log_time;
+                    writer
+                        .write(&mcap::Message {
+                            channel: channels[&header.channel_id].clone(),
+                            sequence: header.sequence,
+                            log_time: header.log_time,
+                            publish_time: header.publish_time,
+                            data: Cow::Borrowed(&data),
+                        })
+                        .unwrap()
+                }
+                _ => {}
+            }
+            Ok(mm::read::Walk::Continue(()))
+        },
+        true,
+    )
+    .unwrap();
+    let flood = writer
+        .add_channel(0, "/hostile/flood", "", &BTreeMap::new())
+        .unwrap();
+    // Counted sequence numbers keep zstd's ratio far below the walker's bomb limit
+    // (`MAX_CHUNK_EXPANSION`): identical records would compress 10 000-fold and be refused
+    // before they are walked.
+    for sequence in 0..8_000_000 {
+        let header = mcap::records::MessageHeader {
+            channel_id: flood,
+            sequence,
+            log_time: last_time,
+            publish_time: last_time,
+        };
+        writer.write_to_known_channel(&header, &[]).unwrap();
+    }
+    writer.finish().unwrap();
+    drop(writer);
+    let flooded = out.into_inner();
+    assert!(flooded.len() < 10_000_000, "{} bytes", flooded.len());
+    std::fs::write(&golden, &flooded).unwrap();
+
+    for tool in ["mm-replay", "mm-analyze"] {
+        let (o, peak) = run(tool, &[&golden]);
+        check(tool, &o, peak, &golden, &[0, 1, 3], "8 M tiny messages");
+        eprintln!("{tool}: exit {:?}, peak RSS {peak:?} kB", o.status.code());
+    }
+    let (o, peak) = run("mm-regress", &[&suite, Path::new("--golden"), &golden_dir]);
+    check("mm-regress", &o, peak, &golden, &[1], "8 M tiny messages");
+    let report = String::from_utf8_lossy(&o.stdout);
+    let recorded = summary.stats.as_ref().unwrap().message_count;
+    let expected = format!(
+        "golden {} messages, fresh {recorded} messages",
+        recorded + 8_000_000
+    );
+    assert!(report.contains(&expected), "{report}");
+    eprintln!(
+        "8 M tiny messages, {} bytes: peak RSS {peak:?} kB (mm-regress)",
+        flooded.len()
+    );
 }

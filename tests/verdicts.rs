@@ -267,3 +267,102 @@ fn the_binary_exits_0_1_and_3_by_verdict() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// mm-analyze reads the same file-level evidence (the walk, the summary, the data section
+/// CRC): what replay calls damaged or cut short at the file level, analysis does too, and its
+/// exit code says so (0 whole, 1 damaged, 3 cut short). It cannot see a controller mismatch,
+/// so that case is replay's alone.
+#[test]
+fn mm_analyze_judges_the_file_as_replay_does() {
+    use mm::analysis::stream::metrics_of_bytes;
+    let path = Path::new("test.mcap");
+    let bytes = recording();
+    let analyse = |b: &[u8]| metrics_of_bytes(b, path).map(|m| (m.exit_code(), m));
+    let (code, m) = analyse(&bytes).unwrap();
+    assert_eq!(code, 0, "{:?} {:?}", m.truncated, m.damaged);
+    let offsets = chunk_offsets(&bytes);
+    // A chunk opcode turned into DATA_END, FOOTER or an unknown one.
+    for op in [mcap::records::op::DATA_END, mcap::records::op::FOOTER, 0x42] {
+        let mut damaged = bytes.clone();
+        damaged[offsets[1]] = op;
+        if let Ok((code, m)) = analyse(&damaged) {
+            assert_eq!(code, 1, "opcode {op:#x}: {:?} {:?}", m.truncated, m.damaged);
+            assert!(m.arm_steps < 3000, "opcode {op:#x}: {} steps", m.arm_steps);
+        }
+    }
+    // Swapped chunks: the chunk index disagrees with the walk.
+    let (a, b, end) = (offsets[0], offsets[1], offsets[2]);
+    let mut swapped = bytes[..a].to_vec();
+    swapped.extend_from_slice(&bytes[b..end]);
+    swapped.extend_from_slice(&bytes[a..b]);
+    swapped.extend_from_slice(&bytes[end..]);
+    let (code, m) = analyse(&swapped).unwrap();
+    assert_eq!(code, 1, "{:?}", m.damaged);
+    assert!(m.damaged.iter().any(|d| d.contains("chunk")), "{:?}", m.damaged);
+    // Tail cuts: inside the third chunk, inside the summary.
+    for cut in [offsets[2] + 100, bytes.len() - 20] {
+        let (code, m) = analyse(&bytes[..cut]).unwrap();
+        assert_eq!(code, 3, "cut at {cut}: {:?}", m.damaged);
+        assert!(m.damaged.is_empty() && m.truncated.is_some());
+    }
+    // Single bit flips anywhere: never judged whole, and judged as replay judges the file
+    // wherever replay's verdict is about the file rather than a controller output.
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut agreed = 0;
+    for _ in 0..150 {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        let at = (state >> 16) as usize % bytes.len();
+        let mut damaged = bytes.clone();
+        damaged[at] ^= 1 << (state % 8);
+        let Ok((code, m)) = analyse(&damaged) else {
+            continue;
+        };
+        assert_ne!(code, 0, "a flip at byte {at} passed as whole: {m:?}");
+        if let Ok(r) = verify(&damaged) {
+            if r.verdict == Verdict::CutShort {
+                assert_eq!(code, 3, "flip at {at}");
+            }
+            agreed += u32::from(r.exit_code(false) == code);
+        }
+    }
+    assert!(agreed > 50, "{agreed}");
+}
+
+#[test]
+fn the_analyze_binary_exits_0_1_and_3_and_says_why() {
+    let dir = std::env::temp_dir().join(format!("mm-verdicts-analyze-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bytes = recording();
+    let offsets = chunk_offsets(&bytes);
+    let (a, b, end) = (offsets[0], offsets[1], offsets[2]);
+    let mut swapped = bytes[..a].to_vec();
+    swapped.extend_from_slice(&bytes[b..end]);
+    swapped.extend_from_slice(&bytes[a..b]);
+    swapped.extend_from_slice(&bytes[end..]);
+    let cut = bytes[..b + 100].to_vec();
+    for (name, data, code, note) in [
+        ("whole", bytes.clone(), 0, None),
+        ("swapped", swapped, 1, Some("damaged: ")),
+        ("cut", cut, 3, Some("file cut short: ")),
+    ] {
+        let path = dir.join(format!("{name}.mcap"));
+        std::fs::write(&path, data).unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_mm-analyze"))
+            .arg(&path)
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert_eq!(o.status.code(), Some(code), "{name}: {stdout}");
+        assert!(o.stderr.is_empty(), "{}", String::from_utf8_lossy(&o.stderr));
+        match note {
+            Some(n) => assert!(stdout.contains(n), "{name}: {stdout}"),
+            None => assert!(
+                !stdout.contains("damaged") && !stdout.contains("cut short"),
+                "{stdout}"
+            ),
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

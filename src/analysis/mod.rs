@@ -56,24 +56,36 @@ pub struct Recording {
     pub platform_input: Vec<wire::PlatformControlInput>,
     /// Platform controller outputs per coordinator step.
     pub platform_output: Vec<wire::PlatformControlOutput>,
-    /// Why the file stopped being readable, if it did before its end.
-    pub truncated: Option<String>,
+    /// Whether the whole file was read and agrees with its summary.
+    pub integrity: crate::read::Integrity,
 }
 
 impl Recording {
     /// Reads every channel the analysis uses, streaming the file record by record (its
     /// metadata first, then its messages).
     pub fn read(path: &Path) -> Result<Recording> {
-        Self::from_source(crate::read::open(path)?, crate::read::open(path)?, path)
+        let ends_with_magic = crate::read::ends_with_magic(path);
+        Self::from_source(
+            crate::read::open(path)?,
+            crate::read::open(path)?,
+            path,
+            ends_with_magic,
+        )
     }
 
     /// [`Recording::read`] from a file in memory.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Recording> {
-        Self::from_source(Cursor::new(bytes), Cursor::new(bytes), path)
+        let ends_with_magic = crate::read::bytes_end_with_magic(bytes);
+        Self::from_source(Cursor::new(bytes), Cursor::new(bytes), path, ends_with_magic)
     }
 
     /// `metadata` and `messages` are two readers of the same file from its start.
-    fn from_source(metadata: impl Read, mut messages: impl Read, path: &Path) -> Result<Recording> {
+    fn from_source(
+        metadata: impl Read,
+        mut messages: impl Read + std::io::Seek,
+        path: &Path,
+        ends_with_magic: bool,
+    ) -> Result<Recording> {
         let loaded = crate::read::load_embedded(metadata, path)?;
         let mut r = Recording {
             path: path.to_path_buf(),
@@ -91,54 +103,55 @@ impl Recording {
             saturated: Vec::new(),
             platform_input: Vec::new(),
             platform_output: Vec::new(),
-            truncated: None,
+            integrity: crate::read::Integrity::Whole,
         };
         let bad = |topic: &str, e: prost::DecodeError| {
             Error::invalid(path, topic, format!("undecodable message: {e}"))
         };
-        let truncated = crate::read::scan(&mut messages, path, &mut |topic, _t, data| {
-            match topic {
-                names::PLANT => {
-                    let m = wire::PlantState::decode(data).map_err(|e| bad(topic, e))?;
-                    r.tool_m.extend(block::steps(&m.tool_m));
-                    r.q_rad.extend(block::steps(&m.q_rad));
-                    r.applied_torque_nm.extend(block::steps(&m.applied_torque_nm));
-                    for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
-                        r.platform.push([m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
+        let integrity =
+            crate::read::scan_assessed(&mut messages, path, ends_with_magic, &mut |topic, _t, data| {
+                match topic {
+                    names::PLANT => {
+                        let m = wire::PlantState::decode(data).map_err(|e| bad(topic, e))?;
+                        r.tool_m.extend(block::steps(&m.tool_m));
+                        r.q_rad.extend(block::steps(&m.q_rad));
+                        r.applied_torque_nm.extend(block::steps(&m.applied_torque_nm));
+                        for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
+                            r.platform.push([m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
+                        }
                     }
+                    names::REFERENCE => {
+                        let m = wire::Reference::decode(data).map_err(|e| bad(topic, e))?;
+                        r.desired_tool_m.extend(block::steps(&m.desired_tool_m));
+                    }
+                    names::PRECOMPENSATOR_INPUT => {
+                        let m = wire::PrecompensatorInput::decode(data).map_err(|e| bad(topic, e))?;
+                        r.joint_desired_rad.extend(block::steps(&m.desired_rad));
+                        r.joint_measured_rad.extend(block::steps(&m.measured_rad));
+                    }
+                    names::PRECOMPENSATOR_OUTPUT => {
+                        let m = wire::PrecompensatorOutput::decode(data).map_err(|e| bad(topic, e))?;
+                        r.precompensator_error_rad.extend(block::steps(&m.error_rad));
+                        r.precompensator_delta_error_rad
+                            .extend(block::steps(&m.delta_error_rad));
+                    }
+                    names::PID_OUTPUT => {
+                        let m = wire::PidOutput::decode(data).map_err(|e| bad(topic, e))?;
+                        r.saturated.extend(block::steps(&m.saturated));
+                    }
+                    names::PLATFORM_INPUT => {
+                        r.platform_input
+                            .push(wire::PlatformControlInput::decode(data).map_err(|e| bad(topic, e))?);
+                    }
+                    names::PLATFORM_OUTPUT => {
+                        r.platform_output
+                            .push(wire::PlatformControlOutput::decode(data).map_err(|e| bad(topic, e))?);
+                    }
+                    _ => {}
                 }
-                names::REFERENCE => {
-                    let m = wire::Reference::decode(data).map_err(|e| bad(topic, e))?;
-                    r.desired_tool_m.extend(block::steps(&m.desired_tool_m));
-                }
-                names::PRECOMPENSATOR_INPUT => {
-                    let m = wire::PrecompensatorInput::decode(data).map_err(|e| bad(topic, e))?;
-                    r.joint_desired_rad.extend(block::steps(&m.desired_rad));
-                    r.joint_measured_rad.extend(block::steps(&m.measured_rad));
-                }
-                names::PRECOMPENSATOR_OUTPUT => {
-                    let m = wire::PrecompensatorOutput::decode(data).map_err(|e| bad(topic, e))?;
-                    r.precompensator_error_rad.extend(block::steps(&m.error_rad));
-                    r.precompensator_delta_error_rad
-                        .extend(block::steps(&m.delta_error_rad));
-                }
-                names::PID_OUTPUT => {
-                    let m = wire::PidOutput::decode(data).map_err(|e| bad(topic, e))?;
-                    r.saturated.extend(block::steps(&m.saturated));
-                }
-                names::PLATFORM_INPUT => {
-                    r.platform_input
-                        .push(wire::PlatformControlInput::decode(data).map_err(|e| bad(topic, e))?);
-                }
-                names::PLATFORM_OUTPUT => {
-                    r.platform_output
-                        .push(wire::PlatformControlOutput::decode(data).map_err(|e| bad(topic, e))?);
-                }
-                _ => {}
-            }
-            Ok(crate::read::Walk::Continue(()))
-        })?;
-        r.truncated = truncated.map(|d| d.to_string());
+                Ok(crate::read::Walk::Continue(()))
+            })?;
+        r.integrity = integrity;
         Ok(r)
     }
 
@@ -237,8 +250,11 @@ pub struct Metrics {
     pub precompensator_rule_firing: Option<RuleFiring>,
     /// Platform rule firings over the recorded (ρ, θ).
     pub platform_rule_firing: Option<RuleFiring>,
-    /// Where a damaged file stops, if it does.
+    /// Where a file cut short at its tail (the crash case) stops, if it does.
     pub truncated: Option<String>,
+    /// What is wrong before the end of a damaged file, each naming the place; the metrics
+    /// then cover only what was read up to the damage.
+    pub damaged: Vec<String>,
     /// Metrics that could not be computed, and why.
     pub missing: Vec<Missing>,
 }
@@ -298,13 +314,7 @@ pub fn metrics(r: &Recording) -> Metrics {
     let loaded = &r.loaded;
     let s = &loaded.scenario;
     let mut need = Needs::default();
-    let mut m = Metrics::empty(
-        &r.path,
-        s,
-        r.tool_m.len() as u64,
-        r.arm_period_s,
-        r.truncated.clone(),
-    );
+    let mut m = Metrics::empty(&r.path, s, r.tool_m.len() as u64, r.arm_period_s, &r.integrity);
 
     end_effector_metrics(r, &mut need, &mut m);
     joint_metrics(r, &mut need, &mut m);
@@ -324,6 +334,19 @@ struct Needs {
 }
 
 impl Metrics {
+    /// `mm-analyze`'s exit code for these metrics: 0 when the whole file was read, 1 when it
+    /// is damaged before its end, 3 when it is cut short at its tail (the crash case), as
+    /// `mm-replay` (ARCHITECTURE.md "Verdicts").
+    pub fn exit_code(&self) -> u8 {
+        if !self.damaged.is_empty() {
+            1
+        } else if self.truncated.is_some() {
+            3
+        } else {
+            0
+        }
+    }
+
     /// The metrics of a file before any is computed: what it is, how long it ran (from its
     /// plant samples, the initial state included), every metric `None`.
     fn empty(
@@ -331,8 +354,9 @@ impl Metrics {
         s: &crate::scenario::Scenario,
         plant_samples: u64,
         arm_period_s: f64,
-        truncated: Option<String>,
+        integrity: &crate::read::Integrity,
     ) -> Metrics {
+        use crate::read::Integrity;
         let steps = plant_samples.saturating_sub(1);
         Metrics {
             file: file.to_path_buf(),
@@ -354,7 +378,14 @@ impl Metrics {
             ee_final_error_m: None,
             precompensator_rule_firing: None,
             platform_rule_firing: None,
-            truncated,
+            truncated: match integrity {
+                Integrity::CutShort(why) => Some(why.clone()),
+                _ => None,
+            },
+            damaged: match integrity {
+                Integrity::Damaged(problems) => problems.clone(),
+                _ => Vec::new(),
+            },
             missing: Vec::new(),
         }
     }
@@ -562,7 +593,10 @@ impl std::fmt::Display for Metrics {
             m.arm_steps
         )?;
         if let Some(t) = &m.truncated {
-            writeln!(f, "  (file cut short: {t})")?;
+            writeln!(f, "  (file cut short: {t}; the metrics cover what is there)")?;
+        }
+        for d in &m.damaged {
+            writeln!(f, "  (damaged: {d}; the metrics cover the file up to there)")?;
         }
         writeln!(f, "end-effector error")?;
         for (name, e) in [

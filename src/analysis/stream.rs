@@ -13,7 +13,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use std::collections::VecDeque;
-use std::io::Read;
+use std::io::{Read, Seek};
 use std::path::{Path, PathBuf};
 
 use prost::Message;
@@ -26,19 +26,19 @@ use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
 use crate::error::{Error, Result};
 use crate::format::block;
 use crate::format::names;
-use crate::read::Walk;
+use crate::read::{Integrity, Walk};
 use crate::scenario::LoadedScenario;
 use crate::wire;
 
 /// [`super::metrics`] of a file, streamed: one pass for everything but joints 1 and 2's
 /// rule firings, one pass each for those.
 pub fn metrics_of_file(path: &Path) -> Result<Metrics> {
-    analyze(&mut || crate::read::open(path), path, &Outputs::default()).map(|(m, _)| m)
+    analyze_file(path, &Outputs::default()).map(|(m, _)| m)
 }
 
 /// [`metrics_of_file`] for a file in memory.
 pub fn metrics_of_bytes(bytes: &[u8], path: &Path) -> Result<Metrics> {
-    analyze(&mut || Ok(std::io::Cursor::new(bytes)), path, &Outputs::default()).map(|(m, _)| m)
+    analyze_bytes(bytes, path, &Outputs::default()).map(|(m, _)| m)
 }
 
 /// What to write besides the metrics.
@@ -54,21 +54,31 @@ pub struct Outputs<'a> {
 /// metrics' passes, then one more that feeds every sample to the CSV rows and to the figures'
 /// decimation ([`super::figures`]). Returns the metrics and the files written.
 pub fn analyze_file(path: &Path, outputs: &Outputs) -> Result<(Metrics, Vec<PathBuf>)> {
-    analyze(&mut || crate::read::open(path), path, outputs)
+    // Refused by name before anything opens it (opening a FIFO would block).
+    drop(crate::read::open(path)?);
+    let ends_with_magic = crate::read::ends_with_magic(path);
+    analyze(&mut || crate::read::open(path), path, ends_with_magic, outputs)
 }
 
 /// [`analyze_file`] for a file in memory.
 pub fn analyze_bytes(bytes: &[u8], path: &Path, outputs: &Outputs) -> Result<(Metrics, Vec<PathBuf>)> {
-    analyze(&mut || Ok(std::io::Cursor::new(bytes)), path, outputs)
+    let ends_with_magic = crate::read::bytes_end_with_magic(bytes);
+    analyze(
+        &mut || Ok(std::io::Cursor::new(bytes)),
+        path,
+        ends_with_magic,
+        outputs,
+    )
 }
 
-fn analyze<R: Read>(
+fn analyze<R: Read + Seek>(
     open: &mut dyn FnMut() -> Result<R>,
     path: &Path,
+    ends_with_magic: bool,
     outputs: &Outputs,
 ) -> Result<(Metrics, Vec<PathBuf>)> {
     let loaded = crate::read::load_embedded(open()?, path)?;
-    let (metrics, extent) = stream(open, path, &loaded)?;
+    let (metrics, extent) = stream(open, path, ends_with_magic, &loaded)?;
     if outputs.plots.is_none() && outputs.csv.is_none() {
         return Ok((metrics, Vec::new()));
     }
@@ -352,23 +362,24 @@ impl Pass<'_> {
     }
 }
 
-/// Runs one pass over the messages; the damage that ended it, as text.
-fn pass<R: Read>(
+/// Runs one pass over the messages and judges the file as the walk and its summary show it.
+fn pass<R: Read + Seek>(
     open: &mut dyn FnMut() -> Result<R>,
     path: &Path,
+    ends_with_magic: bool,
     each: &mut dyn FnMut(&str, &[u8]) -> Result<()>,
-) -> Result<Option<String>> {
-    let damage = crate::read::scan(&mut open()?, path, &mut |topic, _t, data| {
+) -> Result<Integrity> {
+    crate::read::scan_assessed(&mut open()?, path, ends_with_magic, &mut |topic, _t, data| {
         each(topic, data)?;
         Ok(Walk::Continue(()))
-    })?;
-    Ok(damage.map(|d| d.to_string()))
+    })
 }
 
 /// The metrics, and how many samples and desired entries the file holds.
-fn stream<R: Read>(
+fn stream<R: Read + Seek>(
     open: &mut dyn FnMut() -> Result<R>,
     path: &Path,
+    ends_with_magic: bool,
     loaded: &LoadedScenario,
 ) -> Result<(Metrics, Extent)> {
     let s = &loaded.scenario;
@@ -390,14 +401,16 @@ fn stream<R: Read>(
             s.platform.clone(),
         ),
     };
-    let truncated = pass(open, path, &mut |topic, data| p.message(path, topic, data))?;
+    let integrity = pass(open, path, ends_with_magic, &mut |topic, data| {
+        p.message(path, topic, data)
+    })?;
     let (totals, platform_firing, arm_period_s) = (p.t, p.platform_firing, p.arm_period_s);
     for joint in 1..3 {
         if totals.precompensator_steps == 0 {
             break;
         }
         let mut f = Firing::new(loaded, joint, &mut precompensator_firing);
-        pass(open, path, &mut |topic, data| {
+        pass(open, path, ends_with_magic, &mut |topic, data| {
             if topic == names::PRECOMPENSATOR_OUTPUT {
                 f.add(&wire::PrecompensatorOutput::decode(data).map_err(|e| undecodable(path, topic, e))?);
             }
@@ -410,7 +423,7 @@ fn stream<R: Read>(
         desired_entries: totals.desired_entries,
     };
     Ok((
-        totals.metrics(loaded, path, arm_period_s, truncated, firings),
+        totals.metrics(loaded, path, arm_period_s, &integrity, firings),
         extent,
     ))
 }
@@ -422,12 +435,12 @@ impl Totals {
         loaded: &LoadedScenario,
         path: &Path,
         arm_period_s: f64,
-        truncated: Option<String>,
+        integrity: &Integrity,
         (precompensator_firing, platform_firing): (RuleFiring, RuleFiring),
     ) -> Metrics {
         let mut need = Needs::default();
         let have_plant = self.tool_samples > 0;
-        let mut m = Metrics::empty(path, &loaded.scenario, self.tool_samples, arm_period_s, truncated);
+        let mut m = Metrics::empty(path, &loaded.scenario, self.tool_samples, arm_period_s, integrity);
         let tracking = [
             (names::PLANT, have_plant),
             (names::REFERENCE, self.desired_entries > 0),

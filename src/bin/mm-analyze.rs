@@ -21,7 +21,8 @@ struct Args {
     csv: Option<PathBuf>,
 }
 
-fn run(args: Args) -> anyhow::Result<()> {
+/// Prints the metrics; the exit code says whether they cover the whole file.
+fn run(args: Args) -> anyhow::Result<u8> {
     let outputs = analysis::stream::Outputs {
         plots: args.plots.as_deref(),
         csv: args.csv.as_deref(),
@@ -35,7 +36,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             mm::outln!("wrote {}", path.display())?;
         }
     }
-    Ok(())
+    Ok(metrics.exit_code())
 }
 
 fn main() -> ExitCode {
@@ -44,7 +45,7 @@ fn main() -> ExitCode {
         Err(code) => return code,
     };
     match run(args) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => ExitCode::from(code),
         Err(e) => mm::cli::failure("mm-analyze", &*e),
     }
 }

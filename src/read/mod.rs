@@ -2,6 +2,7 @@
 //! streaming chunk walker ([`walker`]) and the scenario and rule bases a recording carries
 //! ([`load_embedded`]). Damage is a typed [`Damage`], turned into text only by reports.
 
+pub mod integrity;
 pub mod summary;
 pub mod walker;
 
@@ -9,6 +10,7 @@ use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
+pub use integrity::{scan_assessed, Integrity};
 pub use walker::{records, scan, scan_tallied, ChunkDamage, Damage, DataEnd, OnMessage, Tally, Walk};
 
 use crate::error::{Error, Result};

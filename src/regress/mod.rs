@@ -268,6 +268,33 @@ pub fn record_scenario(path: &Path, root: &Path) -> Result<(Vec<u8>, u64)> {
     Ok((out.into_inner(), messages))
 }
 
+/// Largest golden file compared: it is held in memory beside the fresh recording, and no
+/// scenario's recording comes near it (a 20 s default run is 12 MB).
+pub const MAX_GOLDEN_BYTES: u64 = 1 << 30;
+
+/// A golden file's bytes, `None` when there is none; a device, FIFO or oversized file is
+/// refused by name rather than read for ever.
+fn read_golden(path: &Path) -> Result<Option<Vec<u8>>> {
+    use std::io::Read;
+    match std::fs::metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        _ => {}
+    }
+    let file = crate::error::open_regular(path)?;
+    let mut bytes = Vec::new();
+    file.take(MAX_GOLDEN_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > MAX_GOLDEN_BYTES {
+        return Err(Error::invalid(
+            path,
+            "golden",
+            format!("is larger than {MAX_GOLDEN_BYTES} bytes, the limit for a golden file"),
+        ));
+    }
+    Ok(Some(bytes))
+}
+
 fn run_case(suite: &Suite, path: &Path, bless: bool) -> CaseReport {
     let golden_file = suite.golden_of(path);
     let mut report = CaseReport {
@@ -290,11 +317,10 @@ fn run_case(suite: &Suite, path: &Path, bless: bool) -> CaseReport {
     };
     report.messages = messages;
     report.bytes = fresh.len() as u64;
-    let golden = match std::fs::read(&golden_file) {
-        Ok(g) => Some(g),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+    let golden = match read_golden(&golden_file) {
+        Ok(g) => g,
         Err(e) => {
-            report.outcome = error(Error::io(&golden_file, e));
+            report.outcome = error(e);
             return report;
         }
     };
@@ -371,27 +397,42 @@ struct Message {
     data: Vec<u8>,
 }
 
-fn messages(path: &Path, bytes: &[u8]) -> (Vec<Message>, Option<String>) {
-    let mut out = Vec::new();
+/// Walks a file's messages into `send` until the receiver hangs up; returns how many it sent
+/// and why the walk ended early, if it did.
+fn send_messages(
+    path: &Path,
+    bytes: &[u8],
+    send: std::sync::mpsc::SyncSender<Message>,
+) -> (u64, Option<String>) {
+    let mut sent = 0u64;
     let outcome = crate::read::scan(&mut Cursor::new(bytes), path, &mut |topic, t, data| {
-        out.push(Message {
+        let message = Message {
             topic: topic.to_string(),
             log_time_nanos: t,
             data: data.to_vec(),
-        });
+        };
+        if send.send(message).is_err() {
+            return Ok(crate::read::Walk::Break(()));
+        }
+        sent += 1;
         Ok(crate::read::Walk::Continue(()))
     });
     let problem = match outcome {
         Ok(damage) => damage.map(|d| d.to_string()),
         Err(e) => Some(e.to_string()),
     };
-    (out, problem)
+    (sent, problem)
 }
 
+/// Messages a golden file's walker may run ahead of the comparison: the comparison's memory
+/// is this many messages, whatever either file holds (a golden file of 8 M tiny messages
+/// once took mm-regress to 1 GB when both were read whole).
+const COMPARE_QUEUE: usize = 256;
+
 /// The first difference between a golden file and a fresh recording whose bytes differ.
+/// Both files are walked in step, the golden one on a second thread feeding a bounded queue,
+/// so memory stays at one chunk of each plus [`COMPARE_QUEUE`] messages.
 pub fn compare(golden_path: &Path, golden: &[u8], fresh: &[u8]) -> Difference {
-    let (old, old_problem) = messages(golden_path, golden);
-    let (new, _) = messages(Path::new("<fresh>"), fresh);
     let mut schemas = diff::Schemas::default();
     let mut schema_of: BTreeMap<String, String> = BTreeMap::new();
     if let Ok(Some(summary)) = mcap::Summary::read(fresh) {
@@ -402,76 +443,117 @@ pub fn compare(golden_path: &Path, golden: &[u8], fresh: &[u8]) -> Difference {
             }
         }
     }
-    let mut per_channel: BTreeMap<&str, u64> = BTreeMap::new();
-    for (a, b) in old.iter().zip(&new) {
-        let counter = per_channel.entry(b.topic.as_str()).or_default();
-        let index = *counter;
-        *counter += 1;
-        let mut d = Difference {
-            channel: b.topic.clone(),
-            message: index,
-            log_time_nanos: b.log_time_nanos,
-            step: None,
-            joint: None,
-            field: String::new(),
-            golden: String::new(),
-            fresh: String::new(),
-        };
-        if a.topic != b.topic || a.log_time_nanos != b.log_time_nanos {
-            d.field = "(channel, log_time)".into();
-            d.golden = format!("{} at {}", a.topic, a.log_time_nanos);
-            d.fresh = format!("{} at {}", b.topic, b.log_time_nanos);
+    std::thread::scope(|scope| {
+        let (send, receive) = std::sync::mpsc::sync_channel::<Message>(COMPARE_QUEUE);
+        let golden_walk = scope.spawn(move || send_messages(golden_path, golden, send));
+        let mut per_channel: BTreeMap<String, u64> = BTreeMap::new();
+        let mut fresh_count = 0u64;
+        let mut found: Option<Difference> = None;
+        let _ = crate::read::scan(
+            &mut Cursor::new(fresh),
+            Path::new("<fresh>"),
+            &mut |topic, t, data| {
+                fresh_count += 1;
+                let Ok(a) = receive.recv() else {
+                    // The golden file has fewer messages: counted below.
+                    return Ok(crate::read::Walk::Continue(()));
+                };
+                let counter = per_channel.entry(topic.to_string()).or_default();
+                let index = *counter;
+                *counter += 1;
+                if let Some(d) = difference(&a, topic, t, data, index, &schemas, &schema_of) {
+                    found = Some(d);
+                    return Ok(crate::read::Walk::Break(()));
+                }
+                Ok(crate::read::Walk::Continue(()))
+            },
+        );
+        if let Some(d) = found {
+            drop(receive);
+            let _ = golden_walk.join();
             return d;
         }
-        if a.data == b.data {
-            continue;
+        // The golden walk's remaining messages are dropped as they arrive; it counts them.
+        receive.iter().for_each(drop);
+        let (golden_sent, golden_problem) = golden_walk.join().expect("the golden walk does not panic");
+        let end = |what: &str, golden: String, fresh: String| Difference {
+            channel: String::new(),
+            message: 0,
+            log_time_nanos: 0,
+            step: None,
+            joint: None,
+            field: what.into(),
+            golden,
+            fresh,
+        };
+        if golden_sent != fresh_count || golden_problem.is_some() {
+            return end(
+                "(message count)",
+                match golden_problem {
+                    Some(p) => format!("{golden_sent} messages; {p}"),
+                    None => format!("{golden_sent} messages"),
+                },
+                format!("{fresh_count} messages"),
+            );
         }
-        let name = schema_of.get(&b.topic).cloned().unwrap_or_default();
-        let f = schemas
-            .first_difference(&name, &a.data, &b.data, "")
-            .unwrap_or(diff::FieldDifference {
-                field: "(encoding)".into(),
-                top_index: None,
-                golden: format!("{} bytes", a.data.len()),
-                fresh: format!("{} bytes", b.data.len()),
-            });
-        (d.step, d.joint) = step_of(&b.data, f.top_index);
-        d.field = f.field;
-        d.golden = f.golden;
-        d.fresh = f.fresh;
-        return d;
-    }
-    let end = |what: &str, golden: String, fresh: String| Difference {
-        channel: String::new(),
-        message: 0,
-        log_time_nanos: 0,
+        // Same messages, other bytes: metadata, attachments, schemas or the writer changed.
+        let offset = golden
+            .iter()
+            .zip(fresh)
+            .position(|(a, b)| a != b)
+            .unwrap_or(golden.len().min(fresh.len()));
+        end(
+            "(file bytes outside messages: metadata, attachments, schemas or writer)",
+            format!("{} bytes, first difference at byte {offset}", golden.len()),
+            format!("{} bytes", fresh.len()),
+        )
+    })
+}
+
+/// Where golden message `a` and the fresh message (`topic`, `t`, `data`), the `index`-th on
+/// its channel, differ, if they do.
+fn difference(
+    a: &Message,
+    topic: &str,
+    t: u64,
+    data: &[u8],
+    index: u64,
+    schemas: &diff::Schemas,
+    schema_of: &BTreeMap<String, String>,
+) -> Option<Difference> {
+    let mut d = Difference {
+        channel: topic.to_string(),
+        message: index,
+        log_time_nanos: t,
         step: None,
         joint: None,
-        field: what.into(),
-        golden,
-        fresh,
+        field: String::new(),
+        golden: String::new(),
+        fresh: String::new(),
     };
-    if old.len() != new.len() || old_problem.is_some() {
-        return end(
-            "(message count)",
-            match old_problem {
-                Some(p) => format!("{} messages; {p}", old.len()),
-                None => format!("{} messages", old.len()),
-            },
-            format!("{} messages", new.len()),
-        );
+    if a.topic != topic || a.log_time_nanos != t {
+        d.field = "(channel, log_time)".into();
+        d.golden = format!("{} at {}", a.topic, a.log_time_nanos);
+        d.fresh = format!("{topic} at {t}");
+        return Some(d);
     }
-    // Same messages, other bytes: metadata, attachments, schemas or the writer changed.
-    let offset = golden
-        .iter()
-        .zip(fresh)
-        .position(|(a, b)| a != b)
-        .unwrap_or(golden.len().min(fresh.len()));
-    end(
-        "(file bytes outside messages: metadata, attachments, schemas or writer)",
-        format!("{} bytes, first difference at byte {offset}", golden.len()),
-        format!("{} bytes", fresh.len()),
-    )
+    if a.data == data {
+        return None;
+    }
+    let name = schema_of.get(topic).cloned().unwrap_or_default();
+    let f = schemas
+        .first_difference(&name, &a.data, data, "")
+        .unwrap_or(diff::FieldDifference {
+            field: "(encoding)".into(),
+            top_index: None,
+            golden: format!("{} bytes", a.data.len()),
+            fresh: format!("{} bytes", data.len()),
+        });
+    (d.step, d.joint) = step_of(data, f.top_index);
+    d.field = f.field;
+    d.golden = f.golden;
+    d.fresh = f.fresh;
+    Some(d)
 }
 
 /// The simulation step (and joint) of an element of a block message: blocks carry

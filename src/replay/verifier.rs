@@ -17,7 +17,7 @@ use crate::error::{Error, Result};
 use crate::format::block::{ShortBlock, JOINTS};
 use crate::format::{convert, names, FORMAT_VERSION};
 use crate::math::ulps;
-use crate::read::{Damage, Walk};
+use crate::read::{Damage, Integrity, Walk};
 use crate::scenario::LoadedScenario;
 use crate::sim::{Controllers, NoObserver, Simulation};
 use crate::wire;
@@ -683,31 +683,15 @@ impl<'a> Verifier<'a> {
             eprint!("\r\x1b[2K");
         }
         let epoch_nanos = self.loaded.scenario.timing.epoch_nanos;
-        // Cut at the tail: a file without its end magic whose walk ends where the bytes do
-        // (or in the placeholder header of the chunk a crash left open). Anything else that
-        // stops the walk is damage before the end.
-        let tail_cut = !ends_with_magic
-            && matches!(
-                damage,
-                None | Some(
-                    Damage::NoDataEnd { .. }
-                        | Damage::CutInRecordHeader { .. }
-                        | Damage::CutInRecord { .. }
-                        | Damage::RecordTooLong { .. }
-                )
-            );
-        let mut problems = Vec::new();
+        // Whole, cut at the tail (the crash case) or damaged before the end, as every reader
+        // judges a file; the controller checks below add to the problems.
+        let integrity = crate::read::integrity::assess(damage.as_ref(), ends_with_magic, summary);
+        let tail_cut = matches!(integrity, Integrity::CutShort(_));
+        let mut problems = match integrity {
+            Integrity::Damaged(problems) => problems,
+            Integrity::Whole | Integrity::CutShort(_) => Vec::new(),
+        };
         let damage_text = damage.as_ref().map(|d| format!("cannot be read: {d}"));
-        if let Some(d) = &damage {
-            if !tail_cut {
-                problems.push(format!("the file is damaged before its end: {d}"));
-            }
-        } else if let Some(summary) = summary {
-            match summary {
-                Ok(disagreements) => problems.extend(disagreements),
-                Err(why) => problems.push(format!("the file's summary cannot be read: {why}")),
-            }
-        }
         if let Some(gap) = self.out_of_order.take() {
             problems.push(gap);
         }
