@@ -343,3 +343,23 @@ fn millions_of_tiny_messages_keep_every_reader_under_100_mb() {
         flooded.len()
     );
 }
+
+/// The inputs the fuzz targets once failed on (fixtures/fuzz/TARGET/, fuzz/README.md): each
+/// keeps every reader's contract now. `oom-*` under mcap_read claimed inner lengths of
+/// gigabytes and drove the walker to allocate them.
+#[test]
+fn inputs_the_fuzzers_found_keep_the_contract() {
+    let dir = fixtures().join("fuzz/mcap_read");
+    let mut found: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    found.sort();
+    assert!(!found.is_empty(), "{}", dir.display());
+    for input in &found {
+        for tool in ["mm-replay", "mm-analyze"] {
+            let (o, peak) = run(tool, &[input]);
+            check(tool, &o, peak, input, &[1, 2, 3], &input.display().to_string());
+        }
+    }
+}

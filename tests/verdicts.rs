@@ -119,50 +119,76 @@ fn swapped_chunks_are_damage_not_a_partial_pass() {
     assert!(summary.chunk_indexes.len() >= 3);
 }
 
+/// The file rewritten by the recorder's own writer with its messages edited (some left out,
+/// some moved), so that the file's summary agrees with its data and only the verifier's own
+/// checks can tell.
+fn rewritten(bytes: &[u8], edit: &dyn Fn(&mut Vec<mcap::Message<'_>>)) -> Vec<u8> {
+    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
+    let mut w = mm::format::pinned_write_options(-5)
+        .create(Cursor::new(Vec::new()))
+        .unwrap();
+    for index in &summary.metadata_indexes {
+        w.write_metadata(&mcap::read::metadata(bytes, index).unwrap())
+            .unwrap();
+    }
+    let mut messages: Vec<mcap::Message<'_>> = mcap::MessageStream::new(bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    edit(&mut messages);
+    let mut ids = std::collections::BTreeMap::new();
+    for m in messages {
+        let id = *ids.entry(m.channel.id).or_insert_with(|| {
+            let s = m.channel.schema.as_ref().unwrap();
+            let schema = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
+            w.add_channel(
+                schema,
+                &m.channel.topic,
+                &m.channel.message_encoding,
+                &m.channel.metadata,
+            )
+            .unwrap()
+        });
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: id,
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+            },
+            &m.data,
+        )
+        .unwrap();
+    }
+    w.finish().unwrap();
+    w.into_inner().into_inner()
+}
+
+/// The run header moved behind the first messages: named as a reordering (exit 2, as any
+/// file whose start cannot be read), not as "the run header channel is missing".
+#[test]
+fn a_reordered_run_header_is_named_as_such() {
+    let bytes = recording();
+    let moved = rewritten(&bytes, &|messages| {
+        let run = messages.remove(0);
+        assert_eq!(run.channel.topic, names::RUN);
+        messages.insert(3, run);
+    });
+    let err = verify(&moved).unwrap_err().to_string();
+    assert!(
+        err.contains("comes before the run header `/run`") && err.contains("reordered"),
+        "{err}"
+    );
+    assert!(!err.contains("missing"), "{err}");
+}
+
 #[test]
 fn a_controller_channel_missing_or_a_block_lost_is_damage() {
     let bytes = recording();
-    // The recorder's own writer, with one channel's messages or one block left out, so the
-    // file's summary agrees with its data and only the verifier's own checks can tell.
-    let without = |drop: &dyn Fn(&str, u64) -> bool| -> Vec<u8> {
-        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-        let mut w = mm::format::pinned_write_options(-5)
-            .create(Cursor::new(Vec::new()))
-            .unwrap();
-        for index in &summary.metadata_indexes {
-            w.write_metadata(&mcap::read::metadata(&bytes, index).unwrap())
-                .unwrap();
-        }
-        let mut ids = std::collections::BTreeMap::new();
-        for m in mcap::MessageStream::new(&bytes).unwrap() {
-            let m = m.unwrap();
-            if drop(&m.channel.topic, m.log_time) {
-                continue;
-            }
-            let id = *ids.entry(m.channel.id).or_insert_with(|| {
-                let s = m.channel.schema.as_ref().unwrap();
-                let schema = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
-                w.add_channel(
-                    schema,
-                    &m.channel.topic,
-                    &m.channel.message_encoding,
-                    &m.channel.metadata,
-                )
-                .unwrap()
-            });
-            w.write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id: id,
-                    sequence: m.sequence,
-                    log_time: m.log_time,
-                    publish_time: m.publish_time,
-                },
-                &m.data,
-            )
-            .unwrap();
-        }
-        w.finish().unwrap();
-        w.into_inner().into_inner()
+    let without = |drop: &dyn Fn(&str, u64) -> bool| {
+        rewritten(&bytes, &|messages| {
+            messages.retain(|m| !drop(&m.channel.topic, m.log_time))
+        })
     };
     let same = without(&|_, _| false);
     assert_eq!(verify(&same).unwrap().verdict, Verdict::Verified);
@@ -365,4 +391,40 @@ fn the_analyze_binary_exits_0_1_and_3_and_says_why() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// An lz4 chunk (mm writes zstd and reads nothing else) and a first chunk claiming 1 GiB are
+/// each named for what they are, not reported as a missing run header.
+#[test]
+fn an_lz4_chunk_and_a_gigabyte_record_are_named_for_what_they_are() {
+    let bytes = recording();
+    let first = chunk_offsets(&bytes)[0];
+    // The chunk's compression string sits after opcode, length, two times, size and CRC.
+    let at = first + 1 + 8 + 8 + 8 + 8 + 4;
+    assert_eq!(&bytes[at..at + 8], b"\x04\0\0\0zstd");
+    let length = u64::from_le_bytes(bytes[first + 1..first + 9].try_into().unwrap());
+    let mut lz4 = bytes[..first + 1].to_vec();
+    lz4.extend_from_slice(&(length - 1).to_le_bytes());
+    lz4.extend_from_slice(&bytes[first + 9..at]);
+    lz4.extend_from_slice(b"\x03\0\0\0lz4");
+    lz4.extend_from_slice(&bytes[at + 8..]);
+    let err = verify(&lz4).unwrap_err().to_string();
+    assert!(
+        err.contains(&format!(
+            "the chunk at byte {first} is corrupt: unsupported compression `lz4`"
+        )),
+        "{err}"
+    );
+
+    let mut huge = bytes.clone();
+    huge[first + 1..first + 9].copy_from_slice(&(1u64 << 30).to_le_bytes());
+    let err = verify(&huge).unwrap_err().to_string();
+    assert!(
+        err.contains(&format!("the record at byte {first} claims 1073741824 bytes")),
+        "{err}"
+    );
+    for e in [&lz4, &huge] {
+        let err = verify(e).unwrap_err().to_string();
+        assert!(!err.contains("missing"), "{err}");
+    }
 }

@@ -269,6 +269,19 @@ impl<'a> Verifier<'a> {
     /// One recorded message, in file order.
     pub(super) fn message(&mut self, topic: &str, log_time: u64, data: &[u8]) -> Result<Walk> {
         self.last_time_nanos = log_time;
+        // A recording writes its run header first; anything before it means the records were
+        // moved, and naming that beats "the run header is missing" at the end.
+        if !self.seen_header && topic != names::RUN {
+            return Err(Error::invalid(
+                self.path,
+                topic,
+                format!(
+                    "a message at {log_time} ns comes before the run header `{}`, which a recording \
+                     writes first: the file's records are reordered",
+                    names::RUN
+                ),
+            ));
+        }
         let m = Raw {
             path: self.path,
             topic,
