@@ -135,8 +135,27 @@ pub fn read_text(path: &std::path::Path) -> Result<String> {
     })
 }
 
+/// Largest TOML document parsed (scenarios, evolve configs, sweeps), from a file or a
+/// recording's metadata. The TOML parser builds a document tree first, at up to ~90 bytes per
+/// byte of input (11 MB of one-key tables took 1 GB), so the text cap is what keeps a parse
+/// under the 100 MB budget; the default scenario is 2 KB.
+pub const MAX_TOML_BYTES: usize = 256 << 10;
+
+/// Refuses `text` longer than `limit`, naming `path` and what kind of input it is.
+pub fn check_length(text: &str, limit: usize, path: &std::path::Path, kind: &str) -> Result<()> {
+    if text.len() > limit {
+        return Err(Error::invalid(
+            path,
+            "file",
+            format!("is {} bytes; {kind} may be at most {limit}", text.len()),
+        ));
+    }
+    Ok(())
+}
+
 /// Parses TOML into `T`; syntax errors and unknown keys name the line and column.
 pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, path: &std::path::Path) -> Result<T> {
+    check_length(text, MAX_TOML_BYTES, path, "a TOML input")?;
     toml::from_str::<T>(text).map_err(|e| {
         let (line, column) = e.span().map_or((1, 1), |s| line_column(text, s.start));
         Error::Parse {

@@ -89,6 +89,7 @@ fn run(tool: &str, args: &[&Path]) -> (Output, Option<u64>) {
         "mm-analyze" => env!("CARGO_BIN_EXE_mm-analyze"),
         "mm-fuzzy" => env!("CARGO_BIN_EXE_mm-fuzzy"),
         "mm-regress" => env!("CARGO_BIN_EXE_mm-regress"),
+        "mm-evolve" => env!("CARGO_BIN_EXE_mm-evolve"),
         _ => unreachable!(),
     };
     let time = Path::new("/usr/bin/time");
@@ -362,4 +363,107 @@ fn inputs_the_fuzzers_found_keep_the_contract() {
             check(tool, &o, peak, input, &[1, 2, 3], &input.display().to_string());
         }
     }
+}
+
+/// Ten-megabyte text inputs of the shapes that cost parsers most — a TOML document of 700 000
+/// tables, an FCL rule base of 200 000 rules, a regression report of 80 000 cases — keep every
+/// tool under 100 MB: TOML and FCL are refused by size before they are parsed (their parsers
+/// build trees of ~90 and ~25 bytes per byte), a report of that size is parsed within budget.
+#[test]
+fn ten_megabyte_text_inputs_stay_under_100_mb() {
+    let dir = scratch("ten-mb");
+    let tables: String = (0..700_000).map(|i| format!("[t{i}]\nk = 1\n")).collect();
+    let toml = dir.join("big.toml");
+    std::fs::write(&toml, &tables).unwrap();
+    let fcl_text = std::fs::read_to_string(fixtures().join("rulebases/precompensator.fcl")).unwrap();
+    let at = fcl_text.find("RULE 1 :").unwrap();
+    let rules: String = (0..200_000)
+        .map(|k| format!("    RULE {k} : IF e IS NB AND de IS NB THEN m IS NB;\n"))
+        .collect();
+    let fcl = dir.join("big.fcl");
+    std::fs::write(
+        &fcl,
+        format!("{}{rules}END_RULEBLOCK\nEND_FUNCTION_BLOCK\n", &fcl_text[..at]),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    for (tool, args, named) in [
+        (
+            "mm-record",
+            vec![Path::new("--scenario"), &toml, Path::new("--out"), &out],
+            &toml,
+        ),
+        (
+            "mm-evolve",
+            vec![
+                Path::new("ga"),
+                Path::new("--config"),
+                &toml,
+                Path::new("--out"),
+                &out,
+            ],
+            &toml,
+        ),
+        ("mm-fuzzy", vec![Path::new("eval"), &fcl], &fcl),
+        (
+            "mm-record",
+            vec![Path::new("--rules-arm"), &fcl, Path::new("--out"), &out],
+            &fcl,
+        ),
+    ] {
+        let (o, peak) = run(tool, &args);
+        check(tool, &o, peak, named, &[2], "a 10 MB text input");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("may be at most"), "{tool}: {err}");
+        assert!(std::fs::metadata(named).unwrap().len() > 10_000_000);
+    }
+
+    // A report of 10 MB: a real one's cases, repeated.
+    let suite = dir.join("suite");
+    std::fs::create_dir_all(&suite).unwrap();
+    std::fs::write(
+        suite.join("tiny.toml"),
+        "name = \"tiny\"\n[timing]\nduration_s = 0.1\n[task]\nmove_duration_s = 0.1\n",
+    )
+    .unwrap();
+    let report = dir.join("report.json");
+    let o = Command::new(env!("CARGO_BIN_EXE_mm-regress"))
+        .arg(&suite)
+        .arg("--golden")
+        .arg(dir.join("golden"))
+        .arg("--bless")
+        .arg("--report")
+        .arg(&report)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut value: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let case = value["cases"][0].clone();
+    let copies = 10_000_000 / serde_json::to_string(&case).unwrap().len() + 1;
+    // Distinct scenario names: merge refuses a scenario reported twice.
+    let cases = (0..copies)
+        .map(|i| {
+            let mut c = case.clone();
+            c["scenario"] = serde_json::Value::String(format!("tiny-{i}"));
+            c
+        })
+        .collect();
+    value["cases"] = serde_json::Value::Array(cases);
+    value["suite"] = (0..copies).map(|i| format!("tiny-{i}")).collect();
+    let big = dir.join("big-report.json");
+    std::fs::write(&big, serde_json::to_vec(&value).unwrap()).unwrap();
+    assert!(std::fs::metadata(&big).unwrap().len() > 10_000_000);
+    let (o, peak) = run("mm-regress", &[Path::new("merge"), &big]);
+    check("mm-regress", &o, peak, &big, &[0], "a 10 MB report");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains(&format!(
+            "{copies} scenarios: 0 passed, 0 regressed, 0 errors, {copies} blessed"
+        )),
+        "{text}"
+    );
+    eprintln!(
+        "mm-regress merge, 10 MB report: exit {:?}, peak RSS {peak:?} kB",
+        o.status.code()
+    );
 }

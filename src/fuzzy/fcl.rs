@@ -9,11 +9,17 @@ use std::path::Path;
 use super::model::*;
 use crate::error::{Error, Result};
 
+/// Largest FCL text parsed.
+pub const MAX_FCL_BYTES: usize = 1 << 20;
+
 /// The largest magnitude of any number in a rule base.
 pub const MAX_MAGNITUDE: f64 = 1e9;
 
 /// Parses FCL text; `path` only names the source in errors.
 pub fn parse(text: &str, path: &Path) -> Result<FunctionBlock> {
+    // The token list and the model take ~25 bytes per byte of text; 1 MiB is 300 times the
+    // shipped rule bases and keeps any parse, from a file or a recording, within the budget.
+    crate::error::check_length(text, MAX_FCL_BYTES, path, "a rule base")?;
     let tokens = lex(text, path)?;
     let mut p = Parser {
         tokens,
