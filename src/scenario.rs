@@ -654,6 +654,16 @@ fn validate_plant(c: &Checker, s: &Scenario) -> Result<()> {
         1e3,
     )?;
     c.within("arm.gravity_mps2", a.gravity_mps2, 0.0, 100.0)?;
+    c.within("arm.payload_kg", a.payload_kg, 0.0, 1e5)?;
+    c.within(
+        "arm.plant_viscous_friction_factor",
+        a.plant_viscous_friction_factor,
+        0.0,
+        1e3,
+    )?;
+    if let Some(coulomb) = &a.plant_coulomb_friction_nm {
+        c.within_each("arm.plant_coulomb_friction_nm", coulomb, 0.0, 1e4)?;
+    }
     let p = &s.platform;
     c.within("platform.wheel_radius_m", p.wheel_radius_m, 1e-3, 10.0)?;
     c.within("platform.half_track_m", p.half_track_m, 1e-3, 100.0)?;

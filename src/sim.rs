@@ -315,7 +315,8 @@ pub struct Controllers {
 /// The joint PIDs with pole-placement gains, their integrators holding the arm against
 /// gravity at `q_rad`.
 pub fn holding_pids(s: &Scenario, q_rad: &Vector3<f64>) -> [Pid; 3] {
-    let dynamics = ArmDynamics::new(s.arm.clone());
+    // The controllers' model: the nominal arm, without the plant's payload or friction.
+    let dynamics = ArmDynamics::new(s.arm.nominal());
     let inertia = dynamics.constant_inertia_kgm2();
     let holding_nm = dynamics.gravity_nm(q_rad);
     std::array::from_fn(|i| {
@@ -425,7 +426,9 @@ impl Simulation {
         let dynamics = ArmDynamics::new(s.arm.clone());
         let (arm, platform) = initial_state(&s);
         let controllers = Controllers::new(loaded);
-        let holding_nm = dynamics.gravity_nm(&arm.q_rad);
+        // What the PIDs apply before the first step: their integrators' holding torque, from
+        // the nominal arm (a payload makes the plant sag from there).
+        let holding_nm = ArmDynamics::new(s.arm.nominal()).gravity_nm(&arm.q_rad);
         let (b_x, b_y) = s.platform.control_point_m(&platform);
         Simulation {
             ticks_per_coordinator: s.timing.coordinator_period_nanos / s.timing.arm_period_nanos,

@@ -52,6 +52,8 @@ fn kinetic_energy_independent(p: &ArmParams, q: &Vector3<f64>, qd: &Vector3<f64>
         let integral = len / 6.0 * (v2(0.0) + 4.0 * v2(0.5 * len) + v2(len));
         t += 0.5 * mass / len * integral;
     }
+    // The payload: a point at the end of link 3.
+    t += 0.5 * p.payload_kg * velocity(3, p.link_lengths_m[2]).norm_squared();
     t
 }
 
@@ -59,7 +61,10 @@ fn potential_energy_independent(p: &ArmParams, q: &Vector3<f64>) -> f64 {
     let [l1, l2, l3] = p.link_lengths_m;
     let [m1, m2, m3] = p.link_masses_kg;
     let g = p.gravity_mps2;
-    g * (m1 * 0.5 * l1 + m2 * point_m(p, q, 2, 0.5 * l2)[2] + m3 * point_m(p, q, 3, 0.5 * l3)[2])
+    g * (m1 * 0.5 * l1
+        + m2 * point_m(p, q, 2, 0.5 * l2)[2]
+        + m3 * point_m(p, q, 3, 0.5 * l3)[2]
+        + p.payload_kg * point_m(p, q, 3, l3)[2])
 }
 
 #[test]
@@ -73,26 +78,39 @@ fn mass_matrix_is_symmetric_positive_definite_on_a_grid() {
     }
 }
 
+/// The default arm and one carrying a 0.7 kg payload at the tool.
+fn arms() -> [ArmParams; 2] {
+    [
+        ArmParams::default(),
+        ArmParams {
+            payload_kg: 0.7,
+            ..Default::default()
+        },
+    ]
+}
+
 #[test]
 fn mass_matrix_matches_kinetic_energy_of_the_geometry() {
-    let p = ArmParams::default();
-    let dynamics = ArmDynamics::new(p.clone());
-    for q in grid().into_iter().step_by(7) {
-        let m = dynamics.mass_matrix(&q);
-        // Polarisation: M_ij = T(e_i + e_j) − T(e_i) − T(e_j) for the quadratic form T = ½q̇ᵀMq̇.
-        let e = |i: usize| Vector3::from_fn(|r, _| (r == i) as u8 as f64);
-        let t = |v: Vector3<f64>| kinetic_energy_independent(&p, &q, &v);
-        let independent = Matrix3::from_fn(|i, j| {
-            if i == j {
-                2.0 * t(e(i))
-            } else {
-                t(e(i) + e(j)) - t(e(i)) - t(e(j))
-            }
-        });
-        assert!(
-            (m - independent).abs().max() < 1e-7,
-            "at {q:?}\n{m}\nvs\n{independent}"
-        );
+    for p in arms() {
+        let dynamics = ArmDynamics::new(p.clone());
+        for q in grid().into_iter().step_by(7) {
+            let m = dynamics.mass_matrix(&q);
+            // Polarisation: M_ij = T(e_i + e_j) − T(e_i) − T(e_j) for the quadratic form T = ½q̇ᵀMq̇.
+            let e = |i: usize| Vector3::from_fn(|r, _| (r == i) as u8 as f64);
+            let t = |v: Vector3<f64>| kinetic_energy_independent(&p, &q, &v);
+            let independent = Matrix3::from_fn(|i, j| {
+                if i == j {
+                    2.0 * t(e(i))
+                } else {
+                    t(e(i) + e(j)) - t(e(i)) - t(e(j))
+                }
+            });
+            assert!(
+                (m - independent).abs().max() < 1e-7,
+                "payload {} at {q:?}\n{m}\nvs\n{independent}",
+                p.payload_kg
+            );
+        }
     }
 }
 
@@ -124,44 +142,109 @@ fn constant_inertia_matches_design_values() {
 
 #[test]
 fn coriolis_and_gravity_follow_from_lagrange_by_finite_differences() {
-    let p = ArmParams::default();
-    let dynamics = ArmDynamics::new(p.clone());
-    let h = 1e-6;
-    for (k, q) in grid().into_iter().enumerate().step_by(5) {
-        let qd = Vector3::new(
-            0.7 - 0.1 * (k % 7) as f64,
-            -1.3 + 0.2 * (k % 5) as f64,
-            2.1 - 0.3 * (k % 3) as f64,
-        );
-        // h = Ṁq̇ − ½∂(q̇ᵀMq̇)/∂q with both derivatives by central differences of M.
-        let m_dot = (dynamics.mass_matrix(&(q + qd * h)) - dynamics.mass_matrix(&(q - qd * h))) / (2.0 * h);
-        let mut expected = m_dot * qd;
-        for i in 0..3 {
-            let mut dq = Vector3::zeros();
-            dq[i] = h;
-            let dm = (dynamics.mass_matrix(&(q + dq)) - dynamics.mass_matrix(&(q - dq))) / (2.0 * h);
-            expected[i] -= 0.5 * qd.dot(&(dm * qd));
-        }
-        let got = dynamics.coriolis_nm(&q, &qd);
-        assert!(
-            (got - expected).abs().max() < 1e-7,
-            "coriolis at {q:?}: {got:?} vs {expected:?}"
-        );
+    for p in arms() {
+        let dynamics = ArmDynamics::new(p.clone());
+        let h = 1e-6;
+        for (k, q) in grid().into_iter().enumerate().step_by(5) {
+            let qd = Vector3::new(
+                0.7 - 0.1 * (k % 7) as f64,
+                -1.3 + 0.2 * (k % 5) as f64,
+                2.1 - 0.3 * (k % 3) as f64,
+            );
+            // h = Ṁq̇ − ½∂(q̇ᵀMq̇)/∂q with both derivatives by central differences of M.
+            let m_dot =
+                (dynamics.mass_matrix(&(q + qd * h)) - dynamics.mass_matrix(&(q - qd * h))) / (2.0 * h);
+            let mut expected = m_dot * qd;
+            for i in 0..3 {
+                let mut dq = Vector3::zeros();
+                dq[i] = h;
+                let dm = (dynamics.mass_matrix(&(q + dq)) - dynamics.mass_matrix(&(q - dq))) / (2.0 * h);
+                expected[i] -= 0.5 * qd.dot(&(dm * qd));
+            }
+            let got = dynamics.coriolis_nm(&q, &qd);
+            assert!(
+                (got - expected).abs().max() < 1e-7,
+                "coriolis at {q:?}: {got:?} vs {expected:?}"
+            );
 
-        let gravity = Vector3::from_fn(|i, _| {
-            let mut dq = Vector3::zeros();
-            dq[i] = h;
-            (potential_energy_independent(&p, &(q + dq)) - potential_energy_independent(&p, &(q - dq)))
-                / (2.0 * h)
-        });
-        let got = dynamics.gravity_nm(&q);
-        assert!(
-            (got - gravity).abs().max() < 1e-7,
-            "gravity at {q:?}: {got:?} vs {gravity:?}"
-        );
-        let v = dynamics.potential_energy_j(&q) - potential_energy_independent(&p, &q);
-        assert!(v.abs() < 1e-12);
+            let gravity = Vector3::from_fn(|i, _| {
+                let mut dq = Vector3::zeros();
+                dq[i] = h;
+                (potential_energy_independent(&p, &(q + dq)) - potential_energy_independent(&p, &(q - dq)))
+                    / (2.0 * h)
+            });
+            let got = dynamics.gravity_nm(&q);
+            assert!(
+                (got - gravity).abs().max() < 1e-7,
+                "gravity at {q:?}: {got:?} vs {gravity:?}"
+            );
+            let v = dynamics.potential_energy_j(&q) - potential_energy_independent(&p, &q);
+            assert!(v.abs() < 1e-12);
+        }
     }
+}
+
+/// The payload's torque by Newton's law for the point, independently of the closed forms:
+/// the plant with a payload needs τ_nominal + Jᵀ m_p (J q̈ + J̇ q̇ + g ẑ), with J the tool
+/// Jacobian and J̇q̇ by central differences of J along q̇. The plant's friction is its own
+/// (3× viscous, 0.3 N·m Coulomb) while the nominal arm's stays what the controllers assume.
+#[test]
+fn a_payload_adds_newtons_force_on_a_point_at_the_tool() {
+    let plant = ArmParams {
+        payload_kg: 0.8,
+        plant_viscous_friction_factor: 3.0,
+        plant_coulomb_friction_nm: Some([0.3; 3]),
+        ..Default::default()
+    };
+    let with_payload = ArmDynamics::new(plant.clone());
+    // The same friction without the payload: the nominal arm with the plant's friction.
+    let bare = ArmDynamics::new(ArmParams {
+        payload_kg: 0.0,
+        ..plant.clone()
+    });
+    let g = plant.gravity_mps2;
+    let h = 1e-6;
+    let mut worst = 0.0f64;
+    for (k, q) in grid().into_iter().enumerate().step_by(3) {
+        let qd = Vector3::new(
+            0.4 - 0.1 * (k % 5) as f64,
+            1.1 - 0.3 * (k % 7) as f64,
+            -0.6 + 0.2 * (k % 4) as f64,
+        );
+        let qdd = Vector3::new(
+            2.0 - (k % 3) as f64,
+            -1.5 + 0.5 * (k % 6) as f64,
+            3.0 - (k % 5) as f64,
+        );
+        let state = ArmState {
+            q_rad: q,
+            qd_rad_per_s: qd,
+        };
+        let j = tool_jacobian_m_per_rad(&plant.link_lengths_m, 0.0, &q);
+        let j_dot_qd = (tool_jacobian_m_per_rad(&plant.link_lengths_m, 0.0, &(q + qd * h))
+            - tool_jacobian_m_per_rad(&plant.link_lengths_m, 0.0, &(q - qd * h)))
+            / (2.0 * h)
+            * qd;
+        let force = plant.payload_kg * (j * qdd + j_dot_qd + Vector3::new(0.0, 0.0, g));
+        let expected = bare.inverse_dynamics_nm(&state, &qdd) + j.transpose() * force;
+        let got = with_payload.inverse_dynamics_nm(&state, &qdd);
+        worst = worst.max((got - expected).abs().max());
+    }
+    assert!(worst < 1e-7, "{worst}");
+    // The plant's friction, and the nominal arm's.
+    let qd = Vector3::new(0.5, -2.0, 1.0);
+    let f = with_payload.friction_nm(&qd);
+    for i in 0..3 {
+        let want = 3.0 * plant.viscous_friction_nms_per_rad[i] * qd[i]
+            + 0.3 * (qd[i] / plant.coulomb_smoothing_rad_per_s).tanh();
+        assert!((f[i] - want).abs() < 1e-12, "{f:?}");
+    }
+    let nominal = ArmDynamics::new(plant.nominal()).friction_nm(&qd);
+    assert_eq!(nominal, ArmDynamics::new(ArmParams::default()).friction_nm(&qd));
+    assert_eq!(
+        ArmDynamics::new(plant.nominal()).constant_inertia_kgm2(),
+        ArmDynamics::new(ArmParams::default()).constant_inertia_kgm2()
+    );
 }
 
 #[test]

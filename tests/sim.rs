@@ -165,39 +165,94 @@ fn the_shipped_chapter_scenario_file_is_the_default() {
     );
 }
 
-/// A recorded sample is enough to check the dynamics: τ = M·qdd + B·qd + F + G.
+/// A recorded sample is enough to check the dynamics: τ = M·qdd + B·qd + F + G, with the
+/// plant's friction written out independently: `viscous` × q̇ + `coulomb` tanh(q̇/ω_s).
 struct DynamicsCheck {
     dynamics: mm::model::ArmDynamics,
+    viscous: [f64; 3],
+    coulomb: [f64; 3],
     worst_nm: f64,
     worst_friction_nm: f64,
+    first_torque_nm: Option<nalgebra::Vector3<f64>>,
 }
 impl Observer for DynamicsCheck {
     fn plant(&mut self, s: &PlantSample) {
         let tau = self.dynamics.inverse_dynamics_nm(&s.arm, &s.qdd_rad_per_s2);
         self.worst_nm = self.worst_nm.max((tau - s.applied_torque_nm).abs().max());
-        let friction = s
-            .arm
-            .qd_rad_per_s
-            .component_mul(&nalgebra::Vector3::new(0.1, 0.1, 0.05));
+        self.first_torque_nm.get_or_insert(s.applied_torque_nm);
+        let smoothing = self.dynamics.params.coulomb_smoothing_rad_per_s;
+        let friction = nalgebra::Vector3::from_fn(|i, _| {
+            let v = s.arm.qd_rad_per_s[i];
+            self.viscous[i] * v + self.coulomb[i] * (v / smoothing).tanh()
+        });
         self.worst_friction_nm = self
             .worst_friction_nm
             .max((friction - s.friction_torque_nm).abs().max());
     }
 }
 
+/// The nominal plant, and one with a 1 kg payload and 3× viscous plus 0.3 N·m Coulomb friction
+/// the controllers do not know of: in both the recorded τ is exactly the plant's
+/// M q̈ + C + G + F, and the controllers start from the nominal arm's holding torque.
 #[test]
 fn plant_samples_are_consistent_with_the_dynamics() {
+    for (payload_kg, factor, coulomb) in [(0.0, 1.0, None), (1.0, 3.0, Some([0.3; 3]))] {
+        let mut s = Scenario::default();
+        s.timing.duration_s = 2.0;
+        s.arm.payload_kg = payload_kg;
+        s.arm.plant_viscous_friction_factor = factor;
+        s.arm.plant_coulomb_friction_nm = coulomb;
+        let loaded =
+            LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap();
+        let arm = &loaded.scenario.arm;
+        let mut check = DynamicsCheck {
+            dynamics: mm::model::ArmDynamics::new(arm.clone()),
+            viscous: arm.viscous_friction_nms_per_rad.map(|v| v * factor),
+            coulomb: coulomb.unwrap_or(arm.coulomb_friction_nm),
+            worst_nm: 0.0,
+            worst_friction_nm: 0.0,
+            first_torque_nm: None,
+        };
+        mm::sim::run(&loaded, &mut check);
+        assert!(
+            check.worst_nm < 1e-10,
+            "payload {payload_kg}: τ mismatch {}",
+            check.worst_nm
+        );
+        assert!(check.worst_friction_nm < 1e-15, "{}", check.worst_friction_nm);
+        // The first torque is the nominal arm's gravity hold, whatever the payload.
+        let q0 = mm::sim::initial_state(&loaded.scenario).0.q_rad;
+        let nominal_hold = mm::model::ArmDynamics::new(mm::model::ArmParams::default()).gravity_nm(&q0);
+        assert_eq!(
+            check.first_torque_nm.unwrap(),
+            nominal_hold,
+            "payload {payload_kg}"
+        );
+    }
+}
+
+/// A payload in the plant only: the PIDs keep the nominal arm's pole-placement gains, and the
+/// loop still carries the heavier arm to the line (the integrators absorb the extra gravity).
+#[test]
+fn a_payload_the_controllers_do_not_know_is_carried() {
     let mut s = Scenario::default();
-    s.timing.duration_s = 2.0;
+    s.timing.duration_s = 4.0;
+    let nominal_q0 = mm::sim::initial_state(&s).0.q_rad;
+    let nominal = mm::sim::holding_pids(&s, &nominal_q0);
+    s.arm.payload_kg = 1.0;
+    let heavy = mm::sim::holding_pids(&s, &nominal_q0);
+    for (a, b) in nominal.iter().zip(&heavy) {
+        assert_eq!(a.gains, b.gains);
+        assert_eq!(a.state.integral_rad_s, b.state.integral_rad_s);
+    }
     let loaded = LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap();
-    let mut check = DynamicsCheck {
-        dynamics: mm::model::ArmDynamics::new(loaded.scenario.arm.clone()),
-        worst_nm: 0.0,
-        worst_friction_nm: 0.0,
-    };
-    mm::sim::run(&loaded, &mut check);
-    assert!(check.worst_nm < 1e-10, "τ mismatch {}", check.worst_nm);
-    assert!(check.worst_friction_nm < 1e-15);
+    let summary = mm::sim::run(&loaded, &mut mm::sim::NoObserver);
+    assert!(summary.non_finite.is_none());
+    let last = summary.after_settle.max_m;
+    assert!(
+        last.is_finite() && last < 0.05,
+        "max error after settling {last} m"
+    );
 }
 
 /// Collects every plant sample from a given tick on.

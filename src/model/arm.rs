@@ -45,6 +45,43 @@ pub struct ArmParams {
     pub coulomb_smoothing_rad_per_s: f64,
     /// Gravity acts along −z with this magnitude.
     pub gravity_mps2: f64,
+    /// A point mass at the tool (the end of link 3), in the plant only: the controllers keep
+    /// the nominal J of eq. (25)–(27) and hold the arm against the nominal gravity, so a
+    /// payload is model mismatch the precompensator has to absorb (chapter §4). It adds
+    /// m_p l2², 2 m_p l2 l3, m_p l3² to K2, K23, K3 and g m_p l2, g m_p l3 to the gravity
+    /// amplitudes: a point at distance l3 along link 3.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub payload_kg: f64,
+    /// The plant's viscous friction is this factor times `viscous_friction_nms_per_rad`, which
+    /// is what the controllers are told the arm has.
+    #[serde(skip_serializing_if = "is_one")]
+    pub plant_viscous_friction_factor: f64,
+    /// The plant's Coulomb friction, when it differs from `coulomb_friction_nm` (what the
+    /// controllers are told).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plant_coulomb_friction_nm: Option<[f64; 3]>,
+}
+
+// Fields left at their defaults are not written, so that a recording's embedded scenario (and
+// so every golden file) is byte for byte what it was before the fields existed.
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
+}
+
+impl ArmParams {
+    /// The arm the controllers are designed for: no payload, the friction they are told.
+    pub fn nominal(&self) -> ArmParams {
+        ArmParams {
+            payload_kg: 0.0,
+            plant_viscous_friction_factor: 1.0,
+            plant_coulomb_friction_nm: None,
+            ..self.clone()
+        }
+    }
 }
 
 impl Default for ArmParams {
@@ -57,6 +94,9 @@ impl Default for ArmParams {
             coulomb_friction_nm: [0.0; 3],
             coulomb_smoothing_rad_per_s: 0.01,
             gravity_mps2: 9.81,
+            payload_kg: 0.0,
+            plant_viscous_friction_factor: 1.0,
+            plant_coulomb_friction_nm: None,
         }
     }
 }
@@ -80,9 +120,12 @@ pub struct ArmDynamics {
     k2: f64,
     k23: f64,
     k3: f64,
-    /// g (m2 l2/2 + m3 l2) and g m3 l3/2: the gravity torque amplitudes.
+    /// g (m2 l2/2 + m3 l2 + m_p l2) and g (m3 l3/2 + m_p l3): the gravity torque amplitudes.
     g2: f64,
     g3: f64,
+    /// The friction the plant has: viscous per joint, Coulomb per joint.
+    viscous_nms_per_rad: [f64; 3],
+    coulomb_nm: [f64; 3],
 }
 
 /// Sines and cosines of one configuration, shared by M, ∂M, G.
@@ -118,20 +161,26 @@ impl ArmDynamics {
     pub fn new(params: ArmParams) -> Self {
         let [_, l2, l3] = params.link_lengths_m;
         let [m1, m2, m3] = params.link_masses_kg;
+        let mp = params.payload_kg;
         let g = params.gravity_mps2;
+        let factor = params.plant_viscous_friction_factor;
         ArmDynamics {
             i1: 0.5 * m1 * params.link1_radius_m * params.link1_radius_m,
-            k2: m2 * l2 * l2 / 3.0 + m3 * l2 * l2,
-            k23: m3 * l2 * l3,
-            k3: m3 * l3 * l3 / 3.0,
-            g2: g * (0.5 * m2 * l2 + m3 * l2),
-            g3: g * 0.5 * m3 * l3,
+            k2: m2 * l2 * l2 / 3.0 + m3 * l2 * l2 + mp * l2 * l2,
+            k23: m3 * l2 * l3 + 2.0 * mp * l2 * l3,
+            k3: m3 * l3 * l3 / 3.0 + mp * l3 * l3,
+            g2: g * (0.5 * m2 * l2 + m3 * l2 + mp * l2),
+            g3: g * (0.5 * m3 * l3 + mp * l3),
+            viscous_nms_per_rad: params.viscous_friction_nms_per_rad.map(|v| v * factor),
+            coulomb_nm: params
+                .plant_coulomb_friction_nm
+                .unwrap_or(params.coulomb_friction_nm),
             params,
         }
     }
 
     /// J_i of eq. (25): the configuration-independent (Fourier mean) part of M_ii, the inertia
-    /// the pole-placement gains are designed for.
+    /// the pole-placement gains are designed for (build from [`ArmParams::nominal`] for that).
     pub fn constant_inertia_kgm2(&self) -> [f64; 3] {
         [
             self.i1 + 0.5 * self.k2 + 0.5 * self.k3,
@@ -188,15 +237,15 @@ impl ArmDynamics {
 
     /// F(θ̇) of eq. (3).
     pub fn friction_nm(&self, qd_rad_per_s: &Vector3<f64>) -> Vector3<f64> {
-        let p = &self.params;
+        let smoothing = self.params.coulomb_smoothing_rad_per_s;
         Vector3::from_fn(|i, _| {
             let v = qd_rad_per_s[i];
-            let coulomb = if p.coulomb_friction_nm[i] == 0.0 {
+            let coulomb = if self.coulomb_nm[i] == 0.0 {
                 0.0
             } else {
-                p.coulomb_friction_nm[i] * tanh(v / p.coulomb_smoothing_rad_per_s)
+                self.coulomb_nm[i] * tanh(v / smoothing)
             };
-            p.viscous_friction_nms_per_rad[i] * v + coulomb
+            self.viscous_nms_per_rad[i] * v + coulomb
         })
     }
 
@@ -253,7 +302,8 @@ impl ArmDynamics {
         let z1 = 0.5 * l1;
         let z2 = l1 - 0.5 * l2 * t.s2;
         let z3 = l1 - l2 * t.s2 - 0.5 * l3 * t.s23;
-        p.gravity_mps2 * (m1 * z1 + m2 * z2 + m3 * z3)
+        let z_tool = l1 - l2 * t.s2 - l3 * t.s23;
+        p.gravity_mps2 * (m1 * z1 + m2 * z2 + m3 * z3 + p.payload_kg * z_tool)
     }
 
     /// One classical RK4 step of length `dt_s` with the torque held constant over the step.
