@@ -51,7 +51,11 @@ pub(crate) fn png(
     output.commit()
 }
 
-/// The range of values with a margin, never empty.
+/// The range of values with a margin, never narrower than what the quantity means something
+/// at: a millionth of its unit (figures are in m, rad and s) or 1e-4 of its magnitude. Data
+/// that varies by rounding only (Figure 16's θ1 wobbling by 1e-13 rad on a start along the
+/// line) then draws as the flat line it is, on ticks that say where it sits, instead of as
+/// noise blown up to the full height on ten ticks that all read "0.0".
 fn span(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
@@ -61,8 +65,31 @@ fn span(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
     if !lo.is_finite() {
         return -1.0..1.0;
     }
-    let pad = ((hi - lo) * 0.05).max(1e-9 * lo.abs().max(1.0)).max(1e-12);
+    let mid = 0.5 * (lo + hi);
+    let least = (1e-4 * mid.abs()).max(1e-6);
+    if hi - lo < least {
+        return (mid - 0.5 * least)..(mid + 0.5 * least);
+    }
+    let pad = (hi - lo) * 0.05;
     (lo - pad)..(hi + pad)
+}
+
+/// A tick label for `v` on an axis `width` wide: as many decimals as the finest tick step
+/// plotters may choose (a tenth of the width) needs to tell neighbours apart, and scientific
+/// notation where that would take more than six.
+fn tick_text(v: f64, width: f64) -> String {
+    let step = (width / 10.0).max(f64::MIN_POSITIVE);
+    let decimals = (-step.log10()).ceil().max(0.0) as i32;
+    // A tick within rounding of zero reads "0", not "-0.00".
+    if v.abs() < 0.5 * step {
+        return "0".into();
+    }
+    if decimals <= 6 {
+        format!("{v:.*}", decimals as usize)
+    } else {
+        let magnitude = v.abs().max(step).log10().floor() as i32;
+        format!("{v:.*e}", (decimals + magnitude).max(1) as usize)
+    }
 }
 
 struct Series<'a> {
@@ -104,16 +131,20 @@ fn line_chart(
         xr = (cx - s * f64::from(w) / 2.0)..(cx + s * f64::from(w) / 2.0);
         yr = (cy - s * f64::from(h) / 2.0)..(cy + s * f64::from(h) / 2.0);
     }
+    let (xr_width, yr_width) = (xr.end - xr.start, yr.end - yr.start);
     let mut chart = ChartBuilder::on(area)
         .caption(title, (FONT, 22))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(80)
         .build_cartesian_2d(xr, yr)?;
+    let (x_width, y_width) = (xr_width, yr_width);
     chart
         .configure_mesh()
         .x_desc(x_desc)
         .y_desc(y_desc)
+        .x_label_formatter(&|v| tick_text(*v, x_width))
+        .y_label_formatter(&|v| tick_text(*v, y_width))
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 16))
         .draw()?;
@@ -344,6 +375,96 @@ fn axes_3d(chart: &mut Chart3d, yaw_rad: f64, pitch_rad: f64, scale: f64) -> Dra
     Ok(())
 }
 
+/// Titles for a 3D chart's axes, in plotters' axis order (first horizontal, vertical, second
+/// horizontal): plotters 0.3 draws a 3D chart's ticks but no axis titles. Each title goes beside
+/// the edge plotters draws that axis's ticks on, found the way plotters 0.3.7 finds it
+/// (`Cartesian3d` `draw_axis_panel` and `draw_axis`): every axis has a back panel at the end
+/// whose corner is deeper; an axis is drawn on one of the edges its two neighbours' panels
+/// share with it, the least deep, then the highest on screen; its labels point away from the
+/// plotting area's middle, horizontally or vertically, whichever is more across the edge. A
+/// horizontal axis's title sits past the middle of its labels, the vertical one's level with the top
+/// of its edge. (Titles at an axis's far end land next to the other axis's ticks.)
+fn axis_titles_3d(
+    root: &DrawingArea<BitMapBackend, Shift>,
+    chart: &Chart3d,
+    ranges: [(f64, f64); 3],
+    titles: [&str; 3],
+) -> Draw {
+    let coord = chart.as_coord_spec();
+    let px = |p: [f64; 3]| coord.translate(&(p[0], p[1], p[2]));
+    let depth = |p: [f64; 3]| coord.projected_depth(&p[0], &p[1], &p[2]);
+    let lo = [ranges[0].0, ranges[1].0, ranges[2].0];
+    let panel = |i: usize| {
+        let mut c = lo;
+        c[i] = ranges[i].1;
+        if depth(lo) >= depth(c) {
+            ranges[i].0
+        } else {
+            ranges[i].1
+        }
+    };
+    let (x_pixels, y_pixels) = chart.plotting_area().get_pixel_range();
+    let middle = (
+        (x_pixels.start + x_pixels.end) / 2,
+        (y_pixels.start + y_pixels.end) / 2,
+    );
+    let style = (FONT, 17)
+        .into_text_style(root)
+        .pos(plotters::style::text_anchor::Pos::new(
+            plotters::style::text_anchor::HPos::Center,
+            plotters::style::text_anchor::VPos::Center,
+        ));
+    for (axis, title) in titles.iter().enumerate() {
+        let mut edges = Vec::new();
+        for i in (0..3).filter(|&i| i != axis) {
+            let j = 3 - axis - i;
+            for end_j in [ranges[j].0, ranges[j].1] {
+                let mut start = lo;
+                start[i] = panel(i);
+                start[j] = end_j;
+                start[axis] = ranges[axis].0;
+                let mut end = start;
+                end[axis] = ranges[axis].1;
+                edges.push((start, end));
+            }
+        }
+        let (start, end) = edges
+            .into_iter()
+            .min_by_key(|&(s, e)| (depth(s) + depth(e), px(s).1 + px(e).1))
+            .expect("four candidate edges");
+        let (begin, finish) = (px(start), px(end));
+        let along = (finish.0 - begin.0, finish.1 - begin.1);
+        let x_dir = if begin.0 < middle.0 { -1 } else { 1 };
+        let y_dir = if begin.1 < middle.1 { -1 } else { 1 };
+        let place = if axis == 1 {
+            // The vertical axis: level with the top of its edge, past its labels' width (its
+            // top end may meet another axis's last label).
+            let top = if finish.1 < begin.1 { finish } else { begin };
+            (top.0 + x_dir * 62, top.1 - 14)
+        } else {
+            let mid = ((begin.0 + finish.0) / 2, (begin.1 + finish.1) / 2);
+            // The side the labels are on, and how far they reach: their width when they stand
+            // beside the edge, their height when above or below it.
+            let (dir, reach) = if (x_dir * along.0).abs() < (y_dir * along.1).abs() {
+                ((x_dir, 0), 75.0)
+            } else {
+                ((0, y_dir), 48.0)
+            };
+            // Out along the edge's normal on the labels' side, so a slanted edge's title clears
+            // the labels of its neighbouring ticks too.
+            let (ax, ay) = (f64::from(along.0), f64::from(along.1));
+            let norm = ax.hypot(ay).max(1.0);
+            let (mut nx, mut ny) = (-ay / norm, ax / norm);
+            if nx * f64::from(dir.0) + ny * f64::from(dir.1) < 0.0 {
+                (nx, ny) = (-nx, -ny);
+            }
+            (mid.0 + (nx * reach) as i32, mid.1 + (ny * reach) as i32)
+        };
+        root.draw(&Text::new(title.to_string(), place, style.clone()))?;
+    }
+    Ok(())
+}
+
 /// Figure 20 (the X–Y–Z paths) and, with `robot`, Figure 21: the same in perspective with the
 /// mobile manipulator drawn at a few instants.
 fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, f: &Figures, path: &[Sample], robot: bool) -> Draw {
@@ -367,12 +488,21 @@ fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, f: &Figures, path: &[Samp
         "Figure 20: X–Y–Z paths"
     };
     // plotters' 3D charts have their second axis vertical: (x, z, y) puts world z up.
+    // Figure 21's steeper view lifts the box's top corner towards the title: a smaller scale
+    // keeps its ticks and the vertical axis's title clear of it.
+    let ranges = [(xr.start, xr.end), (zr.start, zr.end), (yr.start, yr.end)];
     let mut chart = ChartBuilder::on(root)
         .caption(title, (FONT, 22))
         .margin(20)
         .margin_top(60)
         .build_cartesian_3d(xr, zr, yr)?;
-    axes_3d(&mut chart, -0.5, if robot { 0.45 } else { 0.3 }, 0.85)?;
+    axes_3d(
+        &mut chart,
+        -0.5,
+        if robot { 0.45 } else { 0.3 },
+        if robot { 0.7 } else { 0.8 },
+    )?;
+    axis_titles_3d(root, &chart, ranges, ["x [m]", "z [m]", "y [m]"])?;
     // World (x, y, z) as plotters' (x, z, y).
     let paths = [
         (
@@ -599,12 +729,53 @@ pub fn control_surface(rules: &crate::scenario::RuleBase, path: &Path, resolutio
             HSLColor(0.66 * (1.0 - u), 0.75, 0.5).mix(0.85).filled()
         };
         chart.draw_series(SurfaceSeries::xoz(grid(r0), grid(r1), eval).style_func(&style))?;
-        let label = (FONT, 16).into_text_style(root);
-        chart.draw_series([
-            Text::new(format!("{in0} →"), (r0.1, lo, r1.0), label.clone()),
-            Text::new(format!("{in1} →"), (r0.0, lo, r1.1), label.clone()),
-            Text::new(format!("{out_name} ↑"), (r0.0, hi, r1.0), label.clone()),
-        ])?;
+        axis_titles_3d(root, &chart, [r0, (lo, hi), r1], [&in0, &out_name, &in1])?;
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plotters::coord::ranged1d::Ranged;
+
+    /// The labels plotters would print on an axis over `values`: its own tick choice
+    /// (`key_points` of the same range) through our formatter.
+    fn labels(values: &[f64]) -> (Vec<f64>, Vec<String>) {
+        let range = span(values.iter().copied());
+        let width = range.end - range.start;
+        let ticks = RangedCoordf64::from(range).key_points(10);
+        let text = ticks.iter().map(|v| tick_text(*v, width)).collect();
+        (ticks, text)
+    }
+
+    #[test]
+    fn an_axis_of_barely_varying_data_has_distinct_ticks_that_read_back() {
+        for values in [
+            vec![1e-12, -1e-12, 3e-13],       // Figure 16 on a start along the line
+            vec![1.529_000_000_000_1, 1.529], // a joint that holds still
+            vec![0.785_398_163_397_448_3; 3], // exactly constant
+            vec![-2.0, 3.5],                  // an ordinary range
+            vec![0.0, 2e-4],                  // a fifth of a millimetre
+            vec![5.0, 5.0 + 1e-9],            // metres, nanometre noise
+            vec![-1234.5, -1234.5],           // large magnitude
+            vec![-1.8e-4, 1e-5],              // an error axis that ends just above zero
+        ] {
+            let (ticks, text) = labels(&values);
+            assert!(ticks.len() >= 3, "{values:?}: {ticks:?}");
+            let mut sorted = text.clone();
+            sorted.sort();
+            sorted.dedup();
+            assert_eq!(sorted.len(), text.len(), "{values:?}: {text:?}");
+            let step = ticks[1] - ticks[0];
+            for (t, s) in ticks.iter().zip(&text) {
+                let read: f64 = s.parse().unwrap();
+                assert!((read - t).abs() <= 0.5 * step, "{values:?}: {s} for {t}");
+                assert!(!s.starts_with("-0") || read != 0.0, "{values:?}: {s}");
+            }
+            // The data lies inside the axis.
+            let range = span(values.iter().copied());
+            assert!(values.iter().all(|v| range.contains(v)), "{values:?}: {range:?}");
+        }
+    }
 }
