@@ -752,14 +752,14 @@ mod tests {
     #[test]
     fn an_axis_of_barely_varying_data_has_distinct_ticks_that_read_back() {
         for values in [
-            vec![1e-12, -1e-12, 3e-13],       // Figure 16 on a start along the line
-            vec![1.529_000_000_000_1, 1.529], // a joint that holds still
-            vec![0.785_398_163_397_448_3; 3], // exactly constant
-            vec![-2.0, 3.5],                  // an ordinary range
-            vec![0.0, 2e-4],                  // a fifth of a millimetre
-            vec![5.0, 5.0 + 1e-9],            // metres, nanometre noise
-            vec![-1234.5, -1234.5],           // large magnitude
-            vec![-1.8e-4, 1e-5],              // an error axis that ends just above zero
+            vec![1e-12, -1e-12, 3e-13],           // Figure 16 on a start along the line
+            vec![1.529_000_000_000_1, 1.529],     // a joint that holds still
+            vec![std::f64::consts::FRAC_PI_4; 3], // exactly constant
+            vec![-2.0, 3.5],                      // an ordinary range
+            vec![0.0, 2e-4],                      // a fifth of a millimetre
+            vec![5.0, 5.0 + 1e-9],                // metres, nanometre noise
+            vec![-1234.5, -1234.5],               // large magnitude
+            vec![-1.8e-4, 1e-5],                  // an error axis that ends just above zero
         ] {
             let (ticks, text) = labels(&values);
             assert!(ticks.len() >= 3, "{values:?}: {ticks:?}");
