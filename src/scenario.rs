@@ -595,12 +595,26 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
     validate_reach(&c, s)
 }
 
+/// Shortest arm period a scenario may ask for.
+pub const MIN_ARM_PERIOD_NANOS: u64 = 10_000;
+
+/// Most arm steps one run may take: about 15 s of simulation on one core and a 6 GB recording.
+pub const MAX_ARM_STEPS: f64 = 1e7;
+
 /// Periods, duration and epoch.
 fn validate_timing(c: &Checker, s: &Scenario) -> Result<()> {
     let t = &s.timing;
     c.positive("timing.duration_s", t.duration_s)?;
-    if t.arm_period_nanos == 0 {
-        return Err(c.err("timing.arm_period_nanos", "must be positive".into()));
+    // 10 µs to 1 s: finer steps than 100 kHz are no arm controller's, and a 1 ns step (a fuzz
+    // finding) turned 20 s into 2·10¹⁰ steps, hours of simulation that looked like a hang.
+    if !(MIN_ARM_PERIOD_NANOS..=1_000_000_000).contains(&t.arm_period_nanos) {
+        return Err(c.err(
+            "timing.arm_period_nanos",
+            format!(
+                "must be between {MIN_ARM_PERIOD_NANOS} and 1000000000, got {}",
+                t.arm_period_nanos
+            ),
+        ));
     }
     c.multiple_of_arm_period(
         "timing.coordinator_period_nanos",
@@ -613,8 +627,12 @@ fn validate_timing(c: &Checker, s: &Scenario) -> Result<()> {
             "must not be 0 (Foxglove treats 0 as no time)".into(),
         ));
     }
-    if t.duration_s * 1e9 / t.arm_period_nanos as f64 > 1e10 {
-        return Err(c.err("timing.duration_s", "more than 1e10 arm steps".into()));
+    let steps = t.duration_s * 1e9 / t.arm_period_nanos as f64;
+    if steps > MAX_ARM_STEPS {
+        return Err(c.err(
+            "timing.duration_s",
+            format!("{steps:.3e} arm steps; a run may have at most {MAX_ARM_STEPS:e} (2.8 h at 1 kHz)"),
+        ));
     }
     Ok(())
 }

@@ -346,7 +346,7 @@ fn millions_of_tiny_messages_keep_every_reader_under_100_mb() {
 }
 
 /// The inputs the fuzz targets once failed on (fixtures/fuzz/TARGET/, fuzz/README.md): each
-/// keeps every reader's contract now. `oom-*` under mcap_read claimed inner lengths of
+/// keeps every tool's contract now. `oom-*` under mcap_read claimed inner lengths of
 /// gigabytes and drove the walker to allocate them.
 #[test]
 fn inputs_the_fuzzers_found_keep_the_contract() {
@@ -362,6 +362,19 @@ fn inputs_the_fuzzers_found_keep_the_contract() {
             let (o, peak) = run(tool, &[input]);
             check(tool, &o, peak, input, &[1, 2, 3], &input.display().to_string());
         }
+    }
+    // scenario_toml's slow unit: a 1 ns arm period that parsed, validated and turned 20 s into
+    // 2·10¹⁰ steps. Refused by name now, before anything runs.
+    let dir = fixtures().join("fuzz/scenario_toml");
+    let out = scratch("fuzz-scenarios").join("out.mcap");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let input = entry.unwrap().path();
+        let (o, peak) = run(
+            "mm-record",
+            &[Path::new("--scenario"), &input, Path::new("--out"), &out],
+        );
+        check("mm-record", &o, peak, &input, &[2], &input.display().to_string());
+        assert!(String::from_utf8_lossy(&o.stderr).contains("timing.arm_period_nanos"));
     }
 }
 
