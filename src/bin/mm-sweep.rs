@@ -1,0 +1,131 @@
+//! mm-sweep: one scenario over a grid of its keys and rule bases, every run held to limits.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use mm::regress::Shard;
+use mm::sweep::{self, Summary, Sweep, SweepOptions};
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Run a scenario over a grid of its keys and rule bases; hold every run to limits",
+    args_conflicts_with_subcommands = true
+)]
+struct Args {
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// The sweep file (TOML: base, [axes], [rulebases], [limits]).
+    sweep: Option<PathBuf>,
+    /// Directory for run-NNNN.mcap, summary.json and summary.csv.
+    #[arg(long, default_value = "sweep-out")]
+    out: PathBuf,
+    /// Write no recordings (the summary still is).
+    #[arg(long)]
+    no_record: bool,
+    /// Worker threads (the results do not depend on it); all cores by default.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Run slice I of N (0-based): the runs whose grid index is I modulo N.
+    #[arg(long, value_parser = Shard::parse)]
+    shard: Option<Shard>,
+    /// Also write the summary JSON here (for `mm-sweep merge`).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Refuse a grid larger than this.
+    #[arg(long, default_value_t = sweep::DEFAULT_MAX_RUNS)]
+    max_runs: usize,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Join shard summaries into the whole sweep's; exit status as for the whole sweep.
+    Merge {
+        #[arg(required = true)]
+        reports: Vec<PathBuf>,
+        /// Directory for the merged summary.json and summary.csv.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn read_summary(path: &Path) -> anyhow::Result<(PathBuf, Summary)> {
+    let text = mm::error::read_text(path)?;
+    let summary = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
+    Ok((path.to_path_buf(), summary))
+}
+
+/// summary.json and summary.csv into `dir`, each whole or not at all.
+fn write_summary(summary: &Summary, dir: &Path, extra: Option<&Path>) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| mm::Error::io(dir, e))?;
+    let json = serde_json::to_string_pretty(summary)? + "\n";
+    mm::fsutil::write_output(&dir.join("summary.json"), true, "--out", json.as_bytes())?;
+    mm::fsutil::write_output(
+        &dir.join("summary.csv"),
+        true,
+        "--out",
+        sweep::csv(summary).as_bytes(),
+    )?;
+    if let Some(path) = extra {
+        mm::fsutil::write_output(path, true, "--report", json.as_bytes())?;
+    }
+    Ok(())
+}
+
+fn print(summary: &Summary, json: bool) -> anyhow::Result<()> {
+    if json {
+        mm::outln!("{}", serde_json::to_string_pretty(summary)?)?;
+    } else {
+        mm::out!("{}", sweep::text(summary))?;
+    }
+    Ok(())
+}
+
+fn run(args: Args) -> anyhow::Result<u8> {
+    if let Some(Command::Merge { reports, out, json }) = args.command {
+        let parts = reports
+            .iter()
+            .map(|p| read_summary(p))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let merged = sweep::merge(&parts)?;
+        if let Some(dir) = &out {
+            write_summary(&merged, dir, None)?;
+        }
+        print(&merged, json)?;
+        return Ok(merged.exit_code());
+    }
+    let Some(path) = args.sweep else {
+        anyhow::bail!("a sweep file is needed (mm-sweep SWEEP.toml; see --help)");
+    };
+    let sweep = Sweep::load(&path, args.max_runs)?;
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let summary = sweep.run(&SweepOptions {
+        out_dir: (!args.no_record).then(|| args.out.clone()),
+        threads,
+        shard: args.shard,
+        progress: !args.json && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    })?;
+    write_summary(&summary, &args.out, args.report.as_deref())?;
+    print(&summary, args.json)?;
+    Ok(summary.exit_code())
+}
+
+fn main() -> ExitCode {
+    let args = match mm::cli::parse_args::<Args>("mm-sweep") {
+        Ok(args) => args,
+        Err(code) => return code,
+    };
+    match run(args) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => mm::cli::failure("mm-sweep", &*e),
+    }
+}

@@ -1,0 +1,808 @@
+//! `mm-sweep`: one scenario run over a grid of its own keys, rule-base sets as one more axis,
+//! every run's metrics held against limits (ARCHITECTURE.md "Sweeps").
+//!
+//! A sweep file names a base scenario, `[axes]` (a dotted scenario key with a list of values,
+//! or a named zipped group whose values are tables of dotted keys that change together),
+//! optional `[rulebases]` (named sets of `arm`/`platform` rule bases: the `rulebases` axis) and
+//! `[limits]` (upper bounds, or `{ min, max }`, on any metric key of `mm-analyze --json`). The
+//! runs are the cartesian product of the axes in key order. Each run is recorded to memory,
+//! analysed from those bytes exactly as `mm-analyze` would, and written out only if asked.
+//! Runs are independent, so they are handed to threads by index and their results stored by
+//! index: the summary and every file are the same bytes for any `--threads` and any sharding.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::regress::Shard;
+use crate::scenario::{LoadedScenario, RuleOverrides, Scenario};
+
+/// Identifies the summary format, for `mm-sweep merge`.
+pub const SUMMARY_FORMAT: &str = "mm-sweep/1";
+
+/// Largest grid run unless `--max-runs` says otherwise.
+pub const DEFAULT_MAX_RUNS: usize = 10_000;
+
+/// Metrics every summary reports besides those with limits.
+const REPORTED: [&str; 4] = [
+    "ee_error_after_settle.rms_m",
+    "ee_error_after_settle.max_m",
+    "ee_error_whole_run.max_m",
+    "platform_final_error_m",
+];
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepToml {
+    /// The base scenario, relative to the sweep file; the built-in default when absent.
+    base: Option<PathBuf>,
+    /// Dotted keys set on the base for every run.
+    #[serde(default)]
+    set: toml::Table,
+    #[serde(default)]
+    axes: toml::Table,
+    #[serde(default)]
+    rulebases: BTreeMap<String, RuleSetToml>,
+    #[serde(default)]
+    limits: BTreeMap<String, LimitToml>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RuleSetToml {
+    arm: Option<PathBuf>,
+    platform: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+enum LimitToml {
+    Max(f64),
+    Range { min: Option<f64>, max: Option<f64> },
+}
+
+/// One axis: its name and, per value, the dotted keys it sets (and, for the rule-base axis,
+/// the set it names).
+#[derive(Debug, Clone)]
+struct Axis {
+    name: String,
+    values: Vec<AxisValue>,
+}
+
+#[derive(Debug, Clone)]
+struct AxisValue {
+    /// How the value reads in the summary.
+    label: serde_json::Value,
+    keys: Vec<(String, toml::Value)>,
+    rules: Option<RuleOverrides>,
+}
+
+/// A bound on one metric.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Limit {
+    /// Smallest value allowed.
+    pub min: Option<f64>,
+    /// Largest value allowed.
+    pub max: Option<f64>,
+}
+
+/// A parsed sweep: its runs and limits.
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    /// The sweep file.
+    pub path: PathBuf,
+    base: Scenario,
+    base_dir: Option<PathBuf>,
+    axes: Vec<Axis>,
+    /// Limits by metric key.
+    pub limits: BTreeMap<String, Limit>,
+    text: String,
+}
+
+/// Options of one sweep run.
+#[derive(Debug, Clone, Default)]
+pub struct SweepOptions {
+    /// Where each run's MCAP goes (`run-NNNN.mcap`); none written when `None`.
+    pub out_dir: Option<PathBuf>,
+    /// Worker threads (at least 1).
+    pub threads: usize,
+    /// Run only this slice of the grid.
+    pub shard: Option<Shard>,
+    /// Print progress to stderr.
+    pub progress: bool,
+}
+
+/// One run's axis values and metrics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    /// Position in the grid.
+    pub index: usize,
+    /// Axis name → the value this run took.
+    pub axes: BTreeMap<String, serde_json::Value>,
+    /// Flattened `mm-analyze --json` metrics (numbers only), by dotted key.
+    pub metrics: BTreeMap<String, f64>,
+    /// The run's recording, when one was written.
+    pub file: Option<PathBuf>,
+    /// Why the run failed, if it did.
+    pub error: Option<String>,
+}
+
+/// Worst and median of one metric over the runs that share one axis value.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Aggregate {
+    /// The largest value.
+    pub worst: f64,
+    /// The median (mean of the middle two for an even count).
+    pub median: f64,
+    /// Runs it covers.
+    pub runs: usize,
+}
+
+/// A broken limit.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Violation {
+    /// The run.
+    pub index: usize,
+    /// Its axis values.
+    pub axes: BTreeMap<String, serde_json::Value>,
+    /// The metric.
+    pub metric: String,
+    /// Its value (NaN written as null when the run has none).
+    pub value: Option<f64>,
+    /// The bound it broke.
+    pub limit: Limit,
+}
+
+/// `summary.json`: the runs, the per-axis aggregates and the broken limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// [`SUMMARY_FORMAT`].
+    pub format: String,
+    /// The sweep file as given.
+    pub sweep: PathBuf,
+    /// Runs in the whole grid.
+    pub grid_runs: usize,
+    /// Axis names, in grid order.
+    pub axes: Vec<String>,
+    /// The limits.
+    pub limits: BTreeMap<String, Limit>,
+    /// The runs this summary holds, by index.
+    pub runs: Vec<RunResult>,
+    /// Axis → value (as text) → metric → aggregate.
+    pub aggregates: BTreeMap<String, BTreeMap<String, BTreeMap<String, Aggregate>>>,
+    /// Every broken limit, by run then metric.
+    pub violations: Vec<Violation>,
+}
+
+impl Summary {
+    /// 0 when every run ran and met every limit; 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        let failed = self.runs.iter().any(|r| r.error.is_some());
+        u8::from(failed || !self.violations.is_empty())
+    }
+}
+
+fn line_of(text: &str, needle: &str) -> usize {
+    text.lines().position(|l| l.contains(needle)).map_or(1, |k| k + 1)
+}
+
+impl Sweep {
+    /// Reads and checks a sweep file: keys that exist, values that validate for every run,
+    /// limits on metrics that exist, a grid no larger than `max_runs`.
+    pub fn load(path: &Path, max_runs: usize) -> Result<Sweep> {
+        let text = crate::error::read_text(path)?;
+        let file: SweepToml = crate::error::parse_toml(&text, path)?;
+        let dir = path.parent().map(Path::to_path_buf);
+        let resolve = |p: &Path| match &dir {
+            Some(d) if p.is_relative() => d.join(p),
+            _ => p.to_path_buf(),
+        };
+        let (base, base_dir) = match &file.base {
+            Some(b) => {
+                let b = resolve(b);
+                let base_text = crate::error::read_text(&b)?;
+                (
+                    crate::scenario::parse_scenario(&base_text, &b)?,
+                    b.parent().map(Path::to_path_buf),
+                )
+            }
+            None => (Scenario::default(), None),
+        };
+        let invalid = |line: usize, message: String| Error::Parse {
+            path: path.to_path_buf(),
+            line,
+            column: 1,
+            message,
+        };
+        let mut base = base;
+        for (key, value) in &file.set {
+            base =
+                apply(&base, key, value).map_err(|m| invalid(line_of(&text, key), format!("[set]: {m}")))?;
+        }
+        let mut axes = Vec::new();
+        for (name, values) in &file.axes {
+            let line = line_of(&text, name);
+            let toml::Value::Array(values) = values else {
+                return Err(invalid(line, format!("axis `{name}`: expected a list of values")));
+            };
+            if values.is_empty() {
+                return Err(invalid(line, format!("axis `{name}` has no values")));
+            }
+            let zipped = values.iter().all(|v| v.is_table());
+            let mut out = Vec::new();
+            for v in values {
+                let keys = if zipped {
+                    let t = v.as_table().expect("checked");
+                    t.iter().map(|(k, v)| (k.clone(), v.clone())).collect()
+                } else {
+                    vec![(name.clone(), v.clone())]
+                };
+                out.push(AxisValue {
+                    label: serde_json::to_value(v).unwrap_or(serde_json::Value::Null),
+                    keys,
+                    rules: None,
+                });
+            }
+            axes.push(Axis {
+                name: name.clone(),
+                values: out,
+            });
+        }
+        if !file.rulebases.is_empty() {
+            let values = file
+                .rulebases
+                .iter()
+                .map(|(name, set)| AxisValue {
+                    label: serde_json::Value::String(name.clone()),
+                    keys: Vec::new(),
+                    rules: Some(RuleOverrides {
+                        precompensator: set.arm.as_deref().map(resolve),
+                        platform: set.platform.as_deref().map(resolve),
+                    }),
+                })
+                .collect();
+            axes.push(Axis {
+                name: "rulebases".into(),
+                values,
+            });
+        }
+        let runs = axes
+            .iter()
+            .try_fold(1usize, |n, a| n.checked_mul(a.values.len()))
+            .unwrap_or(usize::MAX);
+        if runs > max_runs {
+            return Err(Error::invalid(
+                path,
+                "axes",
+                format!("the grid has {runs} runs, more than --max-runs {max_runs}"),
+            ));
+        }
+        let limits = file
+            .limits
+            .iter()
+            .map(|(k, l)| {
+                let limit = match *l {
+                    LimitToml::Max(max) => Limit {
+                        min: None,
+                        max: Some(max),
+                    },
+                    LimitToml::Range { min, max } => Limit { min, max },
+                };
+                (k.clone(), limit)
+            })
+            .collect();
+        let sweep = Sweep {
+            path: path.to_path_buf(),
+            base,
+            base_dir,
+            axes,
+            limits,
+            text,
+        };
+        // Every key of every axis value, on the base, before anything runs: a bad key is named
+        // with its line, a bad value with the run's axis values and the field.
+        for axis in &sweep.axes {
+            for value in &axis.values {
+                for (key, v) in &value.keys {
+                    apply(&sweep.base, key, v).map_err(|m| invalid(line_of(&sweep.text, key), m))?;
+                }
+            }
+        }
+        for index in 0..runs {
+            sweep.loaded(index)?;
+        }
+        sweep.check_limits()?;
+        Ok(sweep)
+    }
+
+    /// Runs in the grid.
+    pub fn len(&self) -> usize {
+        self.axes.iter().map(|a| a.values.len()).product()
+    }
+
+    /// Whether the grid is empty (it never is: every axis has a value).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Axis value indices of run `index`: the last axis varies fastest.
+    fn coordinates(&self, mut index: usize) -> Vec<usize> {
+        let mut out = vec![0; self.axes.len()];
+        for (k, axis) in self.axes.iter().enumerate().rev() {
+            out[k] = index % axis.values.len();
+            index /= axis.values.len();
+        }
+        out
+    }
+
+    /// The axis values of run `index`, for the summary.
+    fn labels(&self, index: usize) -> BTreeMap<String, serde_json::Value> {
+        self.axes
+            .iter()
+            .zip(self.coordinates(index))
+            .map(|(a, k)| (a.name.clone(), a.values[k].label.clone()))
+            .collect()
+    }
+
+    /// Run `index`'s scenario, validated, with its rule bases loaded.
+    fn loaded(&self, index: usize) -> Result<LoadedScenario> {
+        let mut scenario = self.base.clone();
+        let mut rules = RuleOverrides::default();
+        for (axis, k) in self.axes.iter().zip(self.coordinates(index)) {
+            let value = &axis.values[k];
+            for (key, v) in &value.keys {
+                scenario = apply(&scenario, key, v).map_err(|m| Error::invalid(&self.path, "axes", m))?;
+            }
+            if let Some(r) = &value.rules {
+                rules = r.clone();
+            }
+        }
+        scenario.name = format!("{}-{index:04}", scenario.name);
+        let origin = PathBuf::from(format!("{}#{index}", self.path.display()));
+        LoadedScenario::from_scenario(scenario, origin, self.base_dir.as_deref(), &rules).map_err(|e| {
+            let values = serde_json::to_string(&self.labels(index)).unwrap_or_default();
+            Error::invalid(&self.path, format!("run {index} {values}"), e.to_string())
+        })
+    }
+
+    /// Limits must name metrics a run reports: checked on a 10 ms run of the first grid point.
+    fn check_limits(&self) -> Result<()> {
+        if self.limits.is_empty() {
+            return Ok(());
+        }
+        let mut loaded = self.loaded(0)?;
+        loaded.scenario.timing.duration_s = 0.01;
+        loaded.scenario.task.move_duration_s = loaded.scenario.task.move_duration_s.min(0.01);
+        let metrics = metrics_of(&loaded, &self.path)?.0;
+        for key in self.limits.keys() {
+            if !metrics.contains_key(key) {
+                let known: Vec<&str> = metrics.keys().map(String::as_str).take(12).collect();
+                return Err(Error::Parse {
+                    path: self.path.clone(),
+                    line: line_of(&self.text, key),
+                    column: 1,
+                    message: format!(
+                        "[limits]: no metric `{key}` (mm-analyze --json keys, dotted: {}, …)",
+                        known.join(", ")
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Runs the grid (or its shard) and summarises it.
+    pub fn run(&self, options: &SweepOptions) -> Result<Summary> {
+        let indices: Vec<usize> = (0..self.len())
+            .filter(|i| options.shard.is_none_or(|s| s.contains(*i)))
+            .collect();
+        if let Some(dir) = &options.out_dir {
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        let next = AtomicUsize::new(0);
+        let done = AtomicUsize::new(0);
+        let threads = options.threads.max(1).min(indices.len().max(1));
+        let mut results: Vec<Option<RunResult>> = vec![None; indices.len()];
+        std::thread::scope(|scope| {
+            let workers: Vec<_> = (0..threads)
+                .map(|_| {
+                    scope.spawn(|| {
+                        let mut mine = Vec::new();
+                        loop {
+                            let k = next.fetch_add(1, Ordering::Relaxed);
+                            let Some(&index) = indices.get(k) else {
+                                break;
+                            };
+                            mine.push((k, self.run_one(index, options)));
+                            let finished = done.fetch_add(1, Ordering::Relaxed) + 1;
+                            if options.progress {
+                                progress(finished, indices.len());
+                            }
+                        }
+                        mine
+                    })
+                })
+                .collect();
+            for w in workers {
+                for (k, r) in w.join().expect("a sweep worker does not panic") {
+                    results[k] = Some(r);
+                }
+            }
+        });
+        if options.progress {
+            eprintln!();
+        }
+        let runs = results.into_iter().map(|r| r.expect("every run ran")).collect();
+        Ok(summarise(
+            self.path.clone(),
+            self.len(),
+            self.axes.iter().map(|a| a.name.clone()).collect(),
+            self.limits.clone(),
+            runs,
+        ))
+    }
+
+    fn run_one(&self, index: usize, options: &SweepOptions) -> RunResult {
+        let mut result = RunResult {
+            index,
+            axes: self.labels(index),
+            metrics: BTreeMap::new(),
+            file: None,
+            error: None,
+        };
+        let outcome = self.loaded(index).and_then(|loaded| {
+            let (metrics, bytes) = metrics_of(&loaded, &self.path)?;
+            result.metrics = metrics;
+            if let Some(dir) = &options.out_dir {
+                let target = dir.join(format!("run-{index:04}.mcap"));
+                result.file = Some(crate::fsutil::write_output(&target, true, "--out", &bytes)?);
+            }
+            Ok(())
+        });
+        if let Err(e) = outcome {
+            result.error = Some(e.to_string());
+        }
+        result
+    }
+}
+
+/// `scenario` with `key` (dotted) set to `value`; the message names the key.
+fn apply(scenario: &Scenario, key: &str, value: &toml::Value) -> std::result::Result<Scenario, String> {
+    let mut table = toml::Table::try_from(scenario).map_err(|e| e.to_string())?;
+    let parts: Vec<&str> = key.split('.').collect();
+    let (leaf, sections) = parts.split_last().expect("split gives one part at least");
+    let mut at = &mut table;
+    for s in sections {
+        at = at
+            .entry((*s).to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .ok_or_else(|| format!("key `{key}`: `{s}` is not a section"))?;
+    }
+    // An integer where the base has a float is the float (TOML writes 0 for 0.0).
+    let value = match (at.get(*leaf), value) {
+        (Some(toml::Value::Float(_)), toml::Value::Integer(i)) => toml::Value::Float(*i as f64),
+        _ => value.clone(),
+    };
+    at.insert((*leaf).to_string(), value);
+    toml::Value::Table(table)
+        .try_into::<Scenario>()
+        .map_err(|e| format!("key `{key}`: {}", e.message().trim()))
+}
+
+fn progress(done: usize, total: usize) {
+    let width = 30;
+    let filled = done * width / total.max(1);
+    eprint!(
+        "\r[{}{}] {done}/{total} runs",
+        "#".repeat(filled),
+        " ".repeat(width - filled)
+    );
+}
+
+/// Records `loaded` to memory and analyses the bytes as `mm-analyze` does; the metrics
+/// flattened to dotted keys, and the recording.
+fn metrics_of(loaded: &LoadedScenario, sweep: &Path) -> Result<(BTreeMap<String, f64>, Vec<u8>)> {
+    let mut out = std::io::Cursor::new(Vec::new());
+    let origin = PathBuf::from(format!("{}:{}", sweep.display(), loaded.scenario.name));
+    let (summary, _) = crate::record::record_to(loaded, &mut out, None).map_err(|e| e.at(&origin))?;
+    if let Some(e) = summary.non_finite_error(&origin) {
+        return Err(e);
+    }
+    let bytes = out.into_inner();
+    let metrics = crate::analysis::stream::metrics_of_bytes(&bytes, &origin)?;
+    let value =
+        serde_json::to_value(&metrics).map_err(|e| Error::invalid(&origin, "metrics", e.to_string()))?;
+    let mut flat = BTreeMap::new();
+    flatten("", &value, &mut flat);
+    Ok((flat, bytes))
+}
+
+fn flatten(prefix: &str, value: &serde_json::Value, out: &mut BTreeMap<String, f64>) {
+    match value {
+        serde_json::Value::Number(n) => {
+            if let Some(v) = n.as_f64() {
+                out.insert(prefix.to_string(), v);
+            }
+        }
+        serde_json::Value::Object(map) => {
+            for (k, v) in map {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                flatten(&key, v, out);
+            }
+        }
+        serde_json::Value::Array(items) if items.iter().all(|v| v.is_number()) => {
+            for (i, v) in items.iter().enumerate() {
+                flatten(&format!("{prefix}[{i}]"), v, out);
+            }
+        }
+        _ => {}
+    }
+}
+
+fn median(sorted: &[f64]) -> f64 {
+    let n = sorted.len();
+    if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+    }
+}
+
+/// Aggregates and violations from runs sorted by index.
+pub fn summarise(
+    sweep: PathBuf,
+    grid_runs: usize,
+    axes: Vec<String>,
+    limits: BTreeMap<String, Limit>,
+    mut runs: Vec<RunResult>,
+) -> Summary {
+    runs.sort_by_key(|r| r.index);
+    let reported: Vec<String> = REPORTED
+        .iter()
+        .map(|s| s.to_string())
+        .chain(limits.keys().cloned())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let mut aggregates = BTreeMap::new();
+    for axis in &axes {
+        let mut by_value: BTreeMap<String, BTreeMap<String, Vec<f64>>> = BTreeMap::new();
+        for r in &runs {
+            let label = r.axes.get(axis).map_or_else(String::new, |v| v.to_string());
+            let entry = by_value.entry(label).or_default();
+            for m in &reported {
+                if let Some(v) = r.metrics.get(m) {
+                    entry.entry(m.clone()).or_default().push(*v);
+                }
+            }
+        }
+        let axis_aggregates = by_value
+            .into_iter()
+            .map(|(label, metrics)| {
+                let metrics = metrics
+                    .into_iter()
+                    .map(|(m, mut values)| {
+                        values.sort_by(f64::total_cmp);
+                        let worst = *values.last().expect("one value at least");
+                        (
+                            m,
+                            Aggregate {
+                                worst,
+                                median: median(&values),
+                                runs: values.len(),
+                            },
+                        )
+                    })
+                    .collect();
+                (label, metrics)
+            })
+            .collect();
+        aggregates.insert(axis.clone(), axis_aggregates);
+    }
+    let mut violations = Vec::new();
+    for r in &runs {
+        if r.error.is_some() {
+            continue;
+        }
+        for (metric, limit) in &limits {
+            let value = r.metrics.get(metric).copied();
+            let broken = match value {
+                None => true,
+                // A NaN breaks every bound.
+                Some(v) => v.is_nan() || limit.max.is_some_and(|m| v > m) || limit.min.is_some_and(|m| v < m),
+            };
+            if broken {
+                violations.push(Violation {
+                    index: r.index,
+                    axes: r.axes.clone(),
+                    metric: metric.clone(),
+                    value,
+                    limit: *limit,
+                });
+            }
+        }
+    }
+    Summary {
+        format: SUMMARY_FORMAT.into(),
+        sweep,
+        grid_runs,
+        axes,
+        limits,
+        runs,
+        aggregates,
+        violations,
+    }
+}
+
+/// Shard summaries joined into the whole: the same bytes as one unsharded run's summary.
+pub fn merge(parts: &[(PathBuf, Summary)]) -> Result<Summary> {
+    let (first_path, first) = parts
+        .first()
+        .ok_or_else(|| Error::invalid("merge", "REPORTS", "no summaries given"))?;
+    let mut runs: BTreeMap<usize, RunResult> = BTreeMap::new();
+    for (path, s) in parts {
+        if s.format != SUMMARY_FORMAT {
+            return Err(Error::invalid(
+                path,
+                "format",
+                format!("`{}`, expected `{SUMMARY_FORMAT}`", s.format),
+            ));
+        }
+        if s.sweep != first.sweep
+            || s.axes != first.axes
+            || s.limits != first.limits
+            || s.grid_runs != first.grid_runs
+        {
+            return Err(Error::invalid(
+                path,
+                "sweep",
+                format!("is of another sweep than {}", first_path.display()),
+            ));
+        }
+        for r in &s.runs {
+            if runs.insert(r.index, r.clone()).is_some() {
+                return Err(Error::invalid(
+                    path,
+                    "runs",
+                    format!("run {} is in two summaries", r.index),
+                ));
+            }
+        }
+    }
+    if runs.len() != first.grid_runs {
+        let missing = (0..first.grid_runs).find(|i| !runs.contains_key(i)).unwrap_or(0);
+        return Err(Error::invalid(
+            first_path,
+            "runs",
+            format!(
+                "the summaries hold {} of {} runs (run {missing} is missing: a shard?)",
+                runs.len(),
+                first.grid_runs
+            ),
+        ));
+    }
+    Ok(summarise(
+        first.sweep.clone(),
+        first.grid_runs,
+        first.axes.clone(),
+        first.limits.clone(),
+        runs.into_values().collect(),
+    ))
+}
+
+/// `summary.csv`: a row per run, its axis values then the reported metrics.
+pub fn csv(summary: &Summary) -> String {
+    use std::fmt::Write;
+    let metrics: Vec<&String> = summary
+        .aggregates
+        .values()
+        .flat_map(|v| v.values())
+        .flat_map(|m| m.keys())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    let mut s = String::from("run");
+    for a in &summary.axes {
+        let _ = write!(s, ",{a}");
+    }
+    for m in &metrics {
+        let _ = write!(s, ",{m}");
+    }
+    s.push_str(",error\n");
+    for r in &summary.runs {
+        let _ = write!(s, "{}", r.index);
+        for a in &summary.axes {
+            let v = r.axes.get(a).map_or_else(String::new, |v| v.to_string());
+            let _ = write!(s, ",\"{}\"", v.replace('"', "\"\""));
+        }
+        for m in &metrics {
+            match r.metrics.get(*m) {
+                Some(v) => {
+                    let _ = write!(s, ",{v:?}");
+                }
+                None => s.push(','),
+            }
+        }
+        let _ = writeln!(
+            s,
+            ",{}",
+            r.error.as_deref().unwrap_or("").replace([',', '\n'], ";")
+        );
+    }
+    s
+}
+
+/// The human-readable account: the worst run per reported metric and every broken limit.
+pub fn text(summary: &Summary) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let ok = summary.runs.iter().filter(|r| r.error.is_none()).count();
+    let _ = writeln!(
+        s,
+        "{}: {} runs ({} ran, {} failed)",
+        summary.sweep.display(),
+        summary.runs.len(),
+        ok,
+        summary.runs.len() - ok
+    );
+    let mut metrics: Vec<&str> = REPORTED.to_vec();
+    for k in summary.limits.keys() {
+        if !metrics.contains(&k.as_str()) {
+            metrics.push(k);
+        }
+    }
+    for m in metrics {
+        let worst = summary
+            .runs
+            .iter()
+            .filter_map(|r| r.metrics.get(m).map(|v| (*v, r)))
+            .max_by(|a, b| a.0.total_cmp(&b.0));
+        if let Some((v, r)) = worst {
+            let _ = writeln!(
+                s,
+                "  worst {m} = {v:.6e} in run {} {}",
+                r.index,
+                serde_json::to_string(&r.axes).unwrap_or_default()
+            );
+        }
+    }
+    for r in summary.runs.iter().filter(|r| r.error.is_some()) {
+        let _ = writeln!(
+            s,
+            "FAILED run {} {}: {}",
+            r.index,
+            serde_json::to_string(&r.axes).unwrap_or_default(),
+            r.error.as_deref().unwrap_or("")
+        );
+    }
+    for v in &summary.violations {
+        let bound = match (v.limit.min, v.limit.max) {
+            (Some(lo), Some(hi)) => format!("[{lo}, {hi}]"),
+            (None, Some(hi)) => format!("≤ {hi}"),
+            (Some(lo), None) => format!("≥ {lo}"),
+            (None, None) => "any".into(),
+        };
+        let value = v
+            .value
+            .map_or_else(|| "absent".to_string(), |x| format!("{x:.6e}"));
+        let _ = writeln!(
+            s,
+            "LIMIT {} = {value} (limit {bound}) in run {} {}",
+            v.metric,
+            v.index,
+            serde_json::to_string(&v.axes).unwrap_or_default()
+        );
+    }
+    if summary.violations.is_empty() && ok == summary.runs.len() {
+        let _ = writeln!(s, "every run within its limits");
+    }
+    s
+}

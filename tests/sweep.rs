@@ -1,0 +1,228 @@
+//! mm-sweep through its binary: a short grid (8 runs of 3 s) whose summary and recordings are
+//! the same bytes for any thread count and for shards merged; metrics that equal what
+//! mm-analyze reads from the written files; limits that fail by run; bad sweep files refused
+//! in one line.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn sweep_bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mm-sweep"))
+}
+
+fn scratch(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mm-sweep-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Two headings × two payloads × a zipped friction group: 8 runs of 3 s.
+fn short_sweep(dir: &Path, limits: &str) -> PathBuf {
+    let path = dir.join("short.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "[set]\n\"timing.duration_s\" = 3.0\n\
+             [axes]\n\"initial.heading_rad\" = [0.7853981633974483, 0]\n\"arm.payload_kg\" = [0, 1.0]\n\
+             friction = [{{ \"arm.plant_viscous_friction_factor\" = 1.0 }}, \
+             {{ \"arm.plant_viscous_friction_factor\" = 3.0, \"arm.plant_coulomb_friction_nm\" = [0.3, 0.3, 0.3] }}]\n\
+             [limits]\n{limits}"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn run(args: &[&std::ffi::OsStr]) -> Output {
+    sweep_bin().args(args).output().unwrap()
+}
+
+fn os<S: AsRef<std::ffi::OsStr> + ?Sized>(s: &S) -> &std::ffi::OsStr {
+    s.as_ref()
+}
+
+#[test]
+fn one_thread_two_threads_and_merged_shards_give_the_same_bytes() {
+    let dir = scratch("determinism");
+    let sweep = short_sweep(&dir, "\"ee_error_whole_run.max_m\" = 1.0\n");
+    let (one, two) = (dir.join("one"), dir.join("two"));
+    for (out, threads) in [(&one, "1"), (&two, "2")] {
+        let o = run(&[os(&sweep), os("--out"), os(out), os("--threads"), os(threads)]);
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let read = |p: PathBuf| std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    // summary.json names the files it wrote; with the directories differing, compare the runs'
+    // metrics and the recordings' bytes, and the CSV whole.
+    let text = |p: PathBuf| String::from_utf8(read(p)).unwrap();
+    assert_eq!(text(one.join("summary.csv")), text(two.join("summary.csv")));
+    for k in 0..8 {
+        let name = format!("run-{k:04}.mcap");
+        assert!(read(one.join(&name)) == read(two.join(&name)), "{name} differs");
+    }
+    let summary = |p: &Path| -> serde_json::Value {
+        let mut v: serde_json::Value = serde_json::from_slice(&read(p.join("summary.json"))).unwrap();
+        for r in v["runs"].as_array_mut().unwrap() {
+            r["file"] = serde_json::Value::Null;
+        }
+        v
+    };
+    assert_eq!(summary(&one), summary(&two));
+
+    // Shards, each with --no-record and a --report, merged: the whole summary's bytes.
+    let mut reports = Vec::new();
+    for shard in ["0/3", "1/3", "2/3"] {
+        let report = dir.join(format!("shard-{}.json", &shard[..1]));
+        let o = run(&[
+            os(&sweep),
+            os("--no-record"),
+            os("--out"),
+            os(&dir.join(format!("s{}", &shard[..1]))),
+            os("--shard"),
+            os(shard),
+            os("--report"),
+            os(&report),
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+        reports.push(report);
+    }
+    let whole = dir.join("whole");
+    let o = run(&[os(&sweep), os("--no-record"), os("--out"), os(&whole)]);
+    assert_eq!(o.status.code(), Some(0));
+    let merged = dir.join("merged");
+    let mut args = vec![os("merge"), os("--out"), os(&merged)];
+    args.extend(reports.iter().map(os));
+    let o = run(&args);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    // Every f64 read back to its bits (serde_json's float_roundtrip), so the merge is exact.
+    assert_eq!(
+        text(whole.join("summary.json")),
+        text(merged.join("summary.json"))
+    );
+    assert_eq!(text(whole.join("summary.csv")), text(merged.join("summary.csv")));
+    // A shard missing is refused, naming what is missing.
+    let o = run(&[os("merge"), os(&reports[0]), os(&reports[1])]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("is missing"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// The summary's metrics are what mm-analyze reads from each written recording, so a sweep
+/// measures exactly what a user analysing one of its files sees; and each run took its axes'
+/// values (the payload is in the recorded scenario).
+#[test]
+fn the_summary_holds_what_mm_analyze_reads_from_each_file_and_limits_fail_by_run() {
+    let dir = scratch("metrics");
+    // Whole-run max ≤ 2 mm: the start at heading 0 and the 1 kg payload break it, the start
+    // along the line without a payload does not.
+    let sweep = short_sweep(&dir, "\"ee_error_whole_run.max_m\" = 0.002\n");
+    let out = dir.join("out");
+    let o = run(&[os(&sweep), os("--out"), os(&out), os("--threads"), os("2")]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{stdout}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let runs = summary["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 8);
+    let violations = summary["violations"].as_array().unwrap();
+    // Exactly the runs whose metric is over the bound, each named in the output.
+    let over: Vec<u64> = runs
+        .iter()
+        .filter(|r| r["metrics"]["ee_error_whole_run.max_m"].as_f64().unwrap() > 0.002)
+        .map(|r| r["index"].as_u64().unwrap())
+        .collect();
+    let named: Vec<u64> = violations.iter().map(|v| v["index"].as_u64().unwrap()).collect();
+    assert!(!over.is_empty() && over.len() < 8, "{over:?}");
+    assert_eq!(named, over);
+    for k in &named {
+        assert!(stdout.contains(&format!("in run {k} ")), "{stdout}");
+    }
+    for r in runs {
+        let file = PathBuf::from(r["file"].as_str().unwrap());
+        let analysed = Command::new(env!("CARGO_BIN_EXE_mm-analyze"))
+            .arg(&file)
+            .arg("--json")
+            .output()
+            .unwrap();
+        assert_eq!(analysed.status.code(), Some(0));
+        let m: serde_json::Value = serde_json::from_slice(&analysed.stdout).unwrap();
+        for (key, path) in [
+            ("ee_error_whole_run.max_m", ["ee_error_whole_run", "max_m"]),
+            ("ee_error_after_settle.rms_m", ["ee_error_after_settle", "rms_m"]),
+        ] {
+            assert_eq!(r["metrics"][key], m[path[0]][path[1]], "{} {key}", file.display());
+        }
+        let payload = r["axes"]["arm.payload_kg"].as_f64().unwrap();
+        let bytes = std::fs::read(&file).unwrap();
+        let loaded = mm::read::load_embedded(std::io::Cursor::new(&bytes), &file).unwrap();
+        assert_eq!(loaded.scenario.arm.payload_kg, payload);
+        assert_eq!(loaded.scenario.timing.duration_s, 3.0);
+    }
+    // The aggregates: per payload value, the worst is the largest of its runs.
+    let worst = summary["aggregates"]["arm.payload_kg"]["1.0"]["ee_error_whole_run.max_m"]["worst"]
+        .as_f64()
+        .unwrap();
+    let largest = runs
+        .iter()
+        .filter(|r| r["axes"]["arm.payload_kg"] == serde_json::json!(1.0))
+        .map(|r| r["metrics"]["ee_error_whole_run.max_m"].as_f64().unwrap())
+        .fold(0.0, f64::max);
+    assert_eq!(worst, largest);
+}
+
+/// Exit 2, one line on stderr; returns it.
+fn refused(o: &Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}
+
+#[test]
+fn bad_sweep_files_are_refused_in_one_line_naming_the_place() {
+    let dir = scratch("bad");
+    let file = dir.join("bad.toml");
+    let sweep = |text: &str| {
+        std::fs::write(&file, text).unwrap();
+        refused(&run(&[
+            os(&file),
+            os("--no-record"),
+            os("--out"),
+            os(&dir.join("out")),
+        ]))
+    };
+    let err = sweep("[axes]\n\"arm.payload_kg\" = [0.0]\n\"arm.no_such_key\" = [1.0]\n");
+    assert!(
+        err.contains("bad.toml:3:") && err.contains("arm.no_such_key"),
+        "{err}"
+    );
+    let err = sweep("[axes]\n\"arm.payload_kg\" = []\n");
+    assert!(err.contains("bad.toml:2:") && err.contains("no values"), "{err}");
+    let err = sweep("[axes]\n\"arm.payload_kg\" = [0.0, -2.0]\n");
+    assert!(
+        err.contains("run 1") && err.contains("-2.0") && err.contains("arm.payload_kg"),
+        "{err}"
+    );
+    let err = sweep("[axes]\n\"arm.payload_kg\" = [0.0]\n[limits]\n\"ee_error.nothing\" = 1.0\n");
+    assert!(
+        err.contains("bad.toml:4:") && err.contains("ee_error.nothing"),
+        "{err}"
+    );
+    std::fs::write(
+        &file,
+        "[axes]\n\"arm.payload_kg\" = [0.0, 0.1, 0.2]\n\"initial.heading_rad\" = [0.0, 1.0]\n",
+    )
+    .unwrap();
+    let err = refused(&run(&[os(&file), os("--max-runs"), os("5"), os("--no-record")]));
+    assert!(err.contains("6 runs") && err.contains("--max-runs 5"), "{err}");
+}
