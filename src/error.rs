@@ -101,6 +101,25 @@ pub fn open_regular(path: &std::path::Path) -> Result<std::fs::File> {
     }
 }
 
+/// The bytes of a regular file of at most `limit` bytes; a larger one is refused as `field`:
+/// "is larger than N bytes, the limit for `kind`".
+pub fn read_capped(path: &std::path::Path, limit: u64, field: &str, kind: &str) -> Result<Vec<u8>> {
+    use std::io::Read;
+    let file = open_regular(path)?;
+    let mut bytes = Vec::new();
+    file.take(limit + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    if bytes.len() as u64 > limit {
+        return Err(Error::invalid(
+            path,
+            field,
+            format!("is larger than {limit} bytes, the limit for {kind}"),
+        ));
+    }
+    Ok(bytes)
+}
+
 /// Largest text input (rule base, scenario, config, points file, report): a thousand times
 /// any real one, and far below the memory budget.
 pub const MAX_TEXT_BYTES: u64 = 16 << 20;
@@ -109,19 +128,7 @@ pub const MAX_TEXT_BYTES: u64 = 16 << 20;
 /// read forever) of at most [`MAX_TEXT_BYTES`], in UTF-8; each refusal names the file, and
 /// invalid UTF-8 its line and column.
 pub fn read_text(path: &std::path::Path) -> Result<String> {
-    use std::io::Read;
-    let file = open_regular(path)?;
-    let mut bytes = Vec::new();
-    file.take(MAX_TEXT_BYTES + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| Error::io(path, e))?;
-    if bytes.len() as u64 > MAX_TEXT_BYTES {
-        return Err(Error::invalid(
-            path,
-            "file",
-            format!("is larger than {MAX_TEXT_BYTES} bytes, the limit for a text input"),
-        ));
-    }
+    let bytes = read_capped(path, MAX_TEXT_BYTES, "file", "a text input")?;
     String::from_utf8(bytes).map_err(|e| {
         let valid = e.utf8_error().valid_up_to();
         let text = String::from_utf8_lossy(&e.as_bytes()[..valid]);

@@ -35,6 +35,34 @@ fn chunk_offsets(bytes: &[u8]) -> Vec<usize> {
         .collect()
 }
 
+/// `count` copies of `bytes`, each with one bit flipped at a seeded xorshift position, with
+/// that position.
+fn bit_flips(bytes: &[u8], seed: u64, count: usize) -> Vec<(usize, Vec<u8>)> {
+    let mut state = seed;
+    (0..count)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let at = (state >> 16) as usize % bytes.len();
+            let mut damaged = bytes.to_vec();
+            damaged[at] ^= 1 << (state % 8);
+            (at, damaged)
+        })
+        .collect()
+}
+
+/// The file with its first two chunks (each with the message indexes after it) swapped.
+fn first_chunks_swapped(bytes: &[u8]) -> Vec<u8> {
+    let offsets = chunk_offsets(bytes);
+    let (a, b, end) = (offsets[0], offsets[1], offsets[2]);
+    let mut swapped = bytes[..a].to_vec();
+    swapped.extend_from_slice(&bytes[b..end]);
+    swapped.extend_from_slice(&bytes[a..b]);
+    swapped.extend_from_slice(&bytes[end..]);
+    swapped
+}
+
 #[test]
 fn a_whole_file_is_verified_and_exits_0() {
     let r = verify(&recording()).unwrap();
@@ -71,15 +99,8 @@ fn a_chunk_opcode_turned_into_data_end_footer_or_unknown_is_damage() {
 #[test]
 fn no_single_bit_flip_anywhere_verifies() {
     let bytes = recording();
-    let mut state = 0x2545_f491_4f6c_dd1du64;
     let mut outcomes = std::collections::BTreeMap::new();
-    for _ in 0..150 {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        let at = (state >> 16) as usize % bytes.len();
-        let mut damaged = bytes.clone();
-        damaged[at] ^= 1 << (state % 8);
+    for (at, damaged) in bit_flips(&bytes, 0x2545_f491_4f6c_dd1d, 150) {
         let outcome = match verify(&damaged) {
             Ok(r) => {
                 assert_ne!(
@@ -317,12 +338,7 @@ fn mm_analyze_judges_the_file_as_replay_does() {
         }
     }
     // Swapped chunks: the chunk index disagrees with the walk.
-    let (a, b, end) = (offsets[0], offsets[1], offsets[2]);
-    let mut swapped = bytes[..a].to_vec();
-    swapped.extend_from_slice(&bytes[b..end]);
-    swapped.extend_from_slice(&bytes[a..b]);
-    swapped.extend_from_slice(&bytes[end..]);
-    let (code, m) = analyse(&swapped).unwrap();
+    let (code, m) = analyse(&first_chunks_swapped(&bytes)).unwrap();
     assert_eq!(code, 1, "{:?}", m.damaged);
     assert!(m.damaged.iter().any(|d| d.contains("chunk")), "{:?}", m.damaged);
     // Tail cuts: inside the third chunk, inside the summary.
@@ -333,15 +349,8 @@ fn mm_analyze_judges_the_file_as_replay_does() {
     }
     // Single bit flips anywhere: never judged whole, and judged as replay judges the file
     // wherever replay's verdict is about the file rather than a controller output.
-    let mut state = 0x9e37_79b9_7f4a_7c15u64;
     let mut agreed = 0;
-    for _ in 0..150 {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        let at = (state >> 16) as usize % bytes.len();
-        let mut damaged = bytes.clone();
-        damaged[at] ^= 1 << (state % 8);
+    for (at, damaged) in bit_flips(&bytes, 0x9e37_79b9_7f4a_7c15, 150) {
         let Ok((code, m)) = analyse(&damaged) else {
             continue;
         };
@@ -361,13 +370,8 @@ fn the_analyze_binary_exits_0_1_and_3_and_says_why() {
     let dir = std::env::temp_dir().join(format!("mm-verdicts-analyze-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let bytes = recording();
-    let offsets = chunk_offsets(&bytes);
-    let (a, b, end) = (offsets[0], offsets[1], offsets[2]);
-    let mut swapped = bytes[..a].to_vec();
-    swapped.extend_from_slice(&bytes[b..end]);
-    swapped.extend_from_slice(&bytes[a..b]);
-    swapped.extend_from_slice(&bytes[end..]);
-    let cut = bytes[..b + 100].to_vec();
+    let swapped = first_chunks_swapped(&bytes);
+    let cut = bytes[..chunk_offsets(&bytes)[1] + 100].to_vec();
     for (name, data, code, note) in [
         ("whole", bytes.clone(), 0, None),
         ("swapped", swapped, 1, Some("damaged: ")),

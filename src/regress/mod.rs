@@ -275,24 +275,10 @@ pub const MAX_GOLDEN_BYTES: u64 = 1 << 30;
 /// A golden file's bytes, `None` when there is none; a device, FIFO or oversized file is
 /// refused by name rather than read for ever.
 fn read_golden(path: &Path) -> Result<Option<Vec<u8>>> {
-    use std::io::Read;
     match std::fs::metadata(path) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        _ => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        _ => crate::error::read_capped(path, MAX_GOLDEN_BYTES, "golden", "a golden file").map(Some),
     }
-    let file = crate::error::open_regular(path)?;
-    let mut bytes = Vec::new();
-    file.take(MAX_GOLDEN_BYTES + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| Error::io(path, e))?;
-    if bytes.len() as u64 > MAX_GOLDEN_BYTES {
-        return Err(Error::invalid(
-            path,
-            "golden",
-            format!("is larger than {MAX_GOLDEN_BYTES} bytes, the limit for a golden file"),
-        ));
-    }
-    Ok(Some(bytes))
 }
 
 fn run_case(suite: &Suite, path: &Path, bless: bool) -> CaseReport {
