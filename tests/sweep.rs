@@ -66,6 +66,19 @@ fn one_thread_two_threads_and_merged_shards_give_the_same_bytes() {
         let name = format!("run-{k:04}.mcap");
         assert!(read(one.join(&name)) == read(two.join(&name)), "{name} differs");
     }
+    // The figures: one per numeric axis, the heat map over the first two; same pixels.
+    for name in [
+        "sweep_arm_payload_kg.png",
+        "sweep_initial_heading_rad.png",
+        "sweep_heat_arm_payload_kg_initial_heading_rad.png",
+    ] {
+        let png = read(one.join(name));
+        assert!(png.starts_with(b"\x89PNG"), "{name}");
+        assert!(
+            png == read(two.join(name)),
+            "{name} differs between thread counts"
+        );
+    }
     let summary = |p: &Path| -> serde_json::Value {
         let mut v: serde_json::Value = serde_json::from_slice(&read(p.join("summary.json"))).unwrap();
         for r in v["runs"].as_array_mut().unwrap() {
@@ -106,6 +119,11 @@ fn one_thread_two_threads_and_merged_shards_give_the_same_bytes() {
         text(merged.join("summary.json"))
     );
     assert_eq!(text(whole.join("summary.csv")), text(merged.join("summary.csv")));
+    let heat = "sweep_heat_arm_payload_kg_initial_heading_rad.png";
+    assert!(
+        read(whole.join(heat)) == read(merged.join(heat)),
+        "merged figures differ"
+    );
     // A shard missing is refused, naming what is missing.
     let o = run(&[os("merge"), os(&reports[0]), os(&reports[1])]);
     assert_eq!(o.status.code(), Some(2));

@@ -18,7 +18,7 @@ struct Args {
     command: Option<Command>,
     /// The sweep file (TOML: base, [axes], [rulebases], [limits]).
     sweep: Option<PathBuf>,
-    /// Directory for run-NNNN.mcap, summary.json and summary.csv.
+    /// Directory for run-NNNN.mcap, summary.json, summary.csv and the sweep_*.png figures.
     #[arg(long, default_value = "sweep-out")]
     out: PathBuf,
     /// Write no recordings (the summary still is).
@@ -97,6 +97,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
         let merged = sweep::merge(&parts)?;
         if let Some(dir) = &out {
             write_summary(&merged, dir, None)?;
+            mm::analysis::plots::sweep_figures(&merged, dir)?;
         }
         print(&merged, json)?;
         return Ok(merged.exit_code());
@@ -115,7 +116,13 @@ fn run(args: Args) -> anyhow::Result<u8> {
         progress: !args.json && std::io::IsTerminal::is_terminal(&std::io::stderr()),
     })?;
     write_summary(&summary, &args.out, args.report.as_deref())?;
+    let figures = mm::analysis::plots::sweep_figures(&summary, &args.out)?;
     print(&summary, args.json)?;
+    if !args.json {
+        for f in &figures {
+            mm::outln!("wrote {}", f.display())?;
+        }
+    }
     Ok(summary.exit_code())
 }
 
