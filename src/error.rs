@@ -160,6 +160,18 @@ pub fn check_length(text: &str, limit: usize, path: &std::path::Path, kind: &str
     Ok(())
 }
 
+/// Reads a JSON file (a regression report, a sweep summary) into `T`; errors name the file,
+/// line and column.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T> {
+    let text = read_text(path)?;
+    serde_json::from_str(&text).map_err(|e| Error::Parse {
+        path: path.to_path_buf(),
+        line: e.line(),
+        column: e.column(),
+        message: e.to_string(),
+    })
+}
+
 /// Parses TOML into `T`; syntax errors and unknown keys name the line and column.
 pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, path: &std::path::Path) -> Result<T> {
     check_length(text, MAX_TOML_BYTES, path, "a TOML input")?;

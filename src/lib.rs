@@ -30,6 +30,7 @@ pub mod fsutil;
 pub mod fuzzy;
 pub mod math;
 pub mod model;
+pub mod parallel;
 pub mod read;
 pub mod record;
 pub mod regress;

@@ -219,8 +219,8 @@ impl Sweep {
         };
         let mut base = base;
         for (key, value) in &file.set {
-            base =
-                apply(&base, key, value).map_err(|m| invalid(line_of(&text, key), format!("[set]: {m}")))?;
+            base = apply(&base, [(key.as_str(), value)])
+                .map_err(|m| invalid(line_of(&text, key), format!("[set]: {m}")))?;
         }
         let mut axes = Vec::new();
         for (name, values) in &file.axes {
@@ -307,7 +307,8 @@ impl Sweep {
         for axis in &sweep.axes {
             for value in &axis.values {
                 for (key, v) in &value.keys {
-                    apply(&sweep.base, key, v).map_err(|m| invalid(line_of(&sweep.text, key), m))?;
+                    apply(&sweep.base, [(key.as_str(), v)])
+                        .map_err(|m| invalid(line_of(&sweep.text, key), m))?;
                 }
             }
         }
@@ -349,17 +350,18 @@ impl Sweep {
 
     /// Run `index`'s scenario, validated, with its rule bases loaded.
     fn loaded(&self, index: usize) -> Result<LoadedScenario> {
-        let mut scenario = self.base.clone();
-        let mut rules = RuleOverrides::default();
-        for (axis, k) in self.axes.iter().zip(self.coordinates(index)) {
-            let value = &axis.values[k];
-            for (key, v) in &value.keys {
-                scenario = apply(&scenario, key, v).map_err(|m| Error::invalid(&self.path, "axes", m))?;
-            }
-            if let Some(r) = &value.rules {
-                rules = r.clone();
-            }
-        }
+        let values: Vec<&AxisValue> = self
+            .axes
+            .iter()
+            .zip(self.coordinates(index))
+            .map(|(axis, k)| &axis.values[k])
+            .collect();
+        // Each key was checked on its own in `load`; together they are applied at once.
+        let keys = values
+            .iter()
+            .flat_map(|v| v.keys.iter().map(|(k, v)| (k.as_str(), v)));
+        let mut scenario = apply(&self.base, keys).map_err(|m| Error::invalid(&self.path, "axes", m))?;
+        let rules = values.iter().find_map(|v| v.rules.clone()).unwrap_or_default();
         scenario.name = format!("{}-{index:04}", scenario.name);
         let origin = PathBuf::from(format!("{}#{index}", self.path.display()));
         LoadedScenario::from_scenario(scenario, origin, self.base_dir.as_deref(), &rules).map_err(|e| {
@@ -402,40 +404,18 @@ impl Sweep {
         if let Some(dir) = &options.out_dir {
             std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         }
-        let next = AtomicUsize::new(0);
         let done = AtomicUsize::new(0);
-        let threads = options.threads.max(1).min(indices.len().max(1));
-        let mut results: Vec<Option<RunResult>> = vec![None; indices.len()];
-        std::thread::scope(|scope| {
-            let workers: Vec<_> = (0..threads)
-                .map(|_| {
-                    scope.spawn(|| {
-                        let mut mine = Vec::new();
-                        loop {
-                            let k = next.fetch_add(1, Ordering::Relaxed);
-                            let Some(&index) = indices.get(k) else {
-                                break;
-                            };
-                            mine.push((k, self.run_one(index, options)));
-                            let finished = done.fetch_add(1, Ordering::Relaxed) + 1;
-                            if options.progress {
-                                progress(finished, indices.len());
-                            }
-                        }
-                        mine
-                    })
-                })
-                .collect();
-            for w in workers {
-                for (k, r) in w.join().expect("a sweep worker does not panic") {
-                    results[k] = Some(r);
-                }
+        let runs = crate::parallel::map(&indices, options.threads, |&index| {
+            let result = self.run_one(index, options);
+            let finished = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if options.progress {
+                progress(finished, indices.len());
             }
+            result
         });
         if options.progress {
             eprintln!();
         }
-        let runs = results.into_iter().map(|r| r.expect("every run ran")).collect();
         Ok(summarise(
             self.path.clone(),
             self.len(),
@@ -470,27 +450,35 @@ impl Sweep {
 }
 
 /// `scenario` with `key` (dotted) set to `value`; the message names the key.
-fn apply(scenario: &Scenario, key: &str, value: &toml::Value) -> std::result::Result<Scenario, String> {
+fn apply<'a>(
+    scenario: &Scenario,
+    keys: impl IntoIterator<Item = (&'a str, &'a toml::Value)>,
+) -> std::result::Result<Scenario, String> {
+    // One serialisation and one parse per run, whatever the number of keys.
     let mut table = toml::Table::try_from(scenario).map_err(|e| e.to_string())?;
-    let parts: Vec<&str> = key.split('.').collect();
-    let (leaf, sections) = parts.split_last().expect("split gives one part at least");
-    let mut at = &mut table;
-    for s in sections {
-        at = at
-            .entry((*s).to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
-            .as_table_mut()
-            .ok_or_else(|| format!("key `{key}`: `{s}` is not a section"))?;
+    let mut named = Vec::new();
+    for (key, value) in keys {
+        let parts: Vec<&str> = key.split('.').collect();
+        let (leaf, sections) = parts.split_last().expect("split gives one part at least");
+        let mut at = &mut table;
+        for s in sections {
+            at = at
+                .entry((*s).to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                .as_table_mut()
+                .ok_or_else(|| format!("key `{key}`: `{s}` is not a section"))?;
+        }
+        // An integer where the base has a float is the float (TOML writes 0 for 0.0).
+        let value = match (at.get(*leaf), value) {
+            (Some(toml::Value::Float(_)), toml::Value::Integer(i)) => toml::Value::Float(*i as f64),
+            _ => value.clone(),
+        };
+        at.insert((*leaf).to_string(), value);
+        named.push(key);
     }
-    // An integer where the base has a float is the float (TOML writes 0 for 0.0).
-    let value = match (at.get(*leaf), value) {
-        (Some(toml::Value::Float(_)), toml::Value::Integer(i)) => toml::Value::Float(*i as f64),
-        _ => value.clone(),
-    };
-    at.insert((*leaf).to_string(), value);
     toml::Value::Table(table)
         .try_into::<Scenario>()
-        .map_err(|e| format!("key `{key}`: {}", e.message().trim()))
+        .map_err(|e| format!("key `{}`: {}", named.join("`, `"), e.message().trim()))
 }
 
 fn progress(done: usize, total: usize) {

@@ -1,6 +1,8 @@
 //! mm-replay: verification passes on a fresh recording and fails exactly where a recording
 //! was tampered with; damaged files end in a message, never a panic.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
@@ -29,50 +31,25 @@ fn short() -> Scenario {
 }
 
 /// Rewrites a recording message by message with the schemas, channels and metadata of the
-/// original; `edit` may change or drop (None) a message's bytes.
+/// original; `edit` may change or drop (None) a message's bytes, given its topic and its
+/// position on that topic.
 fn rewrite(bytes: &[u8], mut edit: impl FnMut(&str, usize, &[u8]) -> Option<Vec<u8>>) -> Vec<u8> {
-    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
-    let mut w = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .create(Cursor::new(Vec::new()))
-        .unwrap();
-    for index in &summary.metadata_indexes {
-        w.write_metadata(&mcap::read::metadata(bytes, index).unwrap())
-            .unwrap();
-    }
-    let mut channels: BTreeMap<u16, u16> = BTreeMap::new();
-    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
-    for m in mcap::MessageStream::new(bytes).unwrap() {
-        let m = m.unwrap();
-        let id = *channels.entry(m.channel.id).or_insert_with(|| {
-            let s = m.channel.schema.as_ref().unwrap();
-            let schema = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
-            w.add_channel(
-                schema,
-                &m.channel.topic,
-                &m.channel.message_encoding,
-                &m.channel.metadata,
-            )
-            .unwrap()
+    let options = mcap::WriteOptions::new().compression(Some(mcap::Compression::Zstd));
+    common::rewrite_messages(bytes, options, &mut |messages| {
+        let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+        messages.retain_mut(|m| {
+            let k = counts.entry(m.channel.topic.clone()).or_default();
+            let data = edit(&m.channel.topic, *k, &m.data);
+            *k += 1;
+            match data {
+                Some(d) => {
+                    m.data = std::borrow::Cow::Owned(d);
+                    true
+                }
+                None => false,
+            }
         });
-        let k = counts.entry(m.channel.topic.clone()).or_default();
-        let data = edit(&m.channel.topic, *k, &m.data);
-        *k += 1;
-        if let Some(data) = data {
-            w.write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id: id,
-                    sequence: m.sequence,
-                    log_time: m.log_time,
-                    publish_time: m.publish_time,
-                },
-                &data,
-            )
-            .unwrap();
-        }
-    }
-    w.finish().unwrap();
-    w.into_inner().into_inner()
+    })
 }
 
 fn verify(bytes: &[u8]) -> mm::Result<mm::replay::ReplayReport> {

@@ -3,6 +3,8 @@
 //! anywhere before the end, a missing controller, a gap or a reordering is exit 1; a file
 //! cut at its tail (the crash case) is exit 3 with how far it verified.
 
+mod common;
+
 use std::io::Cursor;
 use std::path::Path;
 use std::process::Command;
@@ -144,45 +146,7 @@ fn swapped_chunks_are_damage_not_a_partial_pass() {
 /// some moved), so that the file's summary agrees with its data and only the verifier's own
 /// checks can tell.
 fn rewritten(bytes: &[u8], edit: &dyn Fn(&mut Vec<mcap::Message<'_>>)) -> Vec<u8> {
-    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
-    let mut w = mm::format::pinned_write_options(-5)
-        .create(Cursor::new(Vec::new()))
-        .unwrap();
-    for index in &summary.metadata_indexes {
-        w.write_metadata(&mcap::read::metadata(bytes, index).unwrap())
-            .unwrap();
-    }
-    let mut messages: Vec<mcap::Message<'_>> = mcap::MessageStream::new(bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .collect();
-    edit(&mut messages);
-    let mut ids = std::collections::BTreeMap::new();
-    for m in messages {
-        let id = *ids.entry(m.channel.id).or_insert_with(|| {
-            let s = m.channel.schema.as_ref().unwrap();
-            let schema = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
-            w.add_channel(
-                schema,
-                &m.channel.topic,
-                &m.channel.message_encoding,
-                &m.channel.metadata,
-            )
-            .unwrap()
-        });
-        w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: id,
-                sequence: m.sequence,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-            },
-            &m.data,
-        )
-        .unwrap();
-    }
-    w.finish().unwrap();
-    w.into_inner().into_inner()
+    common::rewrite_messages(bytes, mm::format::pinned_write_options(-5), &mut |m| edit(m))
 }
 
 /// The run header moved behind the first messages: named as a reordering (exit 2, as any

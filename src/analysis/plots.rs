@@ -673,18 +673,7 @@ pub fn control_surface(rules: &crate::scenario::RuleBase, path: &Path, resolutio
             ),
         ));
     }
-    let range = |v: &crate::fuzzy::InputVariable| {
-        v.range.unwrap_or_else(|| {
-            let xs = v.terms.iter().flat_map(|t| match &t.membership {
-                crate::fuzzy::Membership::Points(p) => p.iter().map(|q| q.0).collect::<Vec<_>>(),
-                crate::fuzzy::Membership::Singleton(x) => vec![*x],
-            });
-            xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
-                (a.min(x), b.max(x))
-            })
-        })
-    };
-    let (r0, r1) = (range(&block.inputs[0]), range(&block.inputs[1]));
+    let (r0, r1) = (block.inputs[0].universe(), block.inputs[1].universe());
     // The grid is resolution² evaluations: 1000² draws in seconds, 10⁶² never would.
     if !(2..=1000).contains(&resolution) {
         return Err(Error::invalid(

@@ -47,10 +47,7 @@ enum Command {
 }
 
 fn read_report(path: &Path) -> anyhow::Result<(PathBuf, SuiteReport)> {
-    let text = mm::error::read_text(path)?;
-    let report = serde_json::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
-    Ok((path.to_path_buf(), report))
+    Ok((path.to_path_buf(), mm::error::read_json(path)?))
 }
 
 fn print(report: &SuiteReport, json: bool) -> anyhow::Result<()> {

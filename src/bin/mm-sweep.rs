@@ -56,10 +56,7 @@ enum Command {
 }
 
 fn read_summary(path: &Path) -> anyhow::Result<(PathBuf, Summary)> {
-    let text = mm::error::read_text(path)?;
-    let summary = serde_json::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
-    Ok((path.to_path_buf(), summary))
+    Ok((path.to_path_buf(), mm::error::read_json(path)?))
 }
 
 /// summary.json and summary.csv into `dir`, each whole or not at all.
@@ -106,9 +103,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
         anyhow::bail!("a sweep file is needed (mm-sweep SWEEP.toml; see --help)");
     };
     let sweep = Sweep::load(&path, args.max_runs)?;
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads = args.threads.unwrap_or_else(mm::parallel::default_threads);
     let summary = sweep.run(&SweepOptions {
         out_dir: (!args.no_record).then(|| args.out.clone()),
         threads,

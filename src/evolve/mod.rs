@@ -11,7 +11,8 @@ pub mod config;
 pub mod ep;
 pub mod ga;
 pub mod job;
-pub mod parallel;
+/// Moved to the crate root (sweeps use it too); kept here for the existing paths.
+pub use crate::parallel;
 pub mod platform;
 pub mod random;
 pub mod record;

@@ -313,16 +313,8 @@ fn compile_cog(v: &OutputVariable, out: &mut CompiledOutput) -> std::result::Res
             Membership::Singleton(_) => Vec::new(),
         })
     };
-    let (lo, hi) = match v.range {
-        Some(r) => r,
-        None => {
-            let xs: Vec<f64> = all_points().map(|p| p.0).collect();
-            (
-                xs.iter().copied().fold(f64::INFINITY, f64::min),
-                xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-            )
-        }
-    };
+    // A COG output has no singletons, so its universe is its RANGE or its points' span.
+    let (lo, hi) = v.universe();
     let mut cuts: Vec<f64> = all_points().map(|p| p.0).filter(|x| *x > lo && *x < hi).collect();
     cuts.push(lo);
     cuts.push(hi);

@@ -209,41 +209,6 @@ fn number(v: f64) -> String {
     format!("{v}")
 }
 
-/// The variable's RANGE, or the extent of its terms when the file gives none (fuzzylite
-/// requires one; mm's COG integrates over exactly that extent).
-fn range_of(terms: &[Term], range: Option<(f64, f64)>) -> (f64, f64) {
-    range.unwrap_or_else(|| {
-        let xs = terms.iter().flat_map(|t| match &t.membership {
-            Membership::Points(p) => p.iter().map(|q| q.0).collect::<Vec<_>>(),
-            Membership::Singleton(v) => vec![*v],
-        });
-        xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
-            (lo.min(x), hi.max(x))
-        })
-    })
-}
-
-fn tnorm_fcl(and: AndMethod) -> &'static str {
-    match and {
-        AndMethod::Min => "MIN",
-        AndMethod::Prod => "PROD",
-    }
-}
-
-fn act_fcl(act: Activation) -> &'static str {
-    match act {
-        Activation::Min => "MIN",
-        Activation::Prod => "PROD",
-    }
-}
-
-fn snorm_fcl(or: OrMethod) -> &'static str {
-    match or {
-        OrMethod::Max => "MAX",
-        OrMethod::Asum => "ASUM",
-    }
-}
-
 fn write_fcl(fb: &FunctionBlock, blocks: &[Vec<ExportRule<'_>>]) -> String {
     let mut s = String::new();
     let name = if fb.name.is_empty() { "mm" } else { &fb.name };
@@ -275,7 +240,7 @@ fn write_fcl(fb: &FunctionBlock, blocks: &[Vec<ExportRule<'_>>]) -> String {
         s.push_str(";\n");
     };
     for v in &fb.inputs {
-        let (lo, hi) = range_of(&v.terms, v.range);
+        let (lo, hi) = v.universe();
         let _ = writeln!(
             s,
             "\nFUZZIFY {}\n  RANGE := ({} .. {});",
@@ -289,7 +254,7 @@ fn write_fcl(fb: &FunctionBlock, blocks: &[Vec<ExportRule<'_>>]) -> String {
         s.push_str("END_FUZZIFY\n");
     }
     for v in &fb.outputs {
-        let (lo, hi) = range_of(&v.terms, v.range);
+        let (lo, hi) = v.universe();
         let _ = writeln!(
             s,
             "\nDEFUZZIFY {}\n  RANGE := ({} .. {});",
@@ -300,10 +265,7 @@ fn write_fcl(fb: &FunctionBlock, blocks: &[Vec<ExportRule<'_>>]) -> String {
         for t in &v.terms {
             term_fcl(&mut s, t);
         }
-        let method = match v.method {
-            Defuzzification::Cog => "COG",
-            Defuzzification::Cogs => "COGS",
-        };
+        let method = v.method.fcl_name();
         let _ = writeln!(s, "  METHOD : {method};\n  ACCU : MAX;");
         match v.default {
             Some(d) => {
@@ -318,9 +280,9 @@ fn write_fcl(fb: &FunctionBlock, blocks: &[Vec<ExportRule<'_>>]) -> String {
             s,
             "\nRULEBLOCK {}\n  AND : {};\n  OR : {};\n  ACT : {};",
             if b.name.is_empty() { "rules" } else { &b.name },
-            tnorm_fcl(b.and),
-            snorm_fcl(b.or),
-            act_fcl(b.activation)
+            b.and.fcl_name(),
+            b.or.fcl_name(),
+            b.activation.fcl_name()
         );
         for (k, r) in rules.iter().enumerate() {
             let _ = writeln!(s, "  RULE {} : {};", k + 1, rule_text(fb, r));
@@ -353,7 +315,7 @@ fn write_fll(fb: &FunctionBlock, blocks: &[Vec<ExportRule<'_>>], resolution: u32
         s.push('\n');
     };
     for v in &fb.inputs {
-        let (lo, hi) = range_of(&v.terms, v.range);
+        let (lo, hi) = v.universe();
         let _ = writeln!(
             s,
             "InputVariable: {}\n  enabled: true\n  range: {} {}\n  lock-range: false",
@@ -366,7 +328,7 @@ fn write_fll(fb: &FunctionBlock, blocks: &[Vec<ExportRule<'_>>], resolution: u32
         }
     }
     for v in &fb.outputs {
-        let (lo, hi) = range_of(&v.terms, v.range);
+        let (lo, hi) = v.universe();
         let (aggregation, defuzzifier) = match v.method {
             Defuzzification::Cog => ("Maximum".to_string(), format!("Centroid {resolution}")),
             Defuzzification::Cogs => ("none".to_string(), "WeightedAverage TakagiSugeno".to_string()),

@@ -871,10 +871,7 @@ pub fn write(fb: &FunctionBlock) -> String {
     for v in &fb.outputs {
         let _ = writeln!(s, "\nDEFUZZIFY {}", v.name);
         write_terms(&mut s, &v.terms);
-        let method = match v.method {
-            Defuzzification::Cog => "COG",
-            Defuzzification::Cogs => "COGS",
-        };
+        let method = v.method.fcl_name();
         let _ = writeln!(s, "    METHOD : {method};");
         match v.default {
             Some(d) => {
@@ -926,18 +923,7 @@ fn write_rule_block(s: &mut String, fb: &FunctionBlock, b: &RuleBlock) {
         "\nRULEBLOCK {}",
         if b.name.is_empty() { "rules" } else { &b.name }
     );
-    let and = match b.and {
-        AndMethod::Min => "MIN",
-        AndMethod::Prod => "PROD",
-    };
-    let or = match b.or {
-        OrMethod::Max => "MAX",
-        OrMethod::Asum => "ASUM",
-    };
-    let act = match b.activation {
-        Activation::Min => "MIN",
-        Activation::Prod => "PROD",
-    };
+    let (and, or, act) = (b.and.fcl_name(), b.or.fcl_name(), b.activation.fcl_name());
     let _ = writeln!(
         s,
         "    AND : {and};\n    OR : {or};\n    ACT : {act};\n    ACCU : MAX;"

@@ -81,6 +81,34 @@ pub struct InputVariable {
     pub range: Option<(f64, f64)>,
 }
 
+/// A variable's universe: its `RANGE`, or the span of its terms' points and singletons when
+/// the file gives none (what the engine's COG integrates over, and what plots and exports use).
+pub fn universe(terms: &[Term], range: Option<(f64, f64)>) -> (f64, f64) {
+    range.unwrap_or_else(|| {
+        let xs = terms.iter().flat_map(|t| match &t.membership {
+            Membership::Points(p) => p.iter().map(|q| q.0).collect::<Vec<_>>(),
+            Membership::Singleton(v) => vec![*v],
+        });
+        xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        })
+    })
+}
+
+impl InputVariable {
+    /// Its [`universe`].
+    pub fn universe(&self) -> (f64, f64) {
+        universe(&self.terms, self.range)
+    }
+}
+
+impl OutputVariable {
+    /// Its [`universe`].
+    pub fn universe(&self) -> (f64, f64) {
+        universe(&self.terms, self.range)
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 /// How an output's aggregated set becomes a number.
 pub enum Defuzzification {
@@ -131,6 +159,46 @@ pub enum Activation {
     Min,
     /// The consequent scaled by the strength.
     Prod,
+}
+
+impl Defuzzification {
+    /// Its FCL `METHOD` keyword.
+    pub fn fcl_name(self) -> &'static str {
+        match self {
+            Defuzzification::Cog => "COG",
+            Defuzzification::Cogs => "COGS",
+        }
+    }
+}
+
+impl AndMethod {
+    /// Its FCL keyword.
+    pub fn fcl_name(self) -> &'static str {
+        match self {
+            AndMethod::Min => "MIN",
+            AndMethod::Prod => "PROD",
+        }
+    }
+}
+
+impl OrMethod {
+    /// Its FCL keyword.
+    pub fn fcl_name(self) -> &'static str {
+        match self {
+            OrMethod::Max => "MAX",
+            OrMethod::Asum => "ASUM",
+        }
+    }
+}
+
+impl Activation {
+    /// Its FCL keyword.
+    pub fn fcl_name(self) -> &'static str {
+        match self {
+            Activation::Min => "MIN",
+            Activation::Prod => "PROD",
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

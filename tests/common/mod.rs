@@ -48,3 +48,50 @@ pub fn record_small_ga(evolve_bin: &str, dir: &std::path::Path) -> PathBuf {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     dir.join("ga.mcap")
 }
+
+/// A recording rewritten message by message, with the original's metadata, schemas and
+/// channels, after `edit` has changed, dropped or moved messages; written with `options`.
+#[allow(dead_code)]
+pub fn rewrite_messages(
+    bytes: &[u8],
+    options: mcap::WriteOptions,
+    edit: &mut dyn FnMut(&mut Vec<mcap::Message<'_>>),
+) -> Vec<u8> {
+    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
+    let mut w = options.create(std::io::Cursor::new(Vec::new())).unwrap();
+    for index in &summary.metadata_indexes {
+        w.write_metadata(&mcap::read::metadata(bytes, index).unwrap())
+            .unwrap();
+    }
+    let mut messages: Vec<mcap::Message<'_>> = mcap::MessageStream::new(bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    edit(&mut messages);
+    let mut ids = std::collections::BTreeMap::new();
+    for m in messages {
+        let id = *ids.entry(m.channel.id).or_insert_with(|| {
+            let s = m.channel.schema.as_ref().unwrap();
+            let schema = w.add_schema(&s.name, &s.encoding, &s.data).unwrap();
+            w.add_channel(
+                schema,
+                &m.channel.topic,
+                &m.channel.message_encoding,
+                &m.channel.metadata,
+            )
+            .unwrap()
+        });
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: id,
+                sequence: m.sequence,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+            },
+            &m.data,
+        )
+        .unwrap();
+    }
+    w.finish().unwrap();
+    w.into_inner().into_inner()
+}

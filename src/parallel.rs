@@ -1,19 +1,18 @@
-//! Fitness evaluation on several threads with a result independent of their number: each
-//! evaluation is a pure function of its individual, and results are stored by index, so the
-//! order in which threads finish never shows.
+//! Work on several threads with a result independent of their number (fitness evaluations,
+//! sweep runs): each item's result is a pure function of the item, and results are stored by
+//! index, so the order in which threads finish never shows.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// `f` of every item, in item order, on up to `threads` threads (work taken one item at a time,
-/// so uneven evaluation costs still balance).
-pub fn map<T: Sync>(items: &[T], threads: usize, f: impl Fn(&T) -> f64 + Sync) -> Vec<f64> {
+/// so uneven costs still balance).
+pub fn map<T: Sync, R: Send>(items: &[T], threads: usize, f: impl Fn(&T) -> R + Sync) -> Vec<R> {
     let threads = threads.clamp(1, items.len().max(1));
     if threads == 1 {
         return items.iter().map(f).collect();
     }
     let next = AtomicUsize::new(0);
-    let mut results = vec![0.0; items.len()];
-    let parts: Vec<Vec<(usize, f64)>> = std::thread::scope(|scope| {
+    let parts: Vec<Vec<(usize, R)>> = std::thread::scope(|scope| {
         let workers: Vec<_> = (0..threads)
             .map(|_| {
                 scope.spawn(|| {
@@ -29,13 +28,17 @@ pub fn map<T: Sync>(items: &[T], threads: usize, f: impl Fn(&T) -> f64 + Sync) -
             .collect();
         workers
             .into_iter()
-            .map(|w| w.join().expect("a fitness evaluation panicked"))
+            .map(|w| w.join().expect("a parallel task panicked"))
             .collect()
     });
+    let mut results: Vec<Option<R>> = std::iter::repeat_with(|| None).take(items.len()).collect();
     for (i, v) in parts.into_iter().flatten() {
-        results[i] = v;
+        results[i] = Some(v);
     }
     results
+        .into_iter()
+        .map(|r| r.expect("every item was taken by a thread"))
+        .collect()
 }
 
 /// The number of threads to use when the user does not say: every core.
