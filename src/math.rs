@@ -78,6 +78,12 @@ pub fn wrap_angle_rad(angle_rad: f64) -> f64 {
     a
 }
 
+/// The angle `angle_rad` + 2πk nearest `near_rad`: the same direction, on `near_rad`'s turn.
+#[inline]
+pub fn on_turn_of_rad(angle_rad: f64, near_rad: f64) -> f64 {
+    near_rad + wrap_angle_rad(angle_rad - near_rad)
+}
+
 #[inline]
 /// Degrees from radians.
 pub fn deg_from_rad(angle_rad: f64) -> f64 {

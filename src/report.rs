@@ -52,8 +52,13 @@ impl fmt::Display for SummaryText<'_> {
         )?;
         writeln!(
             f,
-            "control effort (∫τ²dt): {:.3} {:.3} {:.3} N²m²s; saturated steps {:?}",
-            r.control_effort_nm2s[0], r.control_effort_nm2s[1], r.control_effort_nm2s[2], r.saturated_steps
+            "control effort (∫τ²dt): {:.3} {:.3} {:.3} N²m²s; saturated steps {:?} ({:?} after {:.1} s)",
+            r.control_effort_nm2s[0],
+            r.control_effort_nm2s[1],
+            r.control_effort_nm2s[2],
+            r.saturated_steps,
+            r.saturated_steps_after_settle,
+            r.settle_s
         )?;
         writeln!(
             f,

@@ -137,8 +137,9 @@ pub struct Initial {
     pub reach_m: f64,
     /// θ1: the arm's yaw relative to the platform's axis.
     pub arm_yaw_rad: f64,
-    /// Platform heading φ; unset: along the task's line.
-    pub heading_rad: Option<f64>,
+    /// Platform heading φ at the start: 0 faces world +x, so the default task (a line at 45°)
+    /// starts with the platform turning and the arm compensating (issue 10).
+    pub heading_rad: f64,
     /// Start elbow up (θ3 > 0, the README's start posture); false for elbow down.
     pub elbow_up: bool,
 }
@@ -148,7 +149,7 @@ impl Default for Initial {
         Initial {
             reach_m: 0.5,
             arm_yaw_rad: 0.0,
-            heading_rad: None,
+            heading_rad: 0.0,
             elbow_up: true,
         }
     }
@@ -500,6 +501,44 @@ pub fn parse_scenario(text: &str, path: &Path) -> Result<Scenario> {
     crate::error::parse_toml(text, path)
 }
 
+/// A scenario as a recording stores it. Recordings write every key, so a key missing from one
+/// was made by a program from before the key existed, and gets that program's behaviour, not
+/// today's default: no posture preference (`network.posture_time_s` = 0), the `turn-and-drive`
+/// platform mapping, and a start heading along the task's line (issue 10 changed all three).
+pub fn parse_recorded_scenario(text: &str, path: &Path) -> Result<Scenario> {
+    // Errors are reported against the text as written.
+    let scenario = parse_scenario(text, path)?;
+    let Ok(mut table) = text.parse::<toml::Table>() else {
+        return Ok(scenario);
+    };
+    let mut changed = false;
+    let mut default_in = |section: &str, key: &str, value: toml::Value| {
+        if let Some(toml::Value::Table(t)) = table.get_mut(section) {
+            if !t.contains_key(key) {
+                t.insert(key.into(), value);
+                changed = true;
+            }
+        }
+    };
+    default_in("network", "posture_time_s", toml::Value::Float(0.0));
+    default_in(
+        "platform_controller",
+        "mapping",
+        toml::Value::String("turn-and-drive".into()),
+    );
+    let [x0, y0, _] = scenario.task.start_m;
+    let [x1, y1, _] = scenario.task.goal_m;
+    default_in(
+        "initial",
+        "heading_rad",
+        toml::Value::Float(crate::math::atan2(y1 - y0, x1 - x0)),
+    );
+    if !changed {
+        return Ok(scenario);
+    }
+    crate::error::parse_toml(&toml::to_string(&table).expect("a parsed table serialises"), path)
+}
+
 /// Every scenario, with all defaults written out: what a recording stores.
 pub fn to_toml(scenario: &Scenario) -> String {
     toml::to_string(scenario).expect("a scenario always serialises")
@@ -644,9 +683,7 @@ fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
     c.within("task.move_duration_s", s.task.move_duration_s, 0.0, 1e7)?;
     c.within("initial.reach_m", s.initial.reach_m, TINY, 100.0)?;
     c.within("initial.arm_yaw_rad", s.initial.arm_yaw_rad, -100.0, 100.0)?;
-    if let Some(h) = s.initial.heading_rad {
-        c.within("initial.heading_rad", h, -100.0, 100.0)?;
-    }
+    c.within("initial.heading_rad", s.initial.heading_rad, -100.0, 100.0)?;
     Ok(())
 }
 

@@ -14,12 +14,13 @@
 
 use nalgebra::Vector3;
 
-use crate::control::network::CoordinatedReference;
+use crate::control::network::{CoordinatedReference, NetworkPosture};
 use crate::control::{
     Network, NetworkInput, NetworkOutput, Pid, PidGains, PidInput, PidOutput, PlatformControlInput,
     PlatformControlOutput, PlatformController, Precompensator, PrecompensatorInput, PrecompensatorOutput,
 };
-use crate::model::kinematics::{arm_pitch_for, world_from_tool_m};
+use crate::math::on_turn_of_rad;
+use crate::model::kinematics::{arm_pitch_for, arm_reach_and_height_m, world_from_tool_m};
 use crate::model::{ArmDynamics, ArmState, PlatformParams, PlatformState, WheelSpeeds};
 use crate::scenario::{CoordinationMode, LoadedScenario, Scenario};
 
@@ -217,6 +218,8 @@ pub struct RunSummary {
     pub control_effort_nm2s: [f64; 3],
     /// Torque-saturated steps per joint.
     pub saturated_steps: [u64; 3],
+    /// Of those, the ones whose sample is at or after the settle time.
+    pub saturated_steps_after_settle: [u64; 3],
     /// Network training iterations in all.
     pub network_iterations: u64,
     /// The network's worst residual √E_p after training.
@@ -343,7 +346,14 @@ impl Controllers {
                 s.platform_controller.clone(),
                 s.platform.clone(),
             ),
-            network: Network::new(s.network.clone(), s.arm.link_lengths_m),
+            network: Network::new(s.network.clone(), s.arm.link_lengths_m).with_posture(
+                NetworkPosture::resolve(
+                    &s.network,
+                    s.initial.reach_m,
+                    s.initial.arm_yaw_rad,
+                    s.timing.coordinator_period_nanos as f64 * 1e-9,
+                ),
+            ),
         }
     }
 
@@ -402,10 +412,7 @@ pub fn total_ticks(t: &crate::scenario::Timing) -> u64 {
 /// Initial plant state: the tool at the task's start with the arm in the configured posture.
 pub fn initial_state(s: &Scenario) -> (ArmState, PlatformState) {
     let [x0, y0, z0] = s.task.start_m;
-    let heading_rad = s
-        .initial
-        .heading_rad
-        .unwrap_or_else(|| crate::math::atan2(s.task.goal_m[1] - y0, s.task.goal_m[0] - x0));
+    let heading_rad = s.initial.heading_rad;
     let (q2, q3) = arm_pitch_for(&s.arm.link_lengths_m, s.initial.reach_m, z0, s.initial.elbow_up)
         .expect("validated: the start posture is reachable");
     let q1 = s.initial.arm_yaw_rad;
@@ -588,19 +595,42 @@ impl Simulation {
         let (b_x, b_y) = self.platform_params.control_point_m(&self.platform);
         let heading = self.platform.heading_rad;
         let q = &self.arm.q_rad;
+        let l = &self.scenario.arm.link_lengths_m;
+        // With the posture preference θ = θ1 + φ is given on the turn [π, 3π): its row needs
+        // w11 to move θ, a multiplicative weight cannot move a coordinate that is 0, and the
+        // arm's heading in the world is 0 whenever it points along world x (ARCHITECTURE.md,
+        // "The neural-like network"). The chapter's network gets θ as it is.
+        let q0_world_rad = q[0] + heading;
+        let theta_rad = if self.controllers.network.posture.is_some() {
+            on_turn_of_rad(q0_world_rad, 2.0 * std::f64::consts::PI)
+        } else {
+            q0_world_rad
+        };
+        let previous_posture = match &self.last_reference {
+            Some(r) => [
+                arm_reach_and_height_m(l, &Vector3::from(r.arm_q_rad)).0,
+                r.arm_heading_world_rad,
+            ],
+            None => [arm_reach_and_height_m(l, q).0, theta_rad],
+        };
         let input = NetworkInput {
-            q: [q[0] + heading, q[1], q[2], b_x, b_y],
+            q: [theta_rad, q[1], q[2], b_x, b_y],
             heading_rad: heading,
             target_m: self
                 .scenario
                 .task
                 .desired_m(Self::seconds(t_nanos + period_nanos)),
+            previous_posture,
         };
         let output = self.controllers.network.step(&input);
         self.network_totals.iterations += output.iterations as u64;
         self.network_totals.max_residual_m = self.network_totals.max_residual_m.max(output.final_error_m);
         observer.coordinator(t_nanos, &input, &output);
-        let r = output.reference;
+        // Back from the network's turn to the arm's own: θ1's reference must be the measured
+        // θ1's neighbour, not a full turn away.
+        let mut r = output.reference;
+        r.arm_heading_world_rad = on_turn_of_rad(r.arm_heading_world_rad, q0_world_rad);
+        r.arm_q_rad[0] = r.arm_heading_world_rad - heading;
         // The ramp starts where the previous one was heading: continuous references.
         let world_reference =
             |r: &CoordinatedReference| [r.arm_heading_world_rad, r.arm_q_rad[1], r.arm_q_rad[2]];
@@ -740,7 +770,8 @@ impl Simulation {
             }
             let error = sample.tool_world_m - sample.desired_tool_world_m;
             summary.whole_run.add(&error);
-            if Self::seconds(sample.time_nanos) >= settle_s {
+            let settled = Self::seconds(sample.time_nanos) >= settle_s;
+            if settled {
                 summary.after_settle.add(&error);
             }
             for i in 0..3 {
@@ -748,6 +779,7 @@ impl Simulation {
                 summary.control_effort_nm2s[i] += tau * tau * dt_s;
                 if tau.abs() >= self.scenario.pid.torque_limit_nm[i] {
                     summary.saturated_steps[i] += 1;
+                    summary.saturated_steps_after_settle[i] += u64::from(settled);
                 }
                 summary.arm_q_min_rad[i] = summary.arm_q_min_rad[i].min(sample.arm.q_rad[i]);
                 summary.arm_q_max_rad[i] = summary.arm_q_max_rad[i].max(sample.arm.q_rad[i]);

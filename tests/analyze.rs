@@ -258,7 +258,11 @@ fn json_has_the_stable_keys() {
     ] {
         assert!(!json[key].is_null(), "{key}");
     }
-    assert!(json["ee_error_rms_m"].as_f64().unwrap() < 1e-4);
+    // The default run's targets (issue 10): after the first second, RMS ≤ 0.5 mm, max ≤ 2 mm.
+    assert_eq!(json["settle_s"], 1.0);
+    assert!(json["ee_error_after_settle"]["rms_m"].as_f64().unwrap() < 0.5e-3);
+    assert!(json["ee_error_after_settle"]["max_m"].as_f64().unwrap() < 2e-3);
+    assert!(json["ee_error_rms_m"].as_f64().unwrap() < 1e-3);
 }
 
 #[test]

@@ -195,7 +195,8 @@ fn fuzzy_eval_reads_points_from_a_file_or_stdin() {
     let points = dir.join("points.fld");
     // Columns in the other order than the rule base declares them.
     std::fs::write(&points, "theta rho\n# a comment\n40 1.0\n70 1\n\n0 0\n").unwrap();
-    let rules = fixtures().join("rulebases/platform.fcl");
+    // The turn-and-drive base, whose values tests/fuzzy.rs works out by hand.
+    let rules = fixtures().join("rulebases/platform-turn-and-drive.fcl");
     let out = fuzzy_eval(&rules, &points);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(

@@ -6,8 +6,8 @@
 use mm::control::network::{error_sq_m2, forward, gradient, jacobian, NetworkQ};
 use mm::control::{
     AntiWindup, Network, NetworkConfig, NetworkInput, NetworkUpdate, Pid, PidGains, PidInput,
-    PlatformControlInput, PlatformController, PlatformControllerConfig, Precompensator, PrecompensatorConfig,
-    PrecompensatorInput,
+    PlatformControlInput, PlatformController, PlatformControllerConfig, PlatformMapping, Precompensator,
+    PrecompensatorConfig, PrecompensatorInput,
 };
 use mm::model::kinematics::world_from_tool_m;
 use mm::model::PlatformParams;
@@ -123,6 +123,7 @@ fn one_iteration(update: NetworkUpdate) -> (Network, NetworkInput) {
         q: [0.785, -0.43, 1.53, 0.65, 0.65],
         heading_rad: 0.785,
         target_m: [1.004, 1.003, 0.2003],
+        previous_posture: [0.0; 2],
     };
     (net, input)
 }
@@ -183,6 +184,7 @@ fn rejected_iterations_lower_the_rate_and_keep_the_weights() {
         q: [0.785, -0.43, 1.53, 3.0, 3.0],
         heading_rad: 0.785,
         target_m: [3.5, 3.5, 0.3],
+        previous_posture: [0.0; 2],
     });
     assert_eq!(out.accepted, 0);
     assert_eq!(out.weights, [1.0; 5]);
@@ -212,6 +214,7 @@ fn every_update_rule_reaches_a_nearby_target() {
             q: [0.785, -0.43, 1.53, 0.65, 0.65],
             heading_rad: 0.7,
             target_m: [1.004, 1.003, 0.2003],
+            previous_posture: [0.0; 2],
         };
         let out = net.step(&input);
         // Independent check: put the references through eq. (1).
@@ -230,6 +233,69 @@ fn every_update_rule_reaches_a_nearby_target() {
             out.iterations
         );
         assert!((out.final_error_m - miss).abs() < 1e-12);
+    }
+}
+
+/// With a posture preference the five rows fix all five coordinates: the references put the
+/// tool on the target (eq. 1), their reach is T/τ of the way from the previous one to the
+/// preferred one, and so is their heading in the world, checked by the kinematics, not the
+/// network's nodes.
+#[test]
+fn the_posture_rows_fix_the_reach_and_the_yaw() {
+    use mm::control::network::NetworkPosture;
+    use mm::model::kinematics::arm_reach_and_height_m;
+    let tau_s = 0.5;
+    let period_s = 0.02;
+    for update in [
+        NetworkUpdate::LevenbergMarquardt,
+        NetworkUpdate::DiagonalLevenbergMarquardt,
+    ] {
+        let config = NetworkConfig {
+            update,
+            learning_rate: 1.0,
+            max_iterations: 5000,
+            tolerance_m: 1e-10,
+            posture_time_s: tau_s,
+            preferred_reach_m: Some(0.45),
+            preferred_arm_yaw_rad: Some(0.2),
+            ..NetworkConfig::default()
+        };
+        let posture = NetworkPosture::resolve(&config, 0.5, 0.0, period_s);
+        let mut net = Network::new(config, L).with_posture(posture);
+        let heading_rad = 0.6;
+        // The arm's heading in the world given on the turn [π, 3π), as the simulation does.
+        let theta_rad = 0.785 + 2.0 * std::f64::consts::PI;
+        let q = [theta_rad, -0.43, 1.53, 0.65, 0.65];
+        let previous_reach_m = arm_reach_and_height_m(&L, &Vector3::new(0.0, -0.43, 1.53)).0;
+        let previous_yaw_rad = 0.79;
+        let input = NetworkInput {
+            q,
+            heading_rad,
+            target_m: [1.004, 1.003, 0.2003],
+            previous_posture: [previous_reach_m, previous_yaw_rad],
+        };
+        let out = net.step(&input);
+        let r = out.reference;
+        let fk = world_from_tool_m(&L, r.b_x_m, r.b_y_m, heading_rad, &Vector3::from(r.arm_q_rad));
+        let miss = (fk - Vector3::from(input.target_m)).norm();
+        assert!(miss < 1e-9, "{update:?}: tool misses by {miss:e}");
+        let k = period_s / tau_s;
+        let want_reach_m = previous_reach_m + k * (0.45 - previous_reach_m);
+        let reach_m = arm_reach_and_height_m(&L, &Vector3::from(r.arm_q_rad)).0;
+        assert!(
+            (reach_m - want_reach_m).abs() < 1e-9,
+            "{update:?}: reach {reach_m} vs {want_reach_m}"
+        );
+        let want_yaw_rad = previous_yaw_rad + k * (0.2 + heading_rad - previous_yaw_rad);
+        let yaw_rad = mm::math::wrap_angle_rad(r.arm_q_rad[0] + heading_rad);
+        assert!(
+            (yaw_rad - want_yaw_rad).abs() < 1e-9,
+            "{update:?}: yaw {yaw_rad} vs {want_yaw_rad}"
+        );
+        assert!(
+            (yaw_rad - mm::math::wrap_angle_rad(r.arm_heading_world_rad)).abs() < 1e-9,
+            "the heading output is the yaw in the world"
+        );
     }
 }
 
@@ -344,10 +410,17 @@ fn precompensator_follows_equations_18_to_21() {
 }
 
 #[test]
-fn platform_controller_steers_towards_the_goal() {
-    let loaded = LoadedScenario::default_scenario().unwrap();
+fn turn_and_drive_steers_towards_the_goal() {
+    let mut loaded = LoadedScenario::default_scenario().unwrap();
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/rulebases/platform-turn-and-drive.fcl");
+    loaded.platform_rules =
+        mm::scenario::RuleBase::parse(std::fs::read_to_string(&path).unwrap(), path).unwrap();
     let params = PlatformParams::default();
-    let config = PlatformControllerConfig::default();
+    let config = PlatformControllerConfig {
+        mapping: PlatformMapping::TurnAndDrive,
+        ..PlatformControllerConfig::default()
+    };
     let ctl = PlatformController::new(
         loaded.platform_rules.engine.clone(),
         config.clone(),
@@ -379,4 +452,66 @@ fn platform_controller_steers_towards_the_goal() {
     assert_eq!(behind.speed_mps, 0.0, "turns on the spot first");
     assert!(behind.steering_deg > 80.0);
     assert!((behind.wheels.right_rad_per_s + behind.wheels.left_rad_per_s).abs() < 1e-12);
+}
+
+/// steer-b's claim, checked by driving the platform: the (v, ω) it commands, held for T_reach
+/// and integrated by the odometry in 10 000 sub-steps, bring B onto the goal, forward when the
+/// goal is ahead and in reverse when it is behind; γ is the bearing from the leading end.
+#[test]
+fn steer_b_puts_b_on_the_goal_in_one_reach_time() {
+    let loaded = LoadedScenario::default_scenario().unwrap();
+    let params = PlatformParams::default();
+    let config = PlatformControllerConfig::default();
+    assert_eq!(config.mapping, PlatformMapping::SteerB);
+    let ctl = PlatformController::new(
+        loaded.platform_rules.engine.clone(),
+        config.clone(),
+        params.clone(),
+    );
+    let heading_rad = 0.3;
+    let start = params.state_with_control_point(1.0, 2.0, heading_rad);
+    for k in 0..24 {
+        // Goals all round B, 6 mm away (a period's travel at the task's speed) and 0.25 m away
+        // (capped at v_max · T_reach).
+        for distance_m in [0.006, 0.25] {
+            let direction_rad = heading_rad + 0.1 + k as f64 * std::f64::consts::TAU / 24.0;
+            let goal = [
+                1.0 + distance_m * direction_rad.cos(),
+                2.0 + distance_m * direction_rad.sin(),
+            ];
+            let out = ctl.step(&PlatformControlInput {
+                goal_x_m: goal[0],
+                goal_y_m: goal[1],
+                b_x_m: 1.0,
+                b_y_m: 2.0,
+                heading_rad,
+            });
+            let bearing_rad = mm::math::wrap_angle_rad(direction_rad - heading_rad);
+            let reverse = bearing_rad.abs() > std::f64::consts::FRAC_PI_2;
+            assert_eq!(out.speed_mps < 0.0, reverse, "bearing {bearing_rad}");
+            let seen_rad = if reverse {
+                mm::math::wrap_angle_rad(bearing_rad + std::f64::consts::PI)
+            } else {
+                bearing_rad
+            };
+            assert!((out.bearing_deg - seen_rad.to_degrees()).abs() < 1e-9);
+            assert!((out.steering_deg - out.bearing_deg).abs() < 1e-9, "γ = θ");
+            let n = 10_000;
+            let mut state = start;
+            for _ in 0..n {
+                state = params.step(&state, &out.wheels, config.reach_time_s / n as f64);
+            }
+            let (bx, by) = params.control_point_m(&state);
+            let travelled_m = distance_m.min(config.max_speed_mps * config.reach_time_s);
+            let want = [
+                1.0 + travelled_m * direction_rad.cos(),
+                2.0 + travelled_m * direction_rad.sin(),
+            ];
+            let miss_m = (bx - want[0]).hypot(by - want[1]);
+            assert!(
+                miss_m < 2e-6 * travelled_m / 0.006,
+                "k {k}, {distance_m} m: B misses by {miss_m:e} m"
+            );
+        }
+    }
 }

@@ -344,16 +344,36 @@ fn the_shipped_evolved_rule_bases_beat_the_hand_designed_ones() {
         evolved_phi < 0.8 * hand_phi,
         "GA fitness {evolved_phi} vs {hand_phi}"
     );
-    // On the chapter's P1 → P2 run: end-effector RMS, evolved precompensator only.
+    // On the chapter's P1 → P2 run: end-effector RMS once the platform's first turn is over
+    // (the GA's fitness is the arm's step responses; the start's transient is the platform's),
+    // evolved precompensator only.
     let mut arm_only = hand.clone();
     arm_only.precompensator_rules = evolved.precompensator_rules.clone();
-    let rms = |l: &LoadedScenario| mm::sim::run(l, &mut mm::sim::NoObserver).whole_run.rms_m();
+    let rms = |l: &LoadedScenario| mm::sim::run(l, &mut mm::sim::NoObserver).after_settle.rms_m();
     let (hand_rms, evolved_rms) = (rms(&hand), rms(&arm_only));
-    assert!(evolved_rms < hand_rms, "P1→P2 RMS {evolved_rms} vs {hand_rms}");
-    // On the EP's fitness.
-    let platform = mm::evolve::platform::PlatformFitness::new(&hand, &config.ep.fitness);
+    assert!(
+        evolved_rms < 0.8 * hand_rms,
+        "P1→P2 RMS {evolved_rms} vs {hand_rms}"
+    );
+    // On the EP's fitness, in the setting the platform base was evolved in (turn-and-drive, the
+    // chapter's network, the start facing along the line) against that mapping's hand base.
+    let mut turn_and_drive = mm::scenario::Scenario::default();
+    turn_and_drive.platform_controller.mapping = mm::control::PlatformMapping::TurnAndDrive;
+    turn_and_drive.network.posture_time_s = 0.0;
+    turn_and_drive.initial.heading_rad = std::f64::consts::FRAC_PI_4;
+    let hand_td = LoadedScenario::from_scenario(
+        turn_and_drive,
+        "<turn-and-drive>".into(),
+        None,
+        &RuleOverrides {
+            precompensator: None,
+            platform: Some(root().join("fixtures/rulebases/platform-turn-and-drive.fcl")),
+        },
+    )
+    .unwrap();
+    let platform = mm::evolve::platform::PlatformFitness::new(&hand_td, &config.ep.fitness);
     let (hand_f, evolved_f) = (
-        platform.cost(&hand.platform_rules.engine),
+        platform.cost(&hand_td.platform_rules.engine),
         platform.cost(&evolved.platform_rules.engine),
     );
     assert!(evolved_f < 0.9 * hand_f, "EP fitness {evolved_f} vs {hand_f}");

@@ -6,7 +6,10 @@ use std::path::Path;
 use mm::fuzzy::{fcl, Activation, AndMethod, Connective, Defuzzification, Engine, FunctionBlock, Membership};
 
 const PRECOMP: &str = include_str!("../fixtures/rulebases/precompensator.fcl");
-const PLATFORM: &str = include_str!("../fixtures/rulebases/platform.fcl");
+/// The first design's base (turn-and-drive), whose values are worked out by hand below.
+const PLATFORM: &str = include_str!("../fixtures/rulebases/platform-turn-and-drive.fcl");
+/// The default base (steer-b), which claims γ = θ exactly.
+const STEER_B: &str = include_str!("../fixtures/rulebases/platform.fcl");
 
 fn parse(text: &str) -> FunctionBlock {
     fcl::parse(text, Path::new("test.fcl")).unwrap()
@@ -226,6 +229,31 @@ fn precompensator_values_by_hand() {
         let x = k as f64 * 0.05;
         e.eval(&[x, x], &mut out);
         assert!(out[0] > 0.0, "{x}: {}", out[0]);
+    }
+}
+
+/// The steer-b base's claim (ARCHITECTURE.md, "The platform controller"): with its θ terms a
+/// partition of unity, each singleton at its term's peak and AND = PROD, COGS interpolates the
+/// peaks linearly and γ is θ itself, for every ρ; and by hand at one point between two ρ
+/// terms and two θ terms.
+#[test]
+fn the_steer_b_base_steers_straight_at_the_goal() {
+    let e = engine(&parse(STEER_B));
+    let mut out = [0.0];
+    // ρ = 0.03 m: VS 0.5, S 0.5. θ = 20°: PZ (10°) 0.5, PS (30°) 0.5. PROD: each term's α is
+    // max(0.5 · 0.5, 0.5 · 0.5) = 0.25, so γ = (10 · 0.25 + 30 · 0.25) / 0.5 = 20°.
+    e.eval(&[0.03, 20.0], &mut out);
+    assert!((out[0] - 20.0).abs() < 1e-12, "{}", out[0]);
+    for rho_m in [0.0, 0.004, 0.01, 0.03, 0.12, 0.5, 0.9, 3.0] {
+        for k in 0..=360 {
+            let theta_deg = -90.0 + 0.5 * k as f64;
+            e.eval(&[rho_m, theta_deg], &mut out);
+            assert!(
+                (out[0] - theta_deg).abs() < 1e-12,
+                "rho {rho_m}, theta {theta_deg}: gamma {}",
+                out[0]
+            );
+        }
     }
 }
 

@@ -211,9 +211,10 @@ fn export_and_evaluate(fuzzylite: &Path, rules: &Path, dialect: &str, extra: &[&
         }
     }
     // A rule base whose rules fuzzylite parsed but never fired would give the default
-    // everywhere; the shipped ones vary across the grid.
+    // everywhere; the shipped ones vary across the grid (the steer-b base, γ = θ clipped at
+    // ±90°, takes 19 values on it).
     assert!(
-        distinct.len() > 20,
+        distinct.len() > 15,
         "{stem} ({dialect}): fuzzylite gave only {distinct:?}"
     );
     eprintln!(

@@ -240,6 +240,9 @@ pub struct Metrics {
     pub control_effort_nm2s: Option<[f64; 3]>,
     /// Torque-saturated steps per joint.
     pub saturated_steps: Option<[u64; 3]>,
+    /// Of those, the steps whose torque led to a plant sample at or after the settle time: the
+    /// steps the "after settle" error counts (issue 10: none once a run has settled).
+    pub saturated_steps_after_settle: Option<[u64; 3]>,
     /// Length of B's path.
     pub platform_path_length_m: Option<f64>,
     /// Distance from the final B to the last goal given to the platform controller.
@@ -373,6 +376,7 @@ impl Metrics {
             joint_error_max_rad: None,
             control_effort_nm2s: None,
             saturated_steps: None,
+            saturated_steps_after_settle: None,
             platform_path_length_m: None,
             platform_final_error_m: None,
             ee_final_error_m: None,
@@ -486,12 +490,17 @@ fn saturation_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
         &[(names::PID_OUTPUT, !r.saturated.is_empty())],
     ) {
         let mut counts = [0u64; 3];
-        for s in &r.saturated {
+        let mut after = [0u64; 3];
+        for (k, s) in r.saturated.iter().enumerate() {
+            // Step k's torque makes plant sample k + 1.
+            let settled = r.time_s(k + 1) >= m.settle_s;
             for j in 0..3 {
                 counts[j] += u64::from(s[j]);
+                after[j] += u64::from(s[j] && settled);
             }
         }
         m.saturated_steps = Some(counts);
+        m.saturated_steps_after_settle = Some(after);
     }
 }
 
@@ -634,7 +643,11 @@ impl std::fmt::Display for Metrics {
             )?;
         }
         if let Some(v) = m.saturated_steps {
-            writeln!(f, "torque-saturated steps       {}, {}, {}", v[0], v[1], v[2])?;
+            write!(f, "torque-saturated steps       {}, {}, {}", v[0], v[1], v[2])?;
+            if let Some(a) = m.saturated_steps_after_settle {
+                write!(f, " ({}, {}, {} after {:.1} s)", a[0], a[1], a[2], m.settle_s)?;
+            }
+            f.write_str("\n")?;
         }
         if let Some(v) = m.platform_path_length_m {
             write!(f, "platform path                {v:.4} m")?;

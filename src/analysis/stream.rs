@@ -192,6 +192,7 @@ struct Totals {
     effort: [f64; 3],
     saturated_steps: u64,
     saturated: [u64; 3],
+    saturated_after_settle: [u64; 3],
     last_b: Option<[f64; 2]>,
     path_length_m: f64,
     last_goal: Option<(f64, f64)>,
@@ -288,10 +289,14 @@ impl Pass<'_> {
             }
             names::PID_OUTPUT => {
                 let m = wire::PidOutput::decode(data).map_err(bad)?;
+                let settle_s = self.loaded.scenario.metrics.settle_s;
                 for s in block::steps(&m.saturated) {
                     self.t.saturated_steps += 1;
+                    // Step k's torque makes plant sample k + 1, at (k + 1) dt.
+                    let settled = self.t.saturated_steps as f64 * self.arm_period_s >= settle_s;
                     for j in 0..3 {
                         self.t.saturated[j] += u64::from(s[j]);
+                        self.t.saturated_after_settle[j] += u64::from(s[j] && settled);
                     }
                 }
             }
@@ -473,6 +478,7 @@ impl Totals {
             &[(names::PID_OUTPUT, self.saturated_steps > 0)],
         ) {
             m.saturated_steps = Some(self.saturated);
+            m.saturated_steps_after_settle = Some(self.saturated_after_settle);
         }
         if need.need("platform path", &[(names::PLANT, have_plant)]) {
             m.platform_path_length_m = Some(self.path_length_m);

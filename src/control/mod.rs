@@ -11,5 +11,6 @@ pub use network::{Network, NetworkConfig, NetworkInput, NetworkOutput, NetworkUp
 pub use pid::{AntiWindup, Pid, PidConfig, PidGains, PidInput, PidOutput};
 pub use platform::{
     PlatformControlInput, PlatformControlOutput, PlatformController, PlatformControllerConfig,
+    PlatformMapping,
 };
 pub use precompensator::{Precompensator, PrecompensatorConfig, PrecompensatorInput, PrecompensatorOutput};

@@ -16,12 +16,21 @@
 //! the same value for θ2 ≥ 0 but the wrong sign for a raised arm and an infinite derivative at
 //! θ2 = 0 (eq. (43)'s 1/√(1 − x12²)). Each control step the weights start at 1, are trained to
 //! bring the outputs onto the target, and the references are W ∘ q, eq. (56).
+//!
+//! Three tool outputs leave two of the five weights free, and the chapter lets the update rule's
+//! minimum step pick them. That makes the platform chase every millimetre the arm lags (and the
+//! platform's turning, which swings the arm, feeds the lag back), and lets the arm's posture
+//! drift over a long task. With a posture preference ([`NetworkPosture`]) the training error
+//! gets two more rows, the arm's reach x22 and its heading w11 θ, each aimed a fraction of the
+//! way from the previous references towards a preferred posture; five rows fix all five
+//! weights, so the platform does the travelling and the arm keeps its reach and turns back,
+//! slowly, to its preferred yaw (ARCHITECTURE.md, "The neural-like network").
 
 use serde::{Deserialize, Serialize};
 
-use nalgebra::{Matrix3, SMatrix, Vector3};
+use nalgebra::{SMatrix, SVector};
 
-use crate::math::sin_cos;
+use crate::math::{on_turn_of_rad, sin_cos};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -60,6 +69,14 @@ pub struct NetworkConfig {
     /// The μ added to the diagonal of JᵀJ in eq. (53); keeps the step finite where a
     /// weight has (almost) no effect, e.g. θ3 ≈ 0.
     pub lm_damping: f64,
+    /// τ of the posture preference: each coordinator period T the reach and yaw targets move
+    /// T/τ of the way from the previous references to the preferred posture. 0 turns the
+    /// preference off (the chapter's three-output training).
+    pub posture_time_s: f64,
+    /// The preferred reach, x22; unset: the start posture's (`initial.reach_m`).
+    pub preferred_reach_m: Option<f64>,
+    /// The preferred yaw θ1 of the arm on the platform; unset: the start's (`initial.arm_yaw_rad`).
+    pub preferred_arm_yaw_rad: Option<f64>,
 }
 
 impl Default for NetworkConfig {
@@ -74,6 +91,9 @@ impl Default for NetworkConfig {
             max_iterations: 100,
             tolerance_m: 1e-7,
             lm_damping: 1e-9,
+            posture_time_s: 1.0,
+            preferred_reach_m: None,
+            preferred_arm_yaw_rad: None,
         }
     }
 }
@@ -214,6 +234,21 @@ pub fn jacobian(link_lengths_m: &[f64; 3], q: &NetworkQ, nodes: &NetworkNodes) -
     ]
 }
 
+/// Δw = Jᵀ(JJᵀ + μI)⁻¹e over the first `R` rows: eq. (53)'s [JᵀJ + μI]⁻¹Jᵀe, the same
+/// vector by an R×R solve instead of 5×5. No step where the damped matrix is still singular.
+fn lm_step<const R: usize>(j: &[[f64; 5]; 5], e: &[f64; 5], damping: f64) -> [f64; 5] {
+    let jm = SMatrix::<f64, R, 5>::from_fn(|r, c| j[r][c]);
+    let ev = SVector::<f64, R>::from_fn(|r, _| e[r]);
+    let jjt = jm * jm.transpose() + SMatrix::<f64, R, R>::identity() * damping;
+    match jjt.cholesky() {
+        Some(ch) => {
+            let dw = jm.transpose() * ch.solve(&ev);
+            std::array::from_fn(|i| dw[i])
+        }
+        None => [0.0; 5],
+    }
+}
+
 /// The adaptive learning rate: the network's only state carried from step to step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct NetworkState {
@@ -230,6 +265,102 @@ pub struct NetworkInput {
     pub heading_rad: f64,
     /// Desired end-effector position at the next coordinator step.
     pub target_m: [f64; 3],
+    /// The posture the previous references asked for, [reach x22, heading w11 θ] (the start's
+    /// at the first step): where the posture rows' targets start from. Unused without a
+    /// posture preference.
+    pub previous_posture: [f64; 2],
+}
+
+/// The posture preference resolved for one run: what the two extra rows aim at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NetworkPosture {
+    /// The preferred reach x22.
+    pub reach_m: f64,
+    /// The preferred yaw θ1 on the platform.
+    pub arm_yaw_rad: f64,
+    /// T/τ, at most 1: the fraction of the way to the preferred posture per step.
+    pub step_fraction: f64,
+}
+
+impl NetworkPosture {
+    /// The preference of `config` for a run that starts at `start_reach_m` and `start_arm_yaw_rad`
+    /// with coordinator period `period_s`; `None` when `posture_time_s` is 0.
+    pub fn resolve(
+        config: &NetworkConfig,
+        start_reach_m: f64,
+        start_arm_yaw_rad: f64,
+        period_s: f64,
+    ) -> Option<Self> {
+        (config.posture_time_s > 0.0).then(|| NetworkPosture {
+            reach_m: config.preferred_reach_m.unwrap_or(start_reach_m),
+            arm_yaw_rad: config.preferred_arm_yaw_rad.unwrap_or(start_arm_yaw_rad),
+            step_fraction: (period_s / config.posture_time_s).min(1.0),
+        })
+    }
+
+    /// This step's targets [reach, heading in the world] from the previous references'
+    /// posture, the heading on the turn of `theta_rad` (the network's θ input) so that
+    /// w11 ≈ 1 reaches it.
+    fn targets(&self, previous: [f64; 2], heading_rad: f64, theta_rad: f64) -> [f64; 2] {
+        let [reach_m, yaw_world_rad] = previous;
+        let preferred_world_rad = on_turn_of_rad(self.arm_yaw_rad + heading_rad, yaw_world_rad);
+        let yaw_target_rad = yaw_world_rad + self.step_fraction * (preferred_world_rad - yaw_world_rad);
+        [
+            reach_m + self.step_fraction * (self.reach_m - reach_m),
+            on_turn_of_rad(yaw_target_rad, theta_rad),
+        ]
+    }
+}
+
+/// The training residual: the tool's miss (metres) and, with a posture preference, the reach's
+/// miss and the heading's times the preferred reach (metres of arc at the tool).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Objective {
+    target_m: [f64; 3],
+    /// [reach target, heading target, preferred reach]; `None` without a preference.
+    posture: Option<[f64; 3]>,
+}
+
+impl Objective {
+    const ROWS: usize = 5;
+
+    fn residual(&self, q: &NetworkQ, w: &NetworkWeights, nodes: &NetworkNodes) -> [f64; Self::ROWS] {
+        let o = nodes.outputs();
+        let mut e = [
+            o[0] - self.target_m[0],
+            o[1] - self.target_m[1],
+            o[2] - self.target_m[2],
+            0.0,
+            0.0,
+        ];
+        if let Some([reach_m, heading_rad, scale_m]) = self.posture {
+            e[3] = nodes.x22 - reach_m;
+            e[4] = scale_m * (w[0] * q[0] - heading_rad);
+        }
+        e
+    }
+
+    fn error_sq(&self, q: &NetworkQ, w: &NetworkWeights, nodes: &NetworkNodes) -> f64 {
+        self.residual(q, w, nodes).iter().map(|e| e * e).sum()
+    }
+
+    /// ∂(residual)/∂W, rows as [`Objective::residual`].
+    fn jacobian(&self, l: &[f64; 3], q: &NetworkQ, nodes: &NetworkNodes) -> [[f64; 5]; Self::ROWS] {
+        let j = jacobian(l, q, nodes);
+        let mut rows = [j[0], j[1], j[2], [0.0; 5], [0.0; 5]];
+        if let Some([_, _, scale_m]) = self.posture {
+            let [_, l2, l3] = *l;
+            rows[3] = [
+                0.0,
+                (-l2 * nodes.s13 - l3 * nodes.s14) * q[1],
+                -l3 * nodes.s14 * q[2],
+                0.0,
+                0.0,
+            ];
+            rows[4] = [scale_m * q[0], 0.0, 0.0, 0.0, 0.0];
+        }
+        rows
+    }
 }
 
 /// The references of eq. (56) for the low-level controllers.
@@ -269,21 +400,31 @@ pub struct NetworkOutput {
 pub struct Network {
     /// Its training parameters.
     pub config: NetworkConfig,
+    /// The posture preference, resolved for the run.
+    pub posture: Option<NetworkPosture>,
     link_lengths_m: [f64; 3],
     /// The learning rate carried between steps.
     pub state: NetworkState,
 }
 
 impl Network {
-    /// A network for an arm with these link lengths; the learning rate starts at the config's.
+    /// A network for an arm with these link lengths, without a posture preference (the
+    /// chapter's); the learning rate starts at the config's.
     pub fn new(config: NetworkConfig, link_lengths_m: [f64; 3]) -> Self {
         Network {
             state: NetworkState {
                 learning_rate: config.learning_rate,
             },
             config,
+            posture: None,
             link_lengths_m,
         }
+    }
+
+    /// The same network training towards a posture as well.
+    pub fn with_posture(mut self, posture: Option<NetworkPosture>) -> Self {
+        self.posture = posture;
+        self
     }
 
     /// One training step: candidate updates that lower E_p are kept and raise the rate,
@@ -294,10 +435,17 @@ impl Network {
         let q = &input.q;
         let target = &input.target_m;
         let tolerance_sq = cfg.tolerance_m * cfg.tolerance_m;
+        let objective = Objective {
+            target_m: *target,
+            posture: self.posture.map(|p| {
+                let [reach_m, heading_rad] = p.targets(input.previous_posture, input.heading_rad, q[0]);
+                [reach_m, heading_rad, p.reach_m]
+            }),
+        };
         let mut w: NetworkWeights = [1.0; 5];
         let mut nodes = forward(l, q, &w);
-        let mut e_sq = error_sq_m2(&nodes, target);
-        let initial_error_m = e_sq.sqrt();
+        let mut e_sq = objective.error_sq(q, &w, &nodes);
+        let initial_error_m = error_sq_m2(&nodes, target).sqrt();
         let mut rate = self.state.learning_rate;
         let mut iterations = 0;
         let mut accepted = 0;
@@ -305,39 +453,40 @@ impl Network {
             iterations += 1;
             let step = match cfg.update {
                 NetworkUpdate::SteepestDescent => {
-                    let g = gradient(l, q, &nodes, target);
+                    let mut g = gradient(l, q, &nodes, target);
+                    if objective.posture.is_some() {
+                        // The posture rows' part of ∂E/∂W: 2 Σ e_r ∂e_r/∂W.
+                        let e = objective.residual(q, &w, &nodes);
+                        let j = objective.jacobian(l, q, &nodes);
+                        for (i, gi) in g.iter_mut().enumerate() {
+                            *gi += 2.0 * (e[3] * j[3][i] + e[4] * j[4][i]);
+                        }
+                    }
                     g.map(|gi| -rate * gi)
                 }
                 NetworkUpdate::LevenbergMarquardt => {
-                    let j = jacobian(l, q, &nodes);
-                    let o = nodes.outputs();
-                    let e = Vector3::new(o[0] - target[0], o[1] - target[1], o[2] - target[2]);
-                    let jm = SMatrix::<f64, 3, 5>::from_fn(|r, c| j[r][c]);
-                    let jjt = jm * jm.transpose() + Matrix3::identity() * cfg.lm_damping;
-                    match jjt.cholesky() {
-                        Some(ch) => {
-                            let dw = jm.transpose() * ch.solve(&e);
-                            std::array::from_fn(|i| -rate * dw[i])
-                        }
-                        // Singular without damping: no step this iteration.
-                        None => [0.0; 5],
-                    }
+                    let j = objective.jacobian(l, q, &nodes);
+                    let e = objective.residual(q, &w, &nodes);
+                    let dw = match objective.posture {
+                        None => lm_step::<3>(&j, &e, cfg.lm_damping),
+                        Some(_) => lm_step::<5>(&j, &e, cfg.lm_damping),
+                    };
+                    dw.map(|d| -rate * d)
                 }
                 NetworkUpdate::DiagonalLevenbergMarquardt => {
                     // Δw_i = −(Jᵀe)_i / ((JᵀJ)_ii + μ), eq. (53) with JᵀJ by its diagonal.
-                    let j = jacobian(l, q, &nodes);
-                    let o = nodes.outputs();
-                    let e = [o[0] - target[0], o[1] - target[1], o[2] - target[2]];
+                    let j = objective.jacobian(l, q, &nodes);
+                    let e = objective.residual(q, &w, &nodes);
                     std::array::from_fn(|i| {
-                        let jte = j[0][i] * e[0] + j[1][i] * e[1] + j[2][i] * e[2];
-                        let jtj = j[0][i] * j[0][i] + j[1][i] * j[1][i] + j[2][i] * j[2][i];
+                        let jte: f64 = (0..Objective::ROWS).map(|r| j[r][i] * e[r]).sum();
+                        let jtj: f64 = (0..Objective::ROWS).map(|r| j[r][i] * j[r][i]).sum();
                         -rate * jte / (jtj + cfg.lm_damping)
                     })
                 }
             };
             let candidate: NetworkWeights = std::array::from_fn(|i| w[i] + step[i]);
             let candidate_nodes = forward(l, q, &candidate);
-            let candidate_e_sq = error_sq_m2(&candidate_nodes, target);
+            let candidate_e_sq = objective.error_sq(q, &candidate, &candidate_nodes);
             if candidate_e_sq < e_sq {
                 w = candidate;
                 nodes = candidate_nodes;
@@ -359,7 +508,7 @@ impl Network {
                 b_y_m: w[4] * q[4],
             },
             initial_error_m,
-            final_error_m: e_sq.sqrt(),
+            final_error_m: error_sq_m2(&nodes, target).sqrt(),
             iterations,
             accepted,
         }

@@ -1,38 +1,60 @@
 //! The platform's fuzzy steering controller, chapter §4.2, eq. (31)–(32), and the mapping from
-//! its steering angle γ to wheel speeds, which the chapter leaves open.
+//! its steering angle γ to wheel speeds, which the chapter leaves open (ARCHITECTURE.md, "The
+//! platform controller").
 //!
-//! γ is read as "turn by γ over the next `steering_time_s`": yaw rate ω = γ / T_steer. The
-//! forward speed covers the along-axis part of the distance in `reach_time_s`:
-//! v = min(v_max, ρ cos θ / T_reach), and 0 when the goal is behind (|θ| ≥ 90°), where the
-//! platform turns on the spot. With T_reach equal to the coordinator period, B arrives at the
-//! network's next reference just as the network produces the one after, so the platform does
-//! not lag its references by a whole period. The wheel speeds follow from eq. (8)–(9).
+//! Two mappings. The default, `steer-b`, uses B's full actuation: B lies d ahead of the axle, so
+//! its velocity can point any way, v_B = v (cos φ, sin φ) + ω d (−sin φ, cos φ). γ is the
+//! direction of B's velocity from the axis of the platform's *leading* end (the rear when the
+//! goal is behind, |θ| > 90°: the platform reverses instead of turning round), and ρ sets its
+//! speed, ρ / T_reach, so that B reaches the goal in T_reach. Over that time the platform turns by
+//! ω T_reach and carries B's body-frame velocity with it; the command is aimed back by half that
+//! turn and lengthened by the chord's sinc, so that B ends on the goal, not beside it.
+//!
+//! `turn-and-drive` is the first design: γ read as "turn by γ over `steering_time_s`", forward
+//! speed ρ cos θ / T_reach and turning on the spot when the goal is behind. It only tracks when
+//! the platform already faces along the task (issue 10's table), and is kept to compare with.
+//! Either way the wheel speeds follow from eq. (8)–(9).
 
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 use crate::fuzzy::Engine;
-use crate::math::{atan2, cos, deg_from_rad, hypot, rad_from_deg, wrap_angle_rad};
+use crate::math::{atan2, cos, deg_from_rad, hypot, rad_from_deg, sin, wrap_angle_rad};
 use crate::model::{PlatformParams, WheelSpeeds};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 /// The mapping from the fuzzy controller's steering γ and the distance ρ to wheel speeds (ARCHITECTURE.md, "The platform controller").
 pub struct PlatformControllerConfig {
+    /// How γ and ρ become wheel speeds.
+    pub mapping: PlatformMapping,
     /// FCL file with inputs `rho` [m] and `theta` [deg] and output `gamma` [deg]; relative to
     /// the scenario file. Unset: the shipped `fixtures/rulebases/platform.fcl`.
     pub rules: Option<PathBuf>,
-    /// T_reach: the forward speed is ρ cos θ / T_reach, so B reaches the reference in that time.
+    /// T_reach: B's speed is ρ / T_reach (`steer-b`; ρ cos θ / T_reach forward in
+    /// `turn-and-drive`), so B reaches the reference in that time.
     pub reach_time_s: f64,
-    /// T_steer: the yaw rate is γ / T_steer.
+    /// T_steer of `turn-and-drive`: the yaw rate is γ / T_steer.
     pub steering_time_s: f64,
-    /// v_max, the forward speed limit.
+    /// v_max: B's speed limit (`steer-b`), the forward speed limit (`turn-and-drive`).
     pub max_speed_mps: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+/// The mapping from (γ, ρ) to wheel speeds.
+pub enum PlatformMapping {
+    /// γ steers B's velocity from the leading end's axis, reversing when the goal is behind.
+    #[default]
+    SteerB,
+    /// γ / T_steer is the yaw rate, ρ cos θ / T_reach the forward speed (the first design).
+    TurnAndDrive,
 }
 
 impl Default for PlatformControllerConfig {
     fn default() -> Self {
         PlatformControllerConfig {
+            mapping: PlatformMapping::SteerB,
             rules: None,
             reach_time_s: 0.02,
             steering_time_s: 2.0,
@@ -61,11 +83,13 @@ pub struct PlatformControlInput {
 pub struct PlatformControlOutput {
     /// ρ of eq. (31): the distance from B to the goal.
     pub rho_m: f64,
-    /// θ of eq. (32): angle from the platform's axis to the line B → goal, positive left.
+    /// θ of eq. (32) as the rules saw it: the angle from the platform's axis to the line
+    /// B → goal, positive left; in `steer-b` from the leading end's axis, so in [−90°, 90°]
+    /// (the rear's when `speed_mps` < 0).
     pub bearing_deg: f64,
     /// γ of eq. (32), in [−90°, 90°].
     pub steering_deg: f64,
-    /// Forward speed commanded.
+    /// Forward speed of the axle centre O commanded (negative in reverse).
     pub speed_mps: f64,
     /// Yaw rate commanded.
     pub yaw_rate_rad_per_s: f64,
@@ -113,7 +137,15 @@ impl PlatformController {
         } else {
             0.0
         };
-        let bearing_deg = deg_from_rad(bearing_rad);
+        let reverse =
+            self.config.mapping == PlatformMapping::SteerB && bearing_rad.abs() > std::f64::consts::FRAC_PI_2;
+        // In reverse the rules see the goal from the rear: θ + 180°, back into [−90°, 90°].
+        let seen_rad = if reverse {
+            wrap_angle_rad(bearing_rad + std::f64::consts::PI)
+        } else {
+            bearing_rad
+        };
+        let bearing_deg = deg_from_rad(seen_rad);
         let mut gamma = [0.0];
         self.engine.eval(&[rho_m, bearing_deg], &mut gamma);
         let steering_deg = if gamma[0].is_finite() {
@@ -121,9 +153,16 @@ impl PlatformController {
         } else {
             0.0
         };
-        let along_m = rho_m * cos(bearing_rad);
-        let speed_mps = (along_m / self.config.reach_time_s).clamp(0.0, self.config.max_speed_mps);
-        let yaw_rate_rad_per_s = rad_from_deg(steering_deg) / self.config.steering_time_s;
+        let (speed_mps, yaw_rate_rad_per_s) = match self.config.mapping {
+            PlatformMapping::SteerB => self.steer_b(rho_m, rad_from_deg(steering_deg), reverse),
+            PlatformMapping::TurnAndDrive => {
+                let along_m = rho_m * cos(bearing_rad);
+                (
+                    (along_m / self.config.reach_time_s).clamp(0.0, self.config.max_speed_mps),
+                    rad_from_deg(steering_deg) / self.config.steering_time_s,
+                )
+            }
+        };
         PlatformControlOutput {
             rho_m,
             bearing_deg,
@@ -132,5 +171,38 @@ impl PlatformController {
             yaw_rate_rad_per_s,
             wheels: self.params.wheel_speeds_for(speed_mps, yaw_rate_rad_per_s),
         }
+    }
+
+    /// (v, ω) that move B by ρ in the direction γ from the leading end's axis within T_reach.
+    ///
+    /// Held for T, (v, ω) move B by R(φ) R(ωT/2) sinc(ωT/2) T (v, ω d): the body-frame velocity
+    /// turns with the platform. So the body-frame direction is aimed ωT/2 short of γ and the
+    /// speed divided by the sinc; ω depends on the aim, and three fixed-point rounds leave an
+    /// error of order (ωT)⁴, far below a micrometre at the speeds the task asks for.
+    fn steer_b(&self, rho_m: f64, steering_rad: f64, reverse: bool) -> (f64, f64) {
+        let t_s = self.config.reach_time_s;
+        let d_m = self.params.control_point_offset_m;
+        let speed_b_mps = (rho_m / t_s).min(self.config.max_speed_mps);
+        // The direction of B's velocity from the platform's forward axis.
+        let direction_rad = if reverse {
+            steering_rad + std::f64::consts::PI
+        } else {
+            steering_rad
+        };
+        let mut yaw_rate_rad_per_s = 0.0;
+        let mut body_speed_mps = speed_b_mps;
+        let mut aim_rad = direction_rad;
+        for _ in 0..3 {
+            let half_turn_rad = 0.5 * yaw_rate_rad_per_s * t_s;
+            let sinc = if half_turn_rad.abs() > 1e-9 {
+                sin(half_turn_rad) / half_turn_rad
+            } else {
+                1.0
+            };
+            aim_rad = direction_rad - half_turn_rad;
+            body_speed_mps = speed_b_mps / sinc;
+            yaw_rate_rad_per_s = body_speed_mps * sin(aim_rad) / d_m;
+        }
+        (body_speed_mps * cos(aim_rad), yaw_rate_rad_per_s)
     }
 }

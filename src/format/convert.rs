@@ -32,6 +32,7 @@ pub fn network_input_to_wire(step: u64, i: &NetworkInput) -> wire::NetworkInput 
         q: i.q.to_vec(),
         heading_rad: i.heading_rad,
         target_m: i.target_m.to_vec(),
+        previous_posture: i.previous_posture.to_vec(),
     }
 }
 
@@ -41,6 +42,12 @@ pub fn network_input_from_wire(w: &wire::NetworkInput) -> Result<NetworkInput, M
         q: array(&w.q)?,
         heading_rad: w.heading_rad,
         target_m: array(&w.target_m)?,
+        // Absent from files made before the posture preference, whose networks had none.
+        previous_posture: if w.previous_posture.is_empty() {
+            [0.0; 2]
+        } else {
+            array(&w.previous_posture)?
+        },
     })
 }
 
@@ -398,6 +405,7 @@ mod tests {
             q: std::array::from_fn(|i| v(1.0, i)),
             heading_rad: -0.7,
             target_m: std::array::from_fn(|i| v(2.0, i)),
+            previous_posture: std::array::from_fn(|i| v(3.0, i)),
         };
         let w = network_input_to_wire(42, &input);
         assert_eq!(w.step, 42);

@@ -18,8 +18,10 @@ pub mod convert;
 /// late, and the last sample's was lost. 3: the metadata and attachments come before the first
 /// chunk, so every chunk holds messages (in 2 the first chunk held only schemas and channels,
 /// and viewers started the time range at 0), and one message per controller step by default.
-/// Readers take 2 and 3 alike.
-pub const FORMAT_VERSION: u32 = 3;
+/// 4: `NetworkInput.previous_posture` (the posture preference's starting point), and scenario
+/// keys whose absence means the behaviour before them
+/// ([`crate::scenario::parse_recorded_scenario`]). Readers take 2, 3 and 4 alike.
+pub const FORMAT_VERSION: u32 = 4;
 
 /// Every run file's FileDescriptorSet for `schemas/` (imports included), as MCAP schema data.
 pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_descriptor_set.bin"));

@@ -94,7 +94,7 @@ pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenari
     let within = |attachment: &str| PathBuf::from(format!("{}:{attachment}", path.display()));
     let toml = get(names::META_SCENARIO, "toml")?;
     let scenario_origin = within(names::ATTACH_SCENARIO);
-    let scenario = crate::scenario::parse_scenario(&toml, &scenario_origin)?;
+    let scenario = crate::scenario::parse_recorded_scenario(&toml, &scenario_origin)?;
     let precompensator = RuleBase::parse(
         get(names::META_RULES, "precompensator")?,
         within(names::ATTACH_PRECOMPENSATOR),
