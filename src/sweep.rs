@@ -348,6 +348,12 @@ impl Sweep {
             .collect()
     }
 
+    /// Run `index`'s scenario, validated, with its rule bases loaded: what the run simulates
+    /// (and what `mm-evolve --sweep` puts a candidate rule base into).
+    pub fn scenario(&self, index: usize) -> Result<LoadedScenario> {
+        self.loaded(index)
+    }
+
     /// Run `index`'s scenario, validated, with its rule bases loaded.
     fn loaded(&self, index: usize) -> Result<LoadedScenario> {
         let values: Vec<&AxisValue> = self
@@ -378,7 +384,7 @@ impl Sweep {
         let mut loaded = self.loaded(0)?;
         loaded.scenario.timing.duration_s = 0.01;
         loaded.scenario.task.move_duration_s = loaded.scenario.task.move_duration_s.min(0.01);
-        let metrics = metrics_of(&loaded, &self.path)?.0;
+        let metrics = metrics_of(&loaded, &self.path, false)?.0;
         for key in self.limits.keys() {
             if !metrics.contains_key(key) {
                 let known: Vec<&str> = metrics.keys().map(String::as_str).take(12).collect();
@@ -434,7 +440,7 @@ impl Sweep {
             error: None,
         };
         let outcome = self.loaded(index).and_then(|loaded| {
-            let (metrics, bytes) = metrics_of(&loaded, &self.path)?;
+            let (metrics, bytes) = metrics_of(&loaded, &self.path, options.out_dir.is_some())?;
             result.metrics = metrics;
             if let Some(dir) = &options.out_dir {
                 let target = dir.join(format!("run-{index:04}.mcap"));
@@ -492,11 +498,17 @@ fn progress(done: usize, total: usize) {
 }
 
 /// Records `loaded` to memory and analyses the bytes as `mm-analyze` does; the metrics
-/// flattened to dotted keys, and the recording.
-fn metrics_of(loaded: &LoadedScenario, sweep: &Path) -> Result<(BTreeMap<String, f64>, Vec<u8>)> {
+/// flattened to dotted keys, and the recording. On this thread only (the sweep's workers keep
+/// the cores busy), and uncompressed unless `compress` (the bytes are to be written out).
+fn metrics_of(
+    loaded: &LoadedScenario,
+    sweep: &Path,
+    compress: bool,
+) -> Result<(BTreeMap<String, f64>, Vec<u8>)> {
     let mut out = std::io::Cursor::new(Vec::new());
     let origin = PathBuf::from(format!("{}:{}", sweep.display(), loaded.scenario.name));
-    let (summary, _) = crate::record::record_to(loaded, &mut out, None).map_err(|e| e.at(&origin))?;
+    let (summary, _) =
+        crate::record::record_inline_to(loaded, &mut out, compress).map_err(|e| e.at(&origin))?;
     if let Some(e) = summary.non_finite_error(&origin) {
         return Err(e);
     }

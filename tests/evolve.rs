@@ -262,6 +262,7 @@ fn the_move_trajectory_is_minimum_jerk_with_consistent_rates() {
             move_s: 1.0,
             hold_s: 0.5,
         }],
+        sweep: None,
     };
     let problem = ga::GaProblem::new(&loaded, &config, Path::new("<test>")).unwrap();
     let t = &problem.fitness.trajectories()[0];
@@ -440,4 +441,155 @@ fn an_existing_output_is_refused_without_force() {
 fn the_shipped_config_writes_out_every_default() {
     let path = root().join("fixtures/defaults/evolve.toml");
     assert_eq!(EvolveConfig::load(&path).unwrap(), EvolveConfig::default());
+}
+
+/// A sweep as a test set (issue 10): four short runs over two start headings and two payloads.
+fn small_sweep(dir: &Path, rulebases: &str) -> PathBuf {
+    let path = dir.join(format!("sweep{}.toml", rulebases.len()));
+    let base = root().join("fixtures/defaults/scenario.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "base = {:?}\n[set]\n\"timing.duration_s\" = 1.5\n\"metrics.settle_s\" = 0.5\n\
+             [axes]\n\"initial.heading_rad\" = [0.0, 2.0]\n\"arm.payload_kg\" = [0.0, 1.0]\n{rulebases}",
+            base.display().to_string()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// The sweep test set scores a candidate by what `mm-sweep` reports for it: each run's error
+/// equals the sweep's own metric (recorded and analysed) for the same rule base, put in by the
+/// sweep's `[rulebases]` (an independent way in), and the fitness adds weight × the worst.
+#[test]
+fn a_sweep_test_set_scores_what_the_sweep_measures() {
+    use mm::evolve::sweep::{RuleSlot, SweepFitnessConfig, SweepTestSet};
+    use mm::sweep::{Sweep, SweepOptions};
+    let dir = scratch("sweep-set");
+    let evolved = root().join("fixtures/rulebases/precompensator-evolved.fcl");
+    let plain = small_sweep(&dir, "");
+    let with_evolved = small_sweep(
+        &dir,
+        &format!(
+            "[rulebases]\nevolved = {{ arm = {:?} }}\n",
+            evolved.display().to_string()
+        ),
+    );
+    let config = SweepFitnessConfig {
+        file: plain.clone(),
+        metric: Default::default(),
+        aggregate: Default::default(),
+        weight_per_mm: 2.5,
+    };
+    let set = SweepTestSet::load(&config, Path::new(""), RuleSlot::Precompensator).unwrap();
+    assert_eq!(set.len(), 4);
+    let evolved_engine = RuleBase::parse(std::fs::read_to_string(&evolved).unwrap(), evolved.clone())
+        .unwrap()
+        .engine;
+    let options = SweepOptions {
+        out_dir: None,
+        threads: 2,
+        shard: None,
+        progress: false,
+    };
+    let measured = |file: &Path| -> Vec<f64> {
+        Sweep::load(file, 100)
+            .unwrap()
+            .run(&options)
+            .unwrap()
+            .runs
+            .iter()
+            .map(|r| r.metrics["ee_error_after_settle.max_m"])
+            .collect()
+    };
+    let ours = set.errors_m(&evolved_engine);
+    let theirs = measured(&with_evolved);
+    for (a, b) in ours.iter().zip(&theirs) {
+        assert!((a - b).abs() <= 1e-12 * b.abs(), "{ours:?} vs {theirs:?}");
+    }
+    let hand = LoadedScenario::default_scenario().unwrap();
+    let hand_errors = set.errors_m(&hand.precompensator_rules.engine);
+    assert_eq!(hand_errors.len(), 4);
+    assert_ne!(hand_errors, ours, "the candidate is the one that runs");
+    for (a, b) in hand_errors.iter().zip(&measured(&plain)) {
+        assert!((a - b).abs() <= 1e-12 * b.abs());
+    }
+    // Φ_F with the sweep: Φ_F without it plus 2.5 per mm of the worst run.
+    let evolve_config = EvolveConfig::default();
+    let arm =
+        mm::evolve::arm::ArmFitness::new(&hand, &evolve_config.ga.fitness, Path::new("<default>")).unwrap();
+    let alone = arm.cost(&evolved_engine).total;
+    let with = arm.with_sweep(set).cost(&evolved_engine);
+    let worst = ours.iter().fold(0.0f64, |a, &b| a.max(b));
+    assert_eq!(with.sweep_error_m, Some(worst));
+    assert!(
+        (with.total - (alone + 2.5 * worst * 1e3)).abs() < 1e-9,
+        "{} vs {alone}",
+        with.total
+    );
+}
+
+/// `mm-evolve ga --sweep FILE` evolves against the sweep: the FCL is written and its recorded
+/// base fitness includes the sweep's term (larger than the same run's without it).
+#[test]
+fn mm_evolve_takes_a_sweep_as_its_test_set() {
+    let dir = scratch("sweep-cli");
+    small_config(&dir);
+    let sweep = small_sweep(&dir, "");
+    let with = evolve(
+        &[
+            "ga",
+            "--config",
+            "small.toml",
+            "--out",
+            "with.fcl",
+            "--sweep",
+            sweep.to_str().unwrap(),
+            "--quiet",
+        ],
+        &dir,
+    );
+    assert!(with.status.success(), "{}", String::from_utf8_lossy(&with.stderr));
+    let without = evolve(
+        &["ga", "--config", "small.toml", "--out", "without.fcl", "--quiet"],
+        &dir,
+    );
+    assert!(without.status.success());
+    let base_fitness = |file: &str| -> f64 {
+        let text = std::fs::read_to_string(dir.join(file)).unwrap();
+        let at = text.find("has ").unwrap() + 4;
+        text[at..]
+            .split(['.', ' '])
+            .take(2)
+            .collect::<Vec<_>>()
+            .join(".")
+            .parse()
+            .unwrap()
+    };
+    assert!(
+        base_fitness("with.fcl") > base_fitness("without.fcl"),
+        "{} vs {}",
+        base_fitness("with.fcl"),
+        base_fitness("without.fcl")
+    );
+    // A sweep file that does not exist is one line naming it, exit 2.
+    let bad = evolve(
+        &[
+            "ga",
+            "--config",
+            "small.toml",
+            "--out",
+            "bad.fcl",
+            "--sweep",
+            "nope.toml",
+        ],
+        &dir,
+    );
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("nope.toml"));
+    assert!(
+        !dir.join("bad.fcl").exists(),
+        "nothing written for a bad test set"
+    );
 }

@@ -50,6 +50,37 @@ fn same_scenario_same_bytes() {
     assert_ne!(Sha256::digest(&a), Sha256::digest(record(other)));
 }
 
+/// The sweep's way of recording (the writer on the simulation's thread) writes the same bytes as
+/// `mm-record`'s (the writer on its own thread); without compression, other bytes with the same
+/// messages, so the same metrics to the last bit.
+#[test]
+fn the_writer_inline_writes_the_same_file_and_uncompressed_the_same_messages() {
+    let l = loaded(short());
+    let threaded = record(short());
+    let mut inline = Cursor::new(Vec::new());
+    let (summary, count) = mm::record::record_inline_to(&l, &mut inline, true).ok().unwrap();
+    assert_eq!(Sha256::digest(inline.get_ref()), Sha256::digest(&threaded));
+    assert_eq!(count as usize, messages(&threaded).len());
+    assert_eq!(summary.arm_steps, 3000);
+    let mut plain = Cursor::new(Vec::new());
+    mm::record::record_inline_to(&l, &mut plain, false).ok().unwrap();
+    let plain = plain.into_inner();
+    assert_ne!(plain, threaded);
+    let (a, b) = (messages(&plain), messages(&threaded));
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(
+            (x.log_time, &x.channel.topic, &x.data),
+            (y.log_time, &y.channel.topic, &y.data)
+        );
+    }
+    let path = Path::new("x.mcap");
+    let mut m_plain = mm::analysis::stream::metrics_of_bytes(&plain, path).unwrap();
+    let m_threaded = mm::analysis::stream::metrics_of_bytes(&threaded, path).unwrap();
+    m_plain.file = m_threaded.file.clone();
+    assert_eq!(m_plain, m_threaded);
+}
+
 #[test]
 fn summary_statistics_and_indexes_describe_the_file() {
     let bytes = record(short());

@@ -83,6 +83,31 @@ fn default_closed_loop_is_sub_millimetre() {
     );
 }
 
+/// Issue 10's default: the platform starts facing world +x, 45° off the line, so it turns
+/// (φ spans ≥ 0.3 rad) and the arm's yaw compensates (θ1 spans ≥ 0.1 rad), while the tool stays
+/// within 0.5 mm RMS and 2 mm after the first second. φ is read from the plant samples.
+#[test]
+fn the_default_start_turns_the_platform_and_the_arm_compensates() {
+    struct Heading(f64, f64);
+    impl Observer for Heading {
+        fn plant(&mut self, s: &PlantSample) {
+            self.0 = self.0.min(s.platform.heading_rad);
+            self.1 = self.1.max(s.platform.heading_rad);
+        }
+    }
+    let s = Scenario::default();
+    assert_eq!(s.initial.heading_rad, 0.0);
+    let loaded = LoadedScenario::from_scenario(s, "<test>".into(), None, &RuleOverrides::default()).unwrap();
+    let mut heading = Heading(f64::INFINITY, f64::NEG_INFINITY);
+    let r = mm::sim::run(&loaded, &mut heading);
+    let phi_span = heading.1 - heading.0;
+    let theta1_span = r.arm_q_max_rad[0] - r.arm_q_min_rad[0];
+    assert!(phi_span >= 0.3, "φ spans {phi_span} rad");
+    assert!(theta1_span >= 0.1, "θ1 spans {theta1_span} rad");
+    assert!(r.after_settle.rms_m() <= 0.5e-3 && r.after_settle.max_m <= 2e-3);
+    assert_eq!(r.saturated_steps_after_settle, [0, 0, 0]);
+}
+
 #[test]
 fn precompensator_with_a_zero_rule_base_equals_the_pid_alone() {
     // A rule base whose every consequent is ZE makes m ≡ 0: the run must be exactly the

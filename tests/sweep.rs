@@ -244,3 +244,38 @@ fn bad_sweep_files_are_refused_in_one_line_naming_the_place() {
     let err = refused(&run(&[os(&file), os("--max-runs"), os("5"), os("--no-record")]));
     assert!(err.contains("6 runs") && err.contains("--max-runs 5"), "{err}");
 }
+
+/// Issue 10's claim, held in CI: every run of the shipped robustness grid (96 runs) and of the
+/// held-out grid (128 runs, never tuned against) meets its limits — after 2 s RMS ≤ 1 mm,
+/// max ≤ 5 mm, no saturated step; whole run ≤ 50 mm — and the limits are the ones the
+/// issue names.
+#[test]
+fn every_run_of_the_shipped_grids_is_within_its_limits() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    for (file, runs) in [("robustness.toml", 96), ("held-out.toml", 128)] {
+        let sweep = mm::sweep::Sweep::load(&root.join("fixtures/sweeps").join(file), 10_000).unwrap();
+        assert_eq!(sweep.len(), runs, "{file}");
+        let summary = sweep
+            .run(&mm::sweep::SweepOptions {
+                out_dir: None,
+                threads: 2,
+                shard: None,
+                progress: false,
+            })
+            .unwrap();
+        let bound = |key: &str| summary.limits[key].max.unwrap();
+        assert_eq!(bound("ee_error_after_settle.rms_m"), 0.001, "{file}");
+        assert_eq!(bound("ee_error_after_settle.max_m"), 0.005, "{file}");
+        assert_eq!(bound("ee_error_whole_run.max_m"), 0.05, "{file}");
+        for j in 0..3 {
+            assert_eq!(
+                bound(&format!("saturated_steps_after_settle[{j}]")),
+                0.0,
+                "{file}"
+            );
+        }
+        assert!(summary.runs.iter().all(|r| r.error.is_none()), "{file}");
+        assert!(summary.violations.is_empty(), "{file}: {:?}", summary.violations);
+        assert_eq!(summary.exit_code(), 0);
+    }
+}

@@ -38,6 +38,10 @@ struct Args {
     /// Seed, instead of the config's.
     #[arg(long)]
     seed: Option<u64>,
+    /// A sweep file whose runs join the test set (the config's `fitness.sweep`, with its
+    /// metric, aggregate and weight or their defaults: worst after-settle max error, 1 per mm).
+    #[arg(long, value_name = "SWEEP.toml")]
+    sweep: Option<PathBuf>,
     /// Overwrite existing output files.
     #[arg(long)]
     force: bool,
@@ -78,6 +82,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         record: args.record,
         threads: args.threads.unwrap_or_else(mm::evolve::parallel::default_threads),
         seed: args.seed,
+        sweep: args.sweep,
         force: args.force,
         live,
         wait_for_subscriber: args.wait,

@@ -38,6 +38,7 @@ pub struct ArmFitness {
     trajectories: Vec<JointTrajectory>,
     baseline_ise: Vec<f64>,
     saturation_penalty: f64,
+    sweep: Option<super::sweep::SweepTestSet>,
 }
 
 /// One rule base's score, with its parts.
@@ -49,6 +50,9 @@ pub struct ArmCost {
     pub ise_ratio: Vec<f64>,
     /// Fraction of joint steps whose torque saturated.
     pub saturated_fraction: f64,
+    /// With a sweep as test set: its aggregate error [m], whose weighted millimetres are in
+    /// `total`.
+    pub sweep_error_m: Option<f64>,
 }
 
 struct Collect(Vec<[f64; 3]>);
@@ -87,6 +91,7 @@ impl ArmFitness {
             baseline_ise: vec![1.0; trajectories.len()],
             trajectories,
             saturation_penalty: config.saturation_penalty,
+            sweep: None,
         };
         let engine = &loaded.precompensator_rules.engine;
         for k in 0..fitness.trajectories.len() {
@@ -101,6 +106,12 @@ impl ArmFitness {
             fitness.baseline_ise[k] = ise;
         }
         Ok(fitness)
+    }
+
+    /// The same fitness with a sweep's runs in its test set too.
+    pub fn with_sweep(mut self, sweep: super::sweep::SweepTestSet) -> Self {
+        self.sweep = Some(sweep);
+        self
     }
 
     /// The test set.
@@ -126,11 +137,18 @@ impl ArmFitness {
         }
         let saturated_fraction = saturated as f64 / steps.max(1) as f64;
         let mean = ise_ratio.iter().sum::<f64>() / ise_ratio.len() as f64;
-        let total = mean + self.saturation_penalty * saturated_fraction;
+        let sweep_error_m = self.sweep.as_ref().map(|s| s.aggregate_m(engine));
+        let sweep_cost = self
+            .sweep
+            .as_ref()
+            .zip(sweep_error_m)
+            .map_or(0.0, |(s, e)| s.cost_of(e));
+        let total = mean + self.saturation_penalty * saturated_fraction + sweep_cost;
         ArmCost {
             total: if total.is_finite() { total } else { DIVERGED_COST },
             ise_ratio,
             saturated_fraction,
+            sweep_error_m,
         }
     }
 

@@ -104,6 +104,8 @@ pub struct ArmFitnessConfig {
     pub saturation_penalty: f64,
     /// The test set.
     pub trajectories: Vec<ArmTrajectory>,
+    /// A sweep as a test set as well: its aggregate error × weight is added to Φ_F.
+    pub sweep: Option<super::sweep::SweepFitnessConfig>,
 }
 
 impl Default for ArmFitnessConfig {
@@ -118,6 +120,7 @@ impl Default for ArmFitnessConfig {
                     hold_s: 0.5,
                 },
             ],
+            sweep: None,
         }
     }
 }
@@ -242,6 +245,8 @@ pub struct PlatformFitnessConfig {
     pub path_weight: f64,
     /// Cost of a failed run, plus its remaining distance relative to the straight line.
     pub failure_penalty: f64,
+    /// A sweep as a test set as well: its aggregate error × weight is added to f.
+    pub sweep: Option<super::sweep::SweepFitnessConfig>,
 }
 
 impl Default for PlatformFitnessConfig {
@@ -271,6 +276,7 @@ impl Default for PlatformFitnessConfig {
             tolerance_m: 0.01,
             path_weight: 2.0,
             failure_penalty: 10.0,
+            sweep: None,
         }
     }
 }
@@ -327,6 +333,9 @@ impl EvolveConfig {
             )?;
         }
         c.non_negative("ga.fitness.saturation_penalty", ga.fitness.saturation_penalty)?;
+        if let Some(sw) = &ga.fitness.sweep {
+            c.non_negative("ga.fitness.sweep.weight_per_mm", sw.weight_per_mm)?;
+        }
         if ga.fitness.trajectories.is_empty() {
             c.err(
                 "ga.fitness.trajectories",
@@ -369,6 +378,9 @@ impl EvolveConfig {
         c.count("ep.generations", ep.generations, 1, MAX_GENERATIONS)?;
         c.positive("ep.initial_sigma_deg", ep.initial_sigma_deg)?;
         c.positive("ep.min_sigma_deg", ep.min_sigma_deg)?;
+        if let Some(sw) = &ep.fitness.sweep {
+            c.non_negative("ep.fitness.sweep.weight_per_mm", sw.weight_per_mm)?;
+        }
         let f = &ep.fitness;
         if f.starts.is_empty() {
             c.err(

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use super::config::EvolveConfig;
 use super::record::{EvolutionHeader, EvolutionRecorder};
+use super::sweep::{RuleSlot, SweepTestSet};
 use super::{ep, ga, Generation};
 use crate::error::{Error, Result};
 use crate::fsutil::{same_file, Output};
@@ -44,6 +45,9 @@ pub struct JobOptions {
     pub threads: usize,
     /// Overrides the config's seed.
     pub seed: Option<u64>,
+    /// A sweep file (relative to the working directory) for the evolved rule base's fitness,
+    /// instead of the config's `fitness.sweep.file`.
+    pub sweep: Option<PathBuf>,
     /// Overwrite existing output files.
     pub force: bool,
     /// Serve the generations live, as they come, over the Foxglove WebSocket protocol.
@@ -100,21 +104,52 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         .config
         .clone()
         .unwrap_or_else(|| PathBuf::from("<default>"));
+    // A sweep in the config is relative to it; one on the command line to the working
+    // directory, which the joined path keeps.
+    let config_dir = options
+        .config
+        .as_deref()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    if let Some(file) = &options.sweep {
+        let fitness_sweep = match options.algorithm {
+            Algorithm::Ga => &mut config.ga.fitness.sweep,
+            Algorithm::Ep => &mut config.ep.fitness.sweep,
+        };
+        let cwd = std::env::current_dir().map_err(|e| Error::io(file, e))?;
+        let file = cwd.join(file);
+        match fitness_sweep {
+            Some(s) => s.file = file,
+            None => {
+                *fitness_sweep = Some(super::sweep::SweepFitnessConfig {
+                    file,
+                    metric: Default::default(),
+                    aggregate: Default::default(),
+                    weight_per_mm: 1.0,
+                })
+            }
+        }
+    }
     // The problem is built (and the test set checked) before any output is opened, so a
     // config the fitness cannot use leaves no empty files behind.
     let (problem, base) = match options.algorithm {
-        Algorithm::Ga => (
-            Problem::Ga(Box::new(ga::GaProblem::new(
-                &loaded,
-                &config.ga.fitness,
-                &config_origin,
-            )?)),
-            &loaded.precompensator_rules,
-        ),
-        Algorithm::Ep => (
-            Problem::Ep(Box::new(ep::EpProblem::new(&loaded, &config.ep.fitness)?)),
-            &loaded.platform_rules,
-        ),
+        Algorithm::Ga => {
+            let mut problem = ga::GaProblem::new(&loaded, &config.ga.fitness, &config_origin)?;
+            if let Some(s) = &config.ga.fitness.sweep {
+                let set = SweepTestSet::load(s, &config_dir, RuleSlot::Precompensator)?;
+                problem.fitness = problem.fitness.with_sweep(set);
+            }
+            (Problem::Ga(Box::new(problem)), &loaded.precompensator_rules)
+        }
+        Algorithm::Ep => {
+            let mut problem = ep::EpProblem::new(&loaded, &config.ep.fitness)?;
+            if let Some(s) = &config.ep.fitness.sweep {
+                let set = SweepTestSet::load(s, &config_dir, RuleSlot::Platform)?;
+                problem.fitness = problem.fitness.with_sweep(set);
+            }
+            (Problem::Ep(Box::new(problem)), &loaded.platform_rules)
+        }
     };
     // Outputs are opened before the run, so a bad path fails now rather than after it.
     if let Some(record) = &options.record {

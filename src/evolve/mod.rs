@@ -16,6 +16,7 @@ pub use crate::parallel;
 pub mod platform;
 pub mod random;
 pub mod record;
+pub mod sweep;
 
 pub use config::EvolveConfig;
 

@@ -25,6 +25,7 @@ pub struct PlatformFitness {
     loaded: LoadedScenario,
     runs: Vec<Run>,
     config: PlatformFitnessConfig,
+    sweep: Option<super::sweep::SweepTestSet>,
 }
 
 /// One reaching run: B's start and heading, the goal, the straight-line distance.
@@ -73,7 +74,15 @@ impl PlatformFitness {
             loaded: loaded.clone(),
             runs,
             config: config.clone(),
+            sweep: None,
         }
+    }
+
+    /// The same fitness with a sweep's runs in its test set too: weight × their aggregate
+    /// error in millimetres is added to the mean run cost.
+    pub fn with_sweep(mut self, sweep: super::sweep::SweepTestSet) -> Self {
+        self.sweep = Some(sweep);
+        self
     }
 
     /// Runs per evaluation.
@@ -89,8 +98,13 @@ impl PlatformFitness {
     /// f of a steering rule base: the mean run cost.
     pub fn cost(&self, engine: &Engine) -> f64 {
         let n = self.run_count();
+        let sweep = self.sweep.as_ref().map_or(0.0, |s| s.cost(engine));
         if n == 0 {
-            return 0.0;
+            return if sweep.is_finite() {
+                sweep
+            } else {
+                super::arm::DIVERGED_COST
+            };
         }
         let reaching: f64 = self.reaches(engine).iter().map(|r| r.cost).sum();
         let tracking: f64 = self
@@ -101,7 +115,7 @@ impl PlatformFitness {
         let scenario = self
             .scenario_error_m(engine)
             .map_or(0.0, |rms_m| self.config.scenario_weight_per_mm * rms_m * 1e3);
-        let f = (reaching + tracking + scenario) / n as f64;
+        let f = (reaching + tracking + scenario) / n as f64 + sweep;
         if f.is_finite() {
             f
         } else {

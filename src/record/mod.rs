@@ -1,7 +1,8 @@
 //! Recording a run into one self-contained MCAP file (ARCHITECTURE.md, "The file").
 //!
 //! [`record_to`] runs the simulation with a [`recorder::Recorder`] as its observer on this
-//! thread and the [`writer`] on a second one. The file's contract (names, version, schemas,
+//! thread and the [`writer`] on a second one; [`record_inline_to`] runs both on this thread,
+//! for callers that already keep every core busy (`mm-sweep`), with the same bytes. The file's contract (names, version, schemas,
 //! pinned options, conversions) is [`crate::format`]'s; this module only writes it.
 
 mod foxglove;
@@ -110,7 +111,7 @@ fn record_with<W: Write + Seek + Send>(
     stop: Option<Arc<AtomicBool>>,
     live: Option<&LiveOptions>,
 ) -> std::result::Result<(RunSummary, u64, Option<live::PaceReport>), RecordError> {
-    let (writer, channels) = writer::open_writer(loaded, out)?;
+    let (writer, channels) = writer::open_writer(loaded, out, write_options(&loaded.scenario))?;
     if let Some(l) = live {
         l.server.advertise(&channels.infos).map_err(RecordError::Live)?;
         if l.wait_for_subscriber {
@@ -133,12 +134,46 @@ fn record_with<W: Write + Seek + Send>(
                 writer::write_batches(writer, rx, &writer_failed, server)
             })
             .map_err(RecordError::Io)?;
-        let mut recorder = Recorder::new(loaded, channels, tx, failed.clone(), stop, side);
+        let mut recorder = Recorder::new(
+            loaded,
+            channels,
+            recorder::Sink::Thread(tx),
+            failed.clone(),
+            stop,
+            side,
+        );
         let summary = crate::sim::run(loaded, &mut recorder);
         let (messages, pace) = recorder.finish(&summary);
         let written = writing.join().expect("the writer thread does not panic");
         written.map(|()| (summary, messages, pace))
     })
+}
+
+/// [`record_to`] on this thread alone, for callers that already keep every core busy with
+/// runs of their own (`mm-sweep`): the writer thread would only compete with them. With
+/// `compress` false the chunks are stored uncompressed, for bytes that are analysed in memory
+/// and never written out (`mm-sweep --no-record`); the messages are the same.
+pub fn record_inline_to<W: Write + Seek>(
+    loaded: &LoadedScenario,
+    out: W,
+    compress: bool,
+) -> std::result::Result<(RunSummary, u64), RecordError> {
+    let mut options = write_options(&loaded.scenario);
+    if !compress {
+        options = options.compression(None);
+    }
+    let (writer, channels) = writer::open_writer(loaded, out, options)?;
+    let failed = Arc::new(AtomicBool::new(false));
+    let mut batches = writer::BatchWriter::new(writer, None);
+    let (summary, messages) = {
+        let writer_failed = failed.clone();
+        let sink = recorder::Sink::Inline(Box::new(|batch| batches.write(batch, &writer_failed)));
+        let mut recorder = Recorder::new(loaded, channels, sink, failed, None, None);
+        let summary = crate::sim::run(loaded, &mut recorder);
+        let (messages, _) = recorder.finish(&summary);
+        (summary, messages)
+    };
+    batches.finish().map(|()| (summary, messages))
 }
 
 /// A snapshot on the wire (`/snapshot`); [`crate::format::convert::snapshot_to_wire`].

@@ -32,14 +32,14 @@ struct Blocks {
 }
 
 /// A simulation observer that writes everything it sees.
-pub struct Recorder {
+pub struct Recorder<'w> {
     geometry: Geometry,
     platform_params: crate::model::PlatformParams,
     ch: Channels,
     /// Per channel id, the last sequence number written.
     sequence: Vec<u32>,
     batch: Batch,
-    tx: Option<SyncSender<Batch>>,
+    sink: Option<Sink<'w>>,
     failed: Arc<AtomicBool>,
     blocks: Blocks,
     scenario: Scenario,
@@ -63,11 +63,19 @@ pub(super) struct LiveSide {
     pub(super) coordinator_period_nanos: u64,
 }
 
-impl Recorder {
+/// Where the recorder's batches go.
+pub(super) enum Sink<'w> {
+    /// To the writer thread.
+    Thread(SyncSender<Batch>),
+    /// Straight to the writer, on this thread.
+    Inline(Box<dyn FnMut(Batch) + 'w>),
+}
+
+impl<'w> Recorder<'w> {
     pub(super) fn new(
         loaded: &LoadedScenario,
         ch: Channels,
-        tx: SyncSender<Batch>,
+        sink: Sink<'w>,
         failed: Arc<AtomicBool>,
         stop: Option<Arc<AtomicBool>>,
         live: Option<LiveSide>,
@@ -92,7 +100,7 @@ impl Recorder {
                 items: Vec::with_capacity(BATCH),
                 bytes: Vec::with_capacity(1 << 20),
             },
-            tx: Some(tx),
+            sink: Some(sink),
             failed,
             blocks: Blocks::default(),
             epoch_nanos: epoch,
@@ -152,9 +160,13 @@ impl Recorder {
             bytes: Vec::with_capacity(self.batch.bytes.capacity()),
         };
         let batch = std::mem::replace(&mut self.batch, next);
-        if let Some(tx) = &self.tx {
+        match &mut self.sink {
             // A closed channel means the writer failed; `should_stop` ends the run.
-            let _ = tx.send(batch);
+            Some(Sink::Thread(tx)) => {
+                let _ = tx.send(batch);
+            }
+            Some(Sink::Inline(write)) => write(batch),
+            None => {}
         }
     }
 
@@ -361,7 +373,7 @@ impl Recorder {
         );
         self.send_batch();
         // Dropping the sender ends the writer thread's loop; it then writes the summary.
-        self.tx = None;
+        self.sink = None;
         let pace = self
             .live
             .as_ref()
@@ -371,7 +383,7 @@ impl Recorder {
     }
 }
 
-impl Observer for Recorder {
+impl Observer for Recorder<'_> {
     fn coordinator(&mut self, time_nanos: u64, input: &NetworkInput, output: &NetworkOutput) {
         let step = time_nanos / self.arm_period_nanos;
         let (i, o) = (self.ch.network_in, self.ch.network_out);

@@ -14,7 +14,7 @@ use foxglove::Encode;
 
 use super::live::{ChannelInfo, LiveServer};
 use crate::error::Error;
-use crate::format::{names, program_version, write_options, DESCRIPTOR_SET, FORMAT_VERSION};
+use crate::format::{names, program_version, DESCRIPTOR_SET, FORMAT_VERSION};
 use crate::scenario::LoadedScenario;
 
 /// Why writing stopped; mapped to [`Error`] with the path by the caller.
@@ -74,37 +74,66 @@ pub(super) const BATCH: usize = 1024;
 /// frame lets the instruction budgets (`tests/budgets.rs`) count the writer thread.
 #[inline(never)]
 pub(super) fn write_batches<W: Write + Seek>(
-    mut writer: mcap::Writer<W>,
+    writer: mcap::Writer<W>,
     rx: Receiver<Batch>,
     failed: &AtomicBool,
     live: Option<&LiveServer>,
 ) -> Result<(), RecordError> {
-    let mut result: Result<(), RecordError> = Ok(());
+    let mut batches = BatchWriter::new(writer, live);
     for batch in rx {
-        if result.is_err() {
-            continue;
+        batches.write(batch, failed);
+    }
+    batches.finish()
+}
+
+/// The MCAP writer's side of a recording, batch by batch: on the writer thread
+/// ([`write_batches`]) or, for a recording that has no second core to go to (a sweep's runs),
+/// on the simulation's own.
+pub(super) struct BatchWriter<'l, W: Write + Seek> {
+    writer: mcap::Writer<W>,
+    live: Option<&'l LiveServer>,
+    result: Result<(), RecordError>,
+}
+
+impl<'l, W: Write + Seek> BatchWriter<'l, W> {
+    pub(super) fn new(writer: mcap::Writer<W>, live: Option<&'l LiveServer>) -> Self {
+        BatchWriter {
+            writer,
+            live,
+            result: Ok(()),
+        }
+    }
+
+    /// Writes one batch; after a failure, nothing more (and `failed` is set).
+    pub(super) fn write(&mut self, batch: Batch, failed: &AtomicBool) {
+        if self.result.is_err() {
+            return;
         }
         for item in batch.items {
             let step = match item {
                 Outgoing::Message { header, bytes } => {
                     let data = &batch.bytes[bytes];
-                    if let Some(live) = live {
+                    if let Some(live) = self.live {
                         live.log(header.channel_id, header.log_time, data);
                     }
-                    writer.write_to_known_channel(&header, data)
+                    self.writer.write_to_known_channel(&header, data)
                 }
-                Outgoing::CloseChunk => writer.flush(),
+                Outgoing::CloseChunk => self.writer.flush(),
             };
             if let Err(e) = step {
-                result = Err(e.into());
+                self.result = Err(e.into());
                 failed.store(true, Ordering::Relaxed);
-                break;
+                return;
             }
         }
     }
-    // After a failure, only what was already flushed is kept: writing a summary onto a
-    // failing device would fail too.
-    result.and_then(|()| writer.finish().map(|_| ()).map_err(RecordError::from))
+
+    /// The summary section, unless writing failed: after a failure, only what was already
+    /// flushed is kept, since writing a summary onto a failing device would fail too.
+    pub(super) fn finish(mut self) -> Result<(), RecordError> {
+        self.result
+            .and_then(|()| self.writer.finish().map(|_| ()).map_err(RecordError::from))
+    }
 }
 
 /// The channel ids of a run file, in the order they are created, and what a live view
@@ -176,9 +205,10 @@ impl<W: Write + Seek> Registry<'_, W> {
 pub(super) fn open_writer<W: Write + Seek>(
     loaded: &LoadedScenario,
     out: W,
+    options: mcap::WriteOptions,
 ) -> Result<(mcap::Writer<W>, Channels), RecordError> {
     let s = &loaded.scenario;
-    let mut writer = write_options(s).create(out)?;
+    let mut writer = options.create(out)?;
     // The header records first, while no chunk is open: metadata and attachments close the
     // open chunk, and a chunk of schemas and channels alone would give viewers a time range
     // from 0 (ARCHITECTURE.md, "The file"). The schemas and channels then open the first

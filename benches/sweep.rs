@@ -1,0 +1,48 @@
+//! The sweep's cost: the shipped 96-run robustness grid (`fixtures/sweeps/robustness.toml`),
+//! without recording, on 1 and 2 threads in the same process (the ratio is the parallel
+//! efficiency, issue 10's ≥ 85 %), and recorded to a scratch directory on 2 threads.
+//!
+//! `cargo bench --bench sweep`; each sample is a whole sweep (6–16 s), so the group takes 10
+//! samples and a few minutes.
+
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use mm::sweep::{Sweep, SweepOptions};
+
+fn grid(c: &mut Criterion) {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/sweeps/robustness.toml");
+    let sweep = Sweep::load(&path, 10_000).unwrap();
+    let scratch = std::env::temp_dir().join(format!("mm-bench-sweep-{}", std::process::id()));
+    let mut group = c.benchmark_group("robustness_96_runs");
+    group.sample_size(10);
+    group.measurement_time(Duration::from_secs(60));
+    for threads in [1, 2] {
+        group.bench_function(format!("no_record_threads_{threads}"), |b| {
+            let options = SweepOptions {
+                out_dir: None,
+                threads,
+                shard: None,
+                progress: false,
+            };
+            b.iter(|| black_box(sweep.run(&options).unwrap()))
+        });
+    }
+    group.bench_function("recorded_threads_2", |b| {
+        std::fs::create_dir_all(&scratch).unwrap();
+        let options = SweepOptions {
+            out_dir: Some(scratch.clone()),
+            threads: 2,
+            shard: None,
+            progress: false,
+        };
+        b.iter(|| black_box(sweep.run(&options).unwrap()))
+    });
+    group.finish();
+    let _ = std::fs::remove_dir_all(&scratch);
+}
+
+criterion_group!(benches, grid);
+criterion_main!(benches);
