@@ -313,7 +313,7 @@ impl Sweep {
             }
         }
         for index in 0..runs {
-            sweep.loaded(index)?;
+            sweep.scenario(index)?;
         }
         sweep.check_limits()?;
         Ok(sweep)
@@ -351,11 +351,6 @@ impl Sweep {
     /// Run `index`'s scenario, validated, with its rule bases loaded: what the run simulates
     /// (and what `mm-evolve --sweep` puts a candidate rule base into).
     pub fn scenario(&self, index: usize) -> Result<LoadedScenario> {
-        self.loaded(index)
-    }
-
-    /// Run `index`'s scenario, validated, with its rule bases loaded.
-    fn loaded(&self, index: usize) -> Result<LoadedScenario> {
         let values: Vec<&AxisValue> = self
             .axes
             .iter()
@@ -381,7 +376,7 @@ impl Sweep {
         if self.limits.is_empty() {
             return Ok(());
         }
-        let mut loaded = self.loaded(0)?;
+        let mut loaded = self.scenario(0)?;
         loaded.scenario.timing.duration_s = 0.01;
         loaded.scenario.task.move_duration_s = loaded.scenario.task.move_duration_s.min(0.01);
         let metrics = metrics_of(&loaded, &self.path, false)?.0;
@@ -439,7 +434,7 @@ impl Sweep {
             file: None,
             error: None,
         };
-        let outcome = self.loaded(index).and_then(|loaded| {
+        let outcome = self.scenario(index).and_then(|loaded| {
             let (metrics, bytes) = metrics_of(&loaded, &self.path, options.out_dir.is_some())?;
             result.metrics = metrics;
             if let Some(dir) = &options.out_dir {

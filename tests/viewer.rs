@@ -71,6 +71,30 @@ fn the_time_range_a_viewer_computes_is_the_runs_on_every_file_mm_writes() {
     assert_eq!(viewer, (1_704_067_200_000_000_000, 1_704_067_220_000_000_000));
     let evolution = common::record_small_ga(env!("CARGO_BIN_EXE_mm-evolve"), &dir.join("ga"));
     assert_viewer_range_is_the_messages(&evolution);
+    // A sweep's run file, written with the MCAP writer on the worker's thread.
+    let sweep = dir.join("sweep.toml");
+    std::fs::write(
+        &sweep,
+        format!(
+            "base = {:?}\n[set]\n\"timing.duration_s\" = 2.0\n[axes]\n\"initial.heading_rad\" = [2.0]\n",
+            root()
+                .join("fixtures/defaults/scenario.toml")
+                .display()
+                .to_string()
+        ),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_mm-sweep"))
+        .arg(&sweep)
+        .arg("--out")
+        .arg(dir.join("sweep-out"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let run = dir.join("sweep-out/run-0000.mcap");
+    assert_viewer_range_is_the_messages(&run);
+    let (viewer, _, _) = ranges(&std::fs::read(&run).unwrap());
+    assert_eq!(viewer, (1_704_067_200_000_000_000, 1_704_067_202_000_000_000));
     // The golden files are mm-regress's own re-recordings.
     let mut goldens = 0;
     for entry in std::fs::read_dir(root().join("fixtures/golden")).unwrap() {

@@ -340,8 +340,9 @@ impl Objective {
         e
     }
 
-    fn error_sq(&self, q: &NetworkQ, w: &NetworkWeights, nodes: &NetworkNodes) -> f64 {
-        self.residual(q, w, nodes).iter().map(|e| e * e).sum()
+    /// E_p over every row: the training's measure of a step.
+    fn error_sq(residual: &[f64; Self::ROWS]) -> f64 {
+        residual.iter().map(|e| e * e).sum()
     }
 
     /// ∂(residual)/∂W, rows as [`Objective::residual`].
@@ -444,7 +445,9 @@ impl Network {
         };
         let mut w: NetworkWeights = [1.0; 5];
         let mut nodes = forward(l, q, &w);
-        let mut e_sq = objective.error_sq(q, &w, &nodes);
+        // The residual of the weights kept, reused by the next iteration's step.
+        let mut e = objective.residual(q, &w, &nodes);
+        let mut e_sq = Objective::error_sq(&e);
         let initial_error_m = error_sq_m2(&nodes, target).sqrt();
         let mut rate = self.state.learning_rate;
         let mut iterations = 0;
@@ -456,7 +459,6 @@ impl Network {
                     let mut g = gradient(l, q, &nodes, target);
                     if objective.posture.is_some() {
                         // The posture rows' part of ∂E/∂W: 2 Σ e_r ∂e_r/∂W.
-                        let e = objective.residual(q, &w, &nodes);
                         let j = objective.jacobian(l, q, &nodes);
                         for (i, gi) in g.iter_mut().enumerate() {
                             *gi += 2.0 * (e[3] * j[3][i] + e[4] * j[4][i]);
@@ -466,7 +468,6 @@ impl Network {
                 }
                 NetworkUpdate::LevenbergMarquardt => {
                     let j = objective.jacobian(l, q, &nodes);
-                    let e = objective.residual(q, &w, &nodes);
                     let dw = match objective.posture {
                         None => lm_step::<3>(&j, &e, cfg.lm_damping),
                         Some(_) => lm_step::<5>(&j, &e, cfg.lm_damping),
@@ -476,7 +477,6 @@ impl Network {
                 NetworkUpdate::DiagonalLevenbergMarquardt => {
                     // Δw_i = −(Jᵀe)_i / ((JᵀJ)_ii + μ), eq. (53) with JᵀJ by its diagonal.
                     let j = objective.jacobian(l, q, &nodes);
-                    let e = objective.residual(q, &w, &nodes);
                     std::array::from_fn(|i| {
                         let jte: f64 = (0..Objective::ROWS).map(|r| j[r][i] * e[r]).sum();
                         let jtj: f64 = (0..Objective::ROWS).map(|r| j[r][i] * j[r][i]).sum();
@@ -486,10 +486,12 @@ impl Network {
             };
             let candidate: NetworkWeights = std::array::from_fn(|i| w[i] + step[i]);
             let candidate_nodes = forward(l, q, &candidate);
-            let candidate_e_sq = objective.error_sq(q, &candidate, &candidate_nodes);
+            let candidate_e = objective.residual(q, &candidate, &candidate_nodes);
+            let candidate_e_sq = Objective::error_sq(&candidate_e);
             if candidate_e_sq < e_sq {
                 w = candidate;
                 nodes = candidate_nodes;
+                e = candidate_e;
                 e_sq = candidate_e_sq;
                 accepted += 1;
                 rate = (rate * cfg.rate_increase).min(cfg.rate_max);
