@@ -80,6 +80,18 @@ impl fmt::Display for SummaryText<'_> {
             r.final_tool_world_m[1],
             r.final_tool_world_m[2]
         )?;
+        if let Some(lost) = &r.lost_track {
+            writeln!(
+                f,
+                "NOT TRACKING: the tool error reached {:.3} mm at t = {:.3} s (step {}), past metrics.max_error_after_settle_m = {:.3} mm; worst after {:.1} s {:.3} mm",
+                lost.error_m * 1e3,
+                lost.time_nanos as f64 * 1e-9,
+                lost.step,
+                lost.limit_m * 1e3,
+                r.settle_s,
+                r.after_settle.max_m * 1e3
+            )?;
+        }
         Ok(())
     }
 }

@@ -231,11 +231,18 @@ impl Default for Coordination {
 pub struct MetricsConfig {
     /// Errors are also reported from this time on, past the start-up transient.
     pub settle_s: f64,
+    /// A tool error above this from the settle time on means the run is not tracking:
+    /// `mm-record` says so and exits 1, and the recording's `/log` marks the first step past it.
+    /// Closed-loop and kinematic runs only: arm-only and platform-only do not track the task.
+    pub max_error_after_settle_m: f64,
 }
 
 impl Default for MetricsConfig {
     fn default() -> Self {
-        MetricsConfig { settle_s: 1.0 }
+        MetricsConfig {
+            settle_s: 1.0,
+            max_error_after_settle_m: 0.05,
+        }
     }
 }
 
@@ -504,7 +511,8 @@ pub fn parse_scenario(text: &str, path: &Path) -> Result<Scenario> {
 /// A scenario as a recording stores it. Recordings write every key, so a key missing from one
 /// was made by a program from before the key existed, and gets that program's behaviour, not
 /// today's default: no posture preference (`network.posture_time_s` = 0), the `turn-and-drive`
-/// platform mapping, and a start heading along the task's line (issue 10 changed all three).
+/// platform mapping, and a start heading along the task's line (issue 10 changed all three),
+/// and the chapter's multiplicative network form (`network.form`, issue 28).
 pub fn parse_recorded_scenario(text: &str, path: &Path) -> Result<Scenario> {
     // Errors are reported against the text as written.
     let scenario = parse_scenario(text, path)?;
@@ -521,6 +529,7 @@ pub fn parse_recorded_scenario(text: &str, path: &Path) -> Result<Scenario> {
         }
     };
     default_in("network", "posture_time_s", toml::Value::Float(0.0));
+    default_in("network", "form", toml::Value::String("chapter".into()));
     default_in(
         "platform_controller",
         "mapping",
@@ -787,6 +796,13 @@ fn validate_controllers(c: &Checker, s: &Scenario) -> Result<()> {
     c.within("network.tolerance_m", n.tolerance_m, 0.0, 1.0)?;
     c.within("network.lm_damping", n.lm_damping, 0.0, 1e12)?;
     c.within("metrics.settle_s", s.metrics.settle_s, 0.0, 1e7)?;
+    let limit_m = s.metrics.max_error_after_settle_m;
+    if !(limit_m.is_finite() && limit_m > 0.0 && limit_m <= 1e3) {
+        return Err(c.err(
+            "metrics.max_error_after_settle_m",
+            format!("must be positive, finite and at most 1000 (metres), got {limit_m}"),
+        ));
+    }
     c.within_each(
         "coordination.arm_step_rad",
         &s.coordination.arm_step_rad,

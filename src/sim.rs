@@ -14,7 +14,7 @@
 
 use nalgebra::Vector3;
 
-use crate::control::network::{CoordinatedReference, NetworkPosture};
+use crate::control::network::{CoordinatedReference, NetworkForm, NetworkPosture};
 use crate::control::{
     Network, NetworkInput, NetworkOutput, Pid, PidGains, PidInput, PidOutput, PlatformControlInput,
     PlatformControlOutput, PlatformController, Precompensator, PrecompensatorInput, PrecompensatorOutput,
@@ -120,6 +120,9 @@ pub trait Observer {
     }
     /// The state at a tick it asked for with [`Observer::wants_snapshot`].
     fn snapshot(&mut self, _snapshot: &Snapshot) {}
+    /// The first sample from the settle time on whose tool error exceeds
+    /// `metrics.max_error_after_settle_m`: the run is not tracking (it goes on to its end).
+    fn lost_track(&mut self, _lost: &LostTrack) {}
     /// Checked before each arm tick: `true` ends the run there (Ctrl-C, a failed write).
     fn should_stop(&self) -> bool {
         false
@@ -239,6 +242,23 @@ pub struct RunSummary {
     /// The run stopped at the first non-finite state or output (ARCHITECTURE.md, "Finite
     /// numbers"): the step and the quantity.
     pub non_finite: Option<NonFinite>,
+    /// The first sample after the settle time whose error broke the scenario's limit
+    /// (`metrics.max_error_after_settle_m`); `None` for a run that tracked.
+    pub lost_track: Option<LostTrack>,
+}
+
+/// Where a run stopped tracking: the first sample from the settle time on whose tool error
+/// exceeds `metrics.max_error_after_settle_m`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LostTrack {
+    /// The arm step of the sample.
+    pub step: u64,
+    /// Its simulated time.
+    pub time_nanos: u64,
+    /// The tool's distance from X_E(t) there.
+    pub error_m: f64,
+    /// The scenario's limit.
+    pub limit_m: f64,
 }
 
 /// Where a run's numbers stopped being finite.
@@ -388,6 +408,8 @@ pub struct Simulation {
     /// The controllers and their state.
     pub controllers: Controllers,
     wheels: WheelSpeeds,
+    /// The wheel speeds of the last step: `wheels` at the ramps' pace ([`Simulation::ramp_s`]).
+    applied_wheels: WheelSpeeds,
     /// Joint references at the last coordinator tick and the slope towards the next one;
     /// element 0 is the arm's heading in the world, θ = θ1 + φ (see [`Simulation::step`]).
     arm_reference_from_rad: [f64; 3],
@@ -446,6 +468,7 @@ impl Simulation {
             controllers,
             network_totals: NetworkTotals::default(),
             wheels: WheelSpeeds::default(),
+            applied_wheels: WheelSpeeds::default(),
             arm_reference_from_rad: [arm.q_rad[0] + platform.heading_rad, arm.q_rad[1], arm.q_rad[2]],
             arm_reference_rate_rad_per_s: [0.0; 3],
             b_reference_from_m: [b_x, b_y],
@@ -485,6 +508,7 @@ impl Simulation {
         self.arm = s.arm;
         self.platform = s.platform;
         self.wheels = s.wheels;
+        self.applied_wheels = s.wheels;
         self.controllers.restore(s);
         self.arm_reference_from_rad = s.arm_reference_from_rad;
         self.arm_reference_rate_rad_per_s = s.arm_reference_rate_rad_per_s;
@@ -538,7 +562,7 @@ impl Simulation {
             applied_torque_nm: self.last_applied_torque_nm,
             friction_torque_nm: self.dynamics.friction_nm(&self.arm.qd_rad_per_s),
             platform: self.platform,
-            wheels: self.wheels,
+            wheels: self.applied_wheels,
             tool_world_m: self.tool_world_m(),
             desired_tool_world_m: Vector3::from(desired),
         }
@@ -596,12 +620,14 @@ impl Simulation {
         let heading = self.platform.heading_rad;
         let q = &self.arm.q_rad;
         let l = &self.scenario.arm.link_lengths_m;
-        // With the posture preference θ = θ1 + φ is given on the turn [π, 3π): its row needs
-        // w11 to move θ, a multiplicative weight cannot move a coordinate that is 0, and the
-        // arm's heading in the world is 0 whenever it points along world x (ARCHITECTURE.md,
-        // "The neural-like network"). The chapter's network gets θ as it is.
+        // In the chapter's form with the posture preference θ = θ1 + φ is given on the turn
+        // [π, 3π): its row needs w11 to move θ, a multiplicative weight cannot move a
+        // coordinate that is 0, and the arm's heading in the world is 0 whenever it points
+        // along world x (ARCHITECTURE.md, "The neural-like network"). The invariant form moves
+        // θ by an offset, which needs no such turn, and gets θ as it is.
         let q0_world_rad = q[0] + heading;
-        let theta_rad = if self.controllers.network.posture.is_some() {
+        let network = &self.controllers.network;
+        let theta_rad = if network.posture.is_some() && network.config.form == NetworkForm::Chapter {
             on_turn_of_rad(q0_world_rad, 2.0 * std::f64::consts::PI)
         } else {
             q0_world_rad
@@ -667,6 +693,38 @@ impl Simulation {
         self.wheels = output.wheels;
     }
 
+    /// How far along this coordinator period's ramps arm tick `tick` is, in seconds, and how
+    /// fast they are followed through the step (1: at the clock's pace). The references ramp
+    /// from the previous tick's to this tick's, which the network aimed at the desired point
+    /// one period ahead; when the desired motion changes speed inside the period (a move that
+    /// ends between two ticks) a ramp at the clock's pace cuts the corner by up to v T / 4.
+    /// So the ramps, and the platform's wheels, follow the desired path's progress along the
+    /// period's chord instead (ARCHITECTURE.md, "The end of a move"). On a path at constant
+    /// speed the progress is the clock's.
+    fn ramp_s(&self, tick: u64) -> (f64, f64) {
+        let since_s = self.since_coordinator_s(tick);
+        if !self.scenario.coordination.mode.has_network() {
+            return (since_s, 1.0);
+        }
+        let timing = &self.scenario.timing;
+        let period_s = Self::seconds(timing.coordinator_period_nanos);
+        let dt_s = Self::seconds(timing.arm_period_nanos);
+        let tick_nanos = (tick - tick % self.ticks_per_coordinator) * timing.arm_period_nanos;
+        let task = &self.scenario.task;
+        let from = Vector3::from(task.desired_m(Self::seconds(tick_nanos)));
+        let chord =
+            Vector3::from(task.desired_m(Self::seconds(tick_nanos + timing.coordinator_period_nanos))) - from;
+        // Below 0.1 mm of chord the progress is the clock's: a period in which the path
+        // hardly moves carries the references' corrections, not travel.
+        let weight = 1.0 / (chord.norm_squared() + WARP_FLOOR_M * WARP_FLOOR_M);
+        let progress_s = |since_s: f64| {
+            let along = Vector3::from(task.desired_m(Self::seconds(tick_nanos) + since_s)) - from;
+            since_s + period_s * (along - chord * (since_s / period_s)).dot(&chord) * weight
+        };
+        let (now_s, next_s) = (progress_s(since_s), progress_s(since_s + dt_s));
+        (now_s, (next_s - now_s) / dt_s)
+    }
+
     /// Seconds since the last coordinator tick at arm tick `tick`.
     fn since_coordinator_s(&self, tick: u64) -> f64 {
         let phase = tick % self.ticks_per_coordinator;
@@ -682,13 +740,14 @@ impl Simulation {
         let dt_s = Self::seconds(self.scenario.timing.arm_period_nanos);
         match self.scenario.coordination.mode {
             CoordinationMode::ClosedLoop | CoordinationMode::ArmOnly | CoordinationMode::PlatformOnly => {
-                let since_s = self.since_coordinator_s(self.tick);
+                let (since_s, pace) = self.ramp_s(self.tick);
+                let applied = self.wheels.scaled(pace);
                 // θ1 = θ − φ (eq. 56) with the heading and yaw rate of this instant.
-                let heading_rate_rad_per_s = self.platform_params.yaw_rate_rad_per_s(&self.wheels);
+                let heading_rate_rad_per_s = self.platform_params.yaw_rate_rad_per_s(&applied);
                 let mut torque = Vector3::zeros();
                 for i in 0..3 {
                     let (mut rate, mut desired) = (
-                        self.arm_reference_rate_rad_per_s[i],
+                        self.arm_reference_rate_rad_per_s[i] * pace,
                         self.arm_reference_from_rad[i] + self.arm_reference_rate_rad_per_s[i] * since_s,
                     );
                     if i == 0 {
@@ -707,19 +766,21 @@ impl Simulation {
                     observer.joint(t_nanos, &step);
                 }
                 self.arm = self.dynamics.rk4_step(&self.arm, &torque, dt_s);
-                self.platform = self.platform_params.step(&self.platform, &self.wheels, dt_s);
+                self.platform = self.platform_params.step(&self.platform, &applied, dt_s);
+                self.applied_wheels = applied;
                 self.last_applied_torque_nm = torque;
             }
             CoordinationMode::Kinematic => {
                 // References are the state: no dynamics, no controllers.
-                let since_s = self.since_coordinator_s(self.tick) + dt_s;
+                let (since_s, pace) = self.ramp_s(self.tick);
+                let since_s = since_s + pace * dt_s;
                 let mut q = std::array::from_fn::<f64, 3, _>(|i| {
                     self.arm_reference_from_rad[i] + self.arm_reference_rate_rad_per_s[i] * since_s
                 });
                 q[0] -= self.platform.heading_rad;
                 self.arm = ArmState {
                     q_rad: Vector3::from(q),
-                    qd_rad_per_s: Vector3::from(self.arm_reference_rate_rad_per_s),
+                    qd_rad_per_s: Vector3::from(self.arm_reference_rate_rad_per_s.map(|r| r * pace)),
                 };
                 let b_x = self.b_reference_from_m[0] + self.b_reference_rate_mps[0] * since_s;
                 let b_y = self.b_reference_from_m[1] + self.b_reference_rate_mps[1] * since_s;
@@ -773,6 +834,20 @@ impl Simulation {
             let settled = Self::seconds(sample.time_nanos) >= settle_s;
             if settled {
                 summary.after_settle.add(&error);
+                // Only the network's modes track X_E(t); arm-only and platform-only runs hold
+                // a posture or drive to a point by design.
+                let limit_m = self.scenario.metrics.max_error_after_settle_m;
+                let tracks = self.scenario.coordination.mode.has_network();
+                if tracks && summary.lost_track.is_none() && error.norm() > limit_m {
+                    let lost = LostTrack {
+                        step: self.tick,
+                        time_nanos: sample.time_nanos,
+                        error_m: error.norm(),
+                        limit_m,
+                    };
+                    observer.lost_track(&lost);
+                    summary.lost_track = Some(lost);
+                }
             }
             for i in 0..3 {
                 let tau = sample.applied_torque_nm[i];
@@ -799,6 +874,9 @@ impl Simulation {
         summary
     }
 }
+
+/// Chords shorter than this follow the clock ([`Simulation::ramp_s`]).
+const WARP_FLOOR_M: f64 = 1e-4;
 
 /// Runs a loaded scenario from its initial state and summarises it.
 pub fn run(loaded: &LoadedScenario, observer: &mut dyn Observer) -> RunSummary {

@@ -253,3 +253,111 @@ fn fuzzy_eval_rejects_bad_points_with_their_place() {
         "{line}"
     );
 }
+
+/// A run that does not track says so (issue 28): the chapter's network form with B starting at
+/// the world's origin never moves the tool. mm-record prints one NOT TRACKING line and exits 1,
+/// the recording is whole and verifies, and its /log marks the first step past the limit, the
+/// same step an independent pass over the plant samples finds.
+#[test]
+fn a_run_that_does_not_track_exits_1_and_marks_the_step_in_its_log() {
+    use mcap::records::Record;
+    use prost::Message;
+    let toml = "name = \"lost\"\n[timing]\nduration_s = 3.0\n\
+                [task]\nstart_m = [0.5, 0.0, 0.3]\ngoal_m = [2.0, 0.0, 0.3]\nmove_duration_s = 3.0\n\
+                [network]\nform = \"chapter\"\n[metrics]\nmax_error_after_settle_m = 0.02\n";
+    let (path, out) = record_with_scenario("lost-track", toml);
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert_eq!(out.status.code(), Some(1), "{text}{}", stderr(&out));
+    let lines: Vec<&str> = text.lines().filter(|l| l.contains("NOT TRACKING")).collect();
+    assert_eq!(lines.len(), 1, "{text}");
+    let file = path.parent().unwrap().join("lost.mcap");
+    assert!(text.contains("wrote "), "{text}");
+    let replay = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(
+        replay.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&replay.stdout)
+    );
+
+    // Independently: the first plant sample from 1 s on whose tool is more than 20 mm from its
+    // desired point.
+    struct First {
+        limit_m: f64,
+        step: Option<u64>,
+    }
+    impl mm::sim::Observer for First {
+        fn plant(&mut self, s: &mm::sim::PlantSample) {
+            let late = s.time_nanos >= 1_000_000_000;
+            if self.step.is_none() && late && (s.tool_world_m - s.desired_tool_world_m).norm() > self.limit_m
+            {
+                self.step = Some(s.time_nanos / 1_000_000);
+            }
+        }
+    }
+    let loaded = mm::scenario::LoadedScenario::load(&path, &Default::default()).unwrap();
+    let mut first = First {
+        limit_m: 0.02,
+        step: None,
+    };
+    let summary = mm::sim::run(&loaded, &mut first);
+    let step = first.step.expect("the tool is left behind");
+    assert_eq!(summary.lost_track.unwrap().step, step);
+    assert!(lines[0].contains(&format!("(step {step})")), "{}", lines[0]);
+
+    let bytes = std::fs::read(&file).unwrap();
+    let mut channels = std::collections::BTreeMap::new();
+    let mut errors = vec![];
+    for record in mcap::read::ChunkFlattener::new(&bytes).unwrap() {
+        match record.unwrap() {
+            Record::Channel(c) => {
+                channels.insert(c.id, c.topic.clone());
+            }
+            Record::Message { header, data } if channels[&header.channel_id] == "/log" => {
+                let log = foxglove::messages::Log::decode(&data[..]).unwrap();
+                if log.level == foxglove::messages::log::Level::Error as i32 {
+                    errors.push((header.log_time, log.message));
+                }
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    let (log_time, message) = &errors[0];
+    assert_eq!(*log_time, loaded.scenario.timing.epoch_nanos + step * 1_000_000);
+    assert!(message.starts_with("not tracking: tool error"), "{message}");
+}
+
+#[test]
+fn a_tracking_limit_that_is_not_positive_and_finite_is_refused_with_its_range() {
+    for bad in ["0.0", "-1.0", "nan", "inf"] {
+        let (path, out) = record_with_scenario(
+            &format!("limit-{bad}"),
+            &format!("[metrics]\nmax_error_after_settle_m = {bad}\n"),
+        );
+        let line = assert_bad_input(&out);
+        assert!(
+            line.starts_with(&format!(
+                "mm-record: {}: metrics.max_error_after_settle_m: must be positive, finite and at most 1000 (metres), got",
+                path.display()
+            )),
+            "{line}"
+        );
+    }
+}
+
+#[test]
+fn an_unknown_network_form_names_the_file_line_and_key() {
+    let (path, out) = record_with_scenario("form", "name = \"x\"\n\n[network]\nform = \"polar\"\n");
+    let line = assert_bad_input(&out);
+    assert!(
+        line.starts_with(&format!(
+            "mm-record: {}:4:8: unknown variant `polar`, expected `invariant` or `chapter`",
+            path.display()
+        )),
+        "{line}"
+    );
+}

@@ -61,3 +61,43 @@ fn a_format_2_file_replays_bit_for_bit_and_analyses_as_today_s_recording_of_it()
     // Kinematic coordination has no joint controllers; the tool's tracking is there.
     assert!(old.ee_error_rms_m.is_some() && old.platform_path_length_m.is_some());
 }
+
+/// A version-4 recording (`fixtures/compat/format-4-chapter-short.mcap`, the chapter-short
+/// golden file from before issue 28) has no `network.form`: it is read as the chapter's
+/// multiplicative form, as it was recorded, and so replays bit for bit; re-simulated in
+/// today's default (invariant) form it is another run.
+#[test]
+fn a_format_4_file_is_read_in_the_chapters_network_form_and_replays_bit_for_bit() {
+    let v4 = root().join("fixtures/compat/format-4-chapter-short.mcap");
+    let bytes = std::fs::read(&v4).unwrap();
+    let loaded = mm::read::load_embedded(std::io::Cursor::new(&bytes), &v4).unwrap();
+    let scenario_text = mcap::read::LinearReader::new(&bytes)
+        .unwrap()
+        .find_map(|r| match r.unwrap() {
+            mcap::records::Record::Metadata(m) if m.name == "mm.scenario" => m.metadata.get("toml").cloned(),
+            _ => None,
+        })
+        .unwrap();
+    let table: toml::Table = scenario_text.parse().unwrap();
+    assert!(table["network"].get("form").is_none(), "recorded before the key");
+    assert_eq!(loaded.scenario.network.form, mm::control::NetworkForm::Chapter);
+    let report = verify_file(&v4, &ReplayOptions::default()).unwrap();
+    assert!(!report.diverged(), "{report}");
+    assert!(report.truncated.is_none());
+    assert!(
+        report.verified_steps.values().all(|&n| n >= 60),
+        "{:?}",
+        report.verified_steps
+    );
+
+    let mut invariant = loaded.clone();
+    invariant.scenario.network.form = mm::control::NetworkForm::Invariant;
+    let chapter = mm::sim::run(&loaded, &mut mm::sim::NoObserver);
+    let today = mm::sim::run(&invariant, &mut mm::sim::NoObserver);
+    assert_ne!(chapter.network_iterations, 0);
+    assert_ne!(
+        (chapter.whole_run.max_m, chapter.control_effort_nm2s),
+        (today.whole_run.max_m, today.control_effort_nm2s),
+        "the two forms are different runs, so reading the right one is what replay checks"
+    );
+}

@@ -4,6 +4,7 @@
 //! rules against the printed equations, PID gains against the poles they place.
 
 use mm::control::network::{error_sq_m2, forward, gradient, jacobian, NetworkQ};
+use mm::control::NetworkForm;
 use mm::control::{
     AntiWindup, Network, NetworkConfig, NetworkInput, NetworkUpdate, Pid, PidGains, PidInput,
     PlatformControlInput, PlatformController, PlatformControllerConfig, PlatformMapping, Precompensator,
@@ -15,6 +16,10 @@ use mm::scenario::LoadedScenario;
 use nalgebra::Vector3;
 
 const L: [f64; 3] = [0.3, 0.4, 0.3];
+
+/// Both forms of the network: every derivative is checked in each.
+const FORMS: [NetworkForm; 2] = [NetworkForm::Invariant, NetworkForm::Chapter];
+const CHAPTER: NetworkForm = NetworkForm::Chapter;
 
 fn cases() -> Vec<(NetworkQ, [f64; 5], [f64; 3])> {
     vec![
@@ -39,9 +44,12 @@ fn cases() -> Vec<(NetworkQ, [f64; 5], [f64; 3])> {
 
 #[test]
 fn network_with_unit_weights_is_the_forward_kinematics() {
-    for (q, _, _) in cases() {
+    for (form, (q, _, _)) in FORMS
+        .into_iter()
+        .flat_map(|f| cases().into_iter().map(move |c| (f, c)))
+    {
         let heading = 0.4;
-        let nodes = forward(&L, &q, &[1.0; 5]);
+        let nodes = forward(form, &L, &q, &[1.0; 5]);
         let fk = world_from_tool_m(&L, q[3], q[4], heading, &Vector3::new(q[0] - heading, q[1], q[2]));
         for i in 0..3 {
             assert!(
@@ -56,18 +64,21 @@ fn network_with_unit_weights_is_the_forward_kinematics() {
 #[test]
 fn network_gradient_matches_finite_differences() {
     let h = 1e-7;
-    for (q, w, target) in cases() {
-        let g = gradient(&L, &q, &forward(&L, &q, &w), &target);
+    for (form, (q, w, target)) in FORMS
+        .into_iter()
+        .flat_map(|f| cases().into_iter().map(move |c| (f, c)))
+    {
+        let g = gradient(form, &L, &q, &forward(form, &L, &q, &w), &target);
         for i in 0..5 {
             let (mut wp, mut wm) = (w, w);
             wp[i] += h;
             wm[i] -= h;
-            let fd = (error_sq_m2(&forward(&L, &q, &wp), &target)
-                - error_sq_m2(&forward(&L, &q, &wm), &target))
+            let fd = (error_sq_m2(&forward(form, &L, &q, &wp), &target)
+                - error_sq_m2(&forward(form, &L, &q, &wm), &target))
                 / (2.0 * h);
             assert!(
                 (g[i] - fd).abs() < 1e-6 * (1.0 + fd.abs()),
-                "∂E/∂w{i} at {q:?}: {} vs {fd}",
+                "{form:?}: ∂E/∂w{i} at {q:?}: {} vs {fd}",
                 g[i]
             );
         }
@@ -77,18 +88,24 @@ fn network_gradient_matches_finite_differences() {
 #[test]
 fn network_jacobian_matches_finite_differences() {
     let h = 1e-7;
-    for (q, w, _) in cases() {
-        let j = jacobian(&L, &q, &forward(&L, &q, &w));
+    for (form, (q, w, _)) in FORMS
+        .into_iter()
+        .flat_map(|f| cases().into_iter().map(move |c| (f, c)))
+    {
+        let j = jacobian(form, &L, &q, &forward(form, &L, &q, &w));
         for c in 0..5 {
             let (mut wp, mut wm) = (w, w);
             wp[c] += h;
             wm[c] -= h;
-            let (op, om) = (forward(&L, &q, &wp).outputs(), forward(&L, &q, &wm).outputs());
+            let (op, om) = (
+                forward(form, &L, &q, &wp).outputs(),
+                forward(form, &L, &q, &wm).outputs(),
+            );
             for r in 0..3 {
                 let fd = (op[r] - om[r]) / (2.0 * h);
                 assert!(
                     (j[r][c] - fd).abs() < 1e-7,
-                    "J[{r}][{c}] at {q:?}: {} vs {fd}",
+                    "{form:?}: J[{r}][{c}] at {q:?}: {} vs {fd}",
                     j[r][c]
                 );
             }
@@ -99,7 +116,7 @@ fn network_jacobian_matches_finite_differences() {
 #[test]
 fn network_nodes_match_the_layer_equations() {
     let (q, w, _) = cases()[1];
-    let n = forward(&L, &q, &w);
+    let n = forward(CHAPTER, &L, &q, &w);
     assert!((n.x11 - (w[0] * q[0]).cos()).abs() < 1e-15);
     assert!(
         (n.x21 - (w[0] * q[0]).sin()).abs() < 1e-15,
@@ -114,6 +131,7 @@ fn network_nodes_match_the_layer_equations() {
 
 fn one_iteration(update: NetworkUpdate) -> (Network, NetworkInput) {
     let config = NetworkConfig {
+        form: CHAPTER,
         update,
         max_iterations: 1,
         ..NetworkConfig::default()
@@ -131,7 +149,13 @@ fn one_iteration(update: NetworkUpdate) -> (Network, NetworkInput) {
 #[test]
 fn steepest_descent_is_equation_46() {
     let (mut net, input) = one_iteration(NetworkUpdate::SteepestDescent);
-    let g = gradient(&L, &input.q, &forward(&L, &input.q, &[1.0; 5]), &input.target_m);
+    let g = gradient(
+        CHAPTER,
+        &L,
+        &input.q,
+        &forward(CHAPTER, &L, &input.q, &[1.0; 5]),
+        &input.target_m,
+    );
     let out = net.step(&input);
     assert_eq!(out.accepted, 1);
     for i in 0..5 {
@@ -152,8 +176,8 @@ fn steepest_descent_is_equation_46() {
 #[test]
 fn diagonal_levenberg_marquardt_is_equation_54() {
     let (mut net, input) = one_iteration(NetworkUpdate::DiagonalLevenbergMarquardt);
-    let nodes = forward(&L, &input.q, &[1.0; 5]);
-    let j = jacobian(&L, &input.q, &nodes);
+    let nodes = forward(CHAPTER, &L, &input.q, &[1.0; 5]);
+    let j = jacobian(CHAPTER, &L, &input.q, &nodes);
     let o = nodes.outputs();
     let e: Vec<f64> = (0..3).map(|r| o[r] - input.target_m[r]).collect();
     let out = net.step(&input);
@@ -193,12 +217,16 @@ fn rejected_iterations_lower_the_rate_and_keep_the_weights() {
 
 #[test]
 fn every_update_rule_reaches_a_nearby_target() {
-    for update in [
-        NetworkUpdate::LevenbergMarquardt,
-        NetworkUpdate::DiagonalLevenbergMarquardt,
-        NetworkUpdate::SteepestDescent,
-    ] {
+    for (form, update) in FORMS.into_iter().flat_map(|f| {
+        [
+            NetworkUpdate::LevenbergMarquardt,
+            NetworkUpdate::DiagonalLevenbergMarquardt,
+            NetworkUpdate::SteepestDescent,
+        ]
+        .map(|u| (f, u))
+    }) {
         let config = NetworkConfig {
+            form,
             update,
             learning_rate: if update == NetworkUpdate::SteepestDescent {
                 0.05
@@ -229,7 +257,7 @@ fn every_update_rule_reaches_a_nearby_target() {
         let miss = (fk - Vector3::from(input.target_m)).norm();
         assert!(
             miss < 1e-8,
-            "{update:?}: misses by {miss:e} after {} iterations",
+            "{form:?} {update:?}: misses by {miss:e} after {} iterations",
             out.iterations
         );
         assert!((out.final_error_m - miss).abs() < 1e-12);
@@ -246,11 +274,15 @@ fn the_posture_rows_fix_the_reach_and_the_yaw() {
     use mm::model::kinematics::arm_reach_and_height_m;
     let tau_s = 0.5;
     let period_s = 0.02;
-    for update in [
-        NetworkUpdate::LevenbergMarquardt,
-        NetworkUpdate::DiagonalLevenbergMarquardt,
-    ] {
+    for (form, update) in FORMS.into_iter().flat_map(|f| {
+        [
+            NetworkUpdate::LevenbergMarquardt,
+            NetworkUpdate::DiagonalLevenbergMarquardt,
+        ]
+        .map(|u| (f, u))
+    }) {
         let config = NetworkConfig {
+            form,
             update,
             learning_rate: 1.0,
             max_iterations: 5000,
@@ -514,4 +546,152 @@ fn steer_b_puts_b_on_the_goal_in_one_reach_time() {
             );
         }
     }
+}
+
+/// The invariant form's references are u = q + s (W − 1), s = 1 rad for the angles and 1/√2 m
+/// for B: the weights offset the measured inputs instead of scaling them (ARCHITECTURE.md,
+/// "The network's form").
+#[test]
+fn the_invariant_form_offsets_its_inputs() {
+    let (q, w, _) = cases()[1];
+    let n = forward(NetworkForm::Invariant, &L, &q, &w);
+    let s = [1.0, 1.0, 1.0, 0.5f64.sqrt(), 0.5f64.sqrt()];
+    let u: [f64; 5] = std::array::from_fn(|i| q[i] + s[i] * (w[i] - 1.0));
+    assert_eq!(n.placed_inputs(), u);
+    assert!((n.x11 - u[0].cos()).abs() < 1e-15);
+    assert!((n.x14 - (u[1] + u[2])).abs() < 1e-15);
+    assert!((n.x31 - (u[3] + n.x11 * n.x22)).abs() < 1e-15);
+}
+
+/// One training step moved rigidly: the task and the measured state turned by α about the
+/// world's z axis and moved by (dx, dy). The invariant form's references move with it (B's
+/// by the same motion, the heading by α, the arm's joints not at all) for every update rule,
+/// from a B on a world axis and at the origin too; the chapter's form cannot move a B that
+/// sits on an axis along it.
+#[test]
+fn one_step_is_invariant_under_rigid_motions_of_the_world() {
+    use mm::control::network::NetworkPosture;
+    let motions = [
+        (0.0, 0.0, 0.0),
+        (0.7, 3.0, -2.0),
+        (-2.4, -0.65, -0.65),
+        (std::f64::consts::PI, 12.0, 0.0),
+    ];
+    let base = NetworkInput {
+        q: [0.785, -0.43, 1.53, 0.65, 0.65],
+        heading_rad: 0.7,
+        target_m: [1.004, 1.003, 0.2003],
+        previous_posture: [0.5, 0.79],
+    };
+    let moved = |(a, dx, dy): (f64, f64, f64)| {
+        let (s, c) = f64::sin_cos(a);
+        let turn = |x: f64, y: f64| (c * x - s * y + dx, s * x + c * y + dy);
+        let (bx, by) = turn(base.q[3], base.q[4]);
+        let (tx, ty) = turn(base.target_m[0], base.target_m[1]);
+        NetworkInput {
+            q: [base.q[0] + a, base.q[1], base.q[2], bx, by],
+            heading_rad: base.heading_rad + a,
+            target_m: [tx, ty, base.target_m[2]],
+            previous_posture: [base.previous_posture[0], base.previous_posture[1] + a],
+        }
+    };
+    for update in [
+        NetworkUpdate::LevenbergMarquardt,
+        NetworkUpdate::DiagonalLevenbergMarquardt,
+        NetworkUpdate::SteepestDescent,
+    ] {
+        for posture_time_s in [0.0, 1.0] {
+            let config = NetworkConfig {
+                update,
+                posture_time_s,
+                ..NetworkConfig::default()
+            };
+            let net = || {
+                let posture = NetworkPosture::resolve(&config, 0.5, 0.1, 0.02);
+                Network::new(config.clone(), L).with_posture(posture)
+            };
+            let reference = net().step(&base);
+            for motion in motions {
+                let (a, dx, dy) = motion;
+                let input = moved(motion);
+                let out = net().step(&input);
+                let (s, c) = f64::sin_cos(a);
+                let r0 = reference.reference;
+                let want_b = (c * r0.b_x_m - s * r0.b_y_m + dx, s * r0.b_x_m + c * r0.b_y_m + dy);
+                let r = out.reference;
+                let what = format!("{update:?} τ {posture_time_s} moved by {motion:?}");
+                // Equal iteration counts, equal references up to the moved coordinates'
+                // rounding: every update rule's step is equivariant (ARCHITECTURE.md, "The
+                // network's form").
+                let (iterations, close) = (0, 1e-12);
+                assert!(
+                    out.iterations.abs_diff(reference.iterations) <= iterations,
+                    "{what}: iterations {} vs {}",
+                    out.iterations,
+                    reference.iterations
+                );
+                assert!(
+                    (r.b_x_m - want_b.0).abs() < close,
+                    "{what}: B x {} vs {}",
+                    r.b_x_m,
+                    want_b.0
+                );
+                assert!(
+                    (r.b_y_m - want_b.1).abs() < close,
+                    "{what}: B y {} vs {}",
+                    r.b_y_m,
+                    want_b.1
+                );
+                assert!(
+                    (r.arm_heading_world_rad - (r0.arm_heading_world_rad + a)).abs() < close,
+                    "{what}"
+                );
+                for i in 0..3 {
+                    assert!(
+                        (r.arm_q_rad[i] - r0.arm_q_rad[i]).abs() < close,
+                        "{what}: θ{}",
+                        i + 1
+                    );
+                }
+                assert!(
+                    (out.final_error_m - reference.final_error_m).abs() < close,
+                    "{what}"
+                );
+            }
+        }
+    }
+    // The chapter's limitation: with B on the world's x axis, b2 y_B is 0 whatever b2 is.
+    let on_axis = NetworkInput {
+        q: [0.0, -0.43, 1.53, 2.0, 0.0],
+        heading_rad: 0.0,
+        target_m: [2.5, 0.3, 0.2],
+        previous_posture: [0.5, 0.0],
+    };
+    let chapter = Network::new(
+        NetworkConfig {
+            form: CHAPTER,
+            posture_time_s: 0.0,
+            ..NetworkConfig::default()
+        },
+        L,
+    )
+    .clone()
+    .step(&on_axis);
+    assert_eq!(
+        chapter.reference.b_y_m, 0.0,
+        "the chapter's B cannot leave the x axis"
+    );
+    let invariant = Network::new(
+        NetworkConfig {
+            posture_time_s: 0.0,
+            ..NetworkConfig::default()
+        },
+        L,
+    )
+    .step(&on_axis);
+    assert!(
+        invariant.final_error_m < 1e-7,
+        "the invariant form reaches it: {}",
+        invariant.final_error_m
+    );
 }

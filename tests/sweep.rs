@@ -245,14 +245,19 @@ fn bad_sweep_files_are_refused_in_one_line_naming_the_place() {
     assert!(err.contains("6 runs") && err.contains("--max-runs 5"), "{err}");
 }
 
-/// Issue 10's claim, held in CI: every run of the shipped robustness grid (96 runs) and of the
-/// held-out grid (128 runs, never tuned against) meets its limits — after 2 s RMS ≤ 1 mm,
+/// Issue 10's and 28's claims, held in CI: every run of the shipped robustness grid (192 runs,
+/// with the end of a fast move), of the held-out grid (128 runs, never tuned against) and of the
+/// invariance grid (36 runs on the world's axes and origin) meets its limits — after 2 s RMS ≤ 1 mm,
 /// max ≤ 5 mm, no saturated step; whole run ≤ 50 mm — and the limits are the ones the
 /// issue names.
 #[test]
 fn every_run_of_the_shipped_grids_is_within_its_limits() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    for (file, runs) in [("robustness.toml", 96), ("held-out.toml", 128)] {
+    for (file, runs) in [
+        ("robustness.toml", 192),
+        ("held-out.toml", 128),
+        ("invariance.toml", 36),
+    ] {
         let sweep = mm::sweep::Sweep::load(&root.join("fixtures/sweeps").join(file), 10_000).unwrap();
         assert_eq!(sweep.len(), runs, "{file}");
         let summary = sweep

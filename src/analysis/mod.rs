@@ -232,6 +232,11 @@ pub struct Metrics {
     pub ee_error_whole_run: Option<ErrorMetrics>,
     /// Tool error statistics after the settle time.
     pub ee_error_after_settle: Option<ErrorMetrics>,
+    /// When the task's motion ends: X_E(t) holds still from then on.
+    pub move_end_s: f64,
+    /// Tool error statistics from the end of the task's motion on (no samples when the run
+    /// ends with the move): its max is the stop's peak (issue 28).
+    pub ee_error_after_move_end: Option<ErrorMetrics>,
     /// Joint tracking error θd − θ, RMS per joint.
     pub joint_error_rms_rad: Option<[f64; 3]>,
     /// Joint tracking error, max per joint.
@@ -372,6 +377,8 @@ impl Metrics {
             ee_error_max_m: None,
             ee_error_whole_run: None,
             ee_error_after_settle: None,
+            move_end_s: s.task.move_duration_s,
+            ee_error_after_move_end: None,
             joint_error_rms_rad: None,
             joint_error_max_rad: None,
             control_effort_nm2s: None,
@@ -444,6 +451,11 @@ fn end_effector_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
         m.ee_error_max_m = Some(whole.max_m);
         m.ee_error_whole_run = Some(whole);
         m.ee_error_after_settle = Some(after);
+        m.ee_error_after_move_end = Some(error_metrics(
+            errors()
+                .filter(|(n, _)| r.time_s(*n) >= m.move_end_s)
+                .map(|(_, e)| e),
+        ));
         if let (Some(t), Some(d)) = (r.tool_m.get(r.desired_tool_m.len()), r.desired_tool_m.last()) {
             m.ee_final_error_m = Some(crate::math::sqrt((0..3).map(|i| (t[i] - d[i]).powi(2)).sum()));
         }
@@ -608,9 +620,12 @@ impl std::fmt::Display for Metrics {
             writeln!(f, "  (damaged: {d}; the metrics cover the file up to there)")?;
         }
         writeln!(f, "end-effector error")?;
+        // The move's end is shown only when the run goes on past it.
+        let after_move_end = m.ee_error_after_move_end.clone().filter(|e| e.samples > 1);
         for (name, e) in [
             ("whole run", &m.ee_error_whole_run),
             (&*format!("after {:.1} s", m.settle_s), &m.ee_error_after_settle),
+            (&*format!("after stop {:.1} s", m.move_end_s), &after_move_end),
         ] {
             if let Some(e) = e {
                 writeln!(

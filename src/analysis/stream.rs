@@ -185,6 +185,7 @@ struct Totals {
     last_error: [f64; 3],
     whole: ErrorSums,
     after: ErrorSums,
+    after_move_end: ErrorSums,
     joint_desired_steps: u64,
     joint_sum_sq: [f64; 3],
     joint_max: [f64; 3],
@@ -347,11 +348,13 @@ impl Pass<'_> {
     fn tracking_pairs(&mut self, tools: Vec<[f64; 3]>, desired: Vec<[f64; 3]>) {
         self.t.desired_entries += desired.len() as u64;
         let settle_s = self.loaded.scenario.metrics.settle_s;
-        let (paired, last, whole, after, dt) = (
+        let move_end_s = self.loaded.scenario.task.move_duration_s;
+        let (paired, last, whole, after, after_move_end, dt) = (
             &mut self.t.paired,
             &mut self.t.last_error,
             &mut self.t.whole,
             &mut self.t.after,
+            &mut self.t.after_move_end,
             self.arm_period_s,
         );
         self.tracking.extend(tools, desired, |t, d| {
@@ -360,8 +363,12 @@ impl Pass<'_> {
             *last = e;
             whole.add(e);
             // This pair is plant sample `paired` (the state after step paired − 1).
-            if *paired as f64 * dt >= settle_s {
+            let t_s = *paired as f64 * dt;
+            if t_s >= settle_s {
                 after.add(e);
+            }
+            if t_s >= move_end_s {
+                after_move_end.add(e);
             }
         });
     }
@@ -456,6 +463,7 @@ impl Totals {
             m.ee_error_max_m = Some(whole.max_m);
             m.ee_error_whole_run = Some(whole);
             m.ee_error_after_settle = Some(self.after.metrics());
+            m.ee_error_after_move_end = Some(self.after_move_end.metrics());
             // The tool sample after the last desired entry exists exactly when every entry paired.
             if self.paired == self.desired_entries {
                 let e = self.last_error;

@@ -49,7 +49,8 @@ fn speed(text: &str) -> Result<f64, String> {
     }
 }
 
-fn run(args: Args) -> mm::Result<()> {
+/// Exit 1 for a run that did not track (its recording is whole and verifies), 0 otherwise.
+fn run(args: Args) -> mm::Result<ExitCode> {
     let overrides = RuleOverrides {
         precompensator: args.rules_arm,
         platform: args.rules_platform,
@@ -124,7 +125,10 @@ fn run(args: Args) -> mm::Result<()> {
     }
     // Dropping the server closes the clients' connections.
     drop(live);
-    Ok(())
+    Ok(match report.summary.lost_track {
+        Some(_) => ExitCode::from(1),
+        None => ExitCode::SUCCESS,
+    })
 }
 
 fn main() -> ExitCode {
@@ -133,7 +137,7 @@ fn main() -> ExitCode {
         Err(code) => return code,
     };
     match run(args) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => mm::cli::failure("mm-record", &e),
     }
 }

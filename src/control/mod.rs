@@ -7,7 +7,7 @@ pub mod pid;
 pub mod platform;
 pub mod precompensator;
 
-pub use network::{Network, NetworkConfig, NetworkInput, NetworkOutput, NetworkUpdate};
+pub use network::{Network, NetworkConfig, NetworkForm, NetworkInput, NetworkOutput, NetworkUpdate};
 pub use pid::{AntiWindup, Pid, PidConfig, PidGains, PidInput, PidOutput};
 pub use platform::{
     PlatformControlInput, PlatformControlOutput, PlatformController, PlatformControllerConfig,

@@ -46,10 +46,59 @@ pub enum NetworkUpdate {
     DiagonalLevenbergMarquardt,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+/// How a weight acts on its input (ARCHITECTURE.md, "The network's form").
+pub enum NetworkForm {
+    /// The weight moves its input by `(w − 1)` units (1 rad, or 1/√2 m for B) from the
+    /// measured value: u = q + s (w − 1). Translating the task and the start along the floor, or turning both
+    /// about the vertical, moves every training step with them, so the tracking is the same.
+    Invariant,
+    /// The chapter's eq. (48)–(52): the weight multiplies its input, u = w q. A coordinate that
+    /// is 0 cannot be moved (B on a world axis, θ = 0), and a weight's reach grows with the
+    /// distance from the world's origin.
+    Chapter,
+}
+
+impl NetworkForm {
+    /// The unit s_i a weight's (w_i − 1) is measured in: 1 rad for the angles, 1/√2 m for B.
+    /// The training error is E_p = Σ e², so a weight's curvature is 2 s_i² |∂x/∂u_i|²: for
+    /// B's weights 2 s² = 1, and steepest descent at its largest rate (`rate_max` = 1) is then
+    /// exactly the Newton step for B. With 1 m it would be the neutral step, e → −e, which
+    /// neither lowers nor raises E_p: the rate would sit there with B's error flipping sign
+    /// each iteration, and the moved coordinates' rounding would decide every accept
+    /// (ARCHITECTURE.md, "The network's form").
+    const INVARIANT_UNIT: NetworkQ = [
+        1.0,
+        1.0,
+        1.0,
+        std::f64::consts::FRAC_1_SQRT_2,
+        std::f64::consts::FRAC_1_SQRT_2,
+    ];
+
+    /// The network's inputs as the weights place them: u = W ∘ q (chapter) or q + s (W − 1).
+    pub fn apply(self, q: &NetworkQ, w: &NetworkWeights) -> NetworkQ {
+        match self {
+            NetworkForm::Chapter => std::array::from_fn(|i| w[i] * q[i]),
+            NetworkForm::Invariant => std::array::from_fn(|i| q[i] + Self::INVARIANT_UNIT[i] * (w[i] - 1.0)),
+        }
+    }
+
+    /// ∂u_i/∂w_i: q_i in the chapter's form, the unit s_i in the invariant one.
+    pub fn sensitivity(self, q: &NetworkQ) -> NetworkQ {
+        match self {
+            NetworkForm::Chapter => *q,
+            NetworkForm::Invariant => Self::INVARIANT_UNIT,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 /// The network's training parameters.
 pub struct NetworkConfig {
+    /// How a weight acts on its input.
+    pub form: NetworkForm,
     /// The update rule.
     pub update: NetworkUpdate,
     /// μ of §7: the step scale, 0.05 at the start of a run.
@@ -82,6 +131,7 @@ pub struct NetworkConfig {
 impl Default for NetworkConfig {
     fn default() -> Self {
         NetworkConfig {
+            form: NetworkForm::Invariant,
             update: NetworkUpdate::LevenbergMarquardt,
             learning_rate: 0.05,
             rate_increase: 1.05,
@@ -128,6 +178,8 @@ pub struct NetworkNodes {
     pub x32: f64,
     /// End-effector z: l1 − x23 − x24.
     pub x33: f64,
+    /// The inputs as the weights placed them, u = W ∘ q or q + s (W − 1): the references.
+    placed: NetworkQ,
     /// sin x13 and sin x14, cos x14: by-products of layer 2 that the derivatives need.
     s13: f64,
     c13: f64,
@@ -140,16 +192,27 @@ impl NetworkNodes {
     pub fn outputs(&self) -> [f64; 3] {
         [self.x31, self.x32, self.x33]
     }
+
+    /// The inputs as the weights placed them: [θ, θ2, θ3, x_B, y_B] of the references, eq. (56).
+    pub fn placed_inputs(&self) -> NetworkQ {
+        self.placed
+    }
 }
 
-/// Forward pass of the graph.
-pub fn forward(link_lengths_m: &[f64; 3], q: &NetworkQ, w: &NetworkWeights) -> NetworkNodes {
+/// Forward pass of the graph, the weights acting on q as `form` says.
+pub fn forward(
+    form: NetworkForm,
+    link_lengths_m: &[f64; 3],
+    q: &NetworkQ,
+    w: &NetworkWeights,
+) -> NetworkNodes {
     let [l1, l2, l3] = *link_lengths_m;
-    let (x21, x11) = sin_cos(w[0] * q[0]);
-    let x13 = w[1] * q[1];
+    let u = form.apply(q, w);
+    let (x21, x11) = sin_cos(u[0]);
+    let x13 = u[1];
     let (s13, c13) = sin_cos(x13);
     let x12 = c13;
-    let x14 = x13 + w[2] * q[2];
+    let x14 = x13 + u[2];
     let (s14, c14) = sin_cos(x14);
     let x22 = l2 * x12 + l3 * c14;
     let x23 = l2 * s13;
@@ -163,9 +226,10 @@ pub fn forward(link_lengths_m: &[f64; 3], q: &NetworkQ, w: &NetworkWeights) -> N
         x22,
         x23,
         x24,
-        x31: w[3] * q[3] + x11 * x22,
-        x32: w[4] * q[4] + x21 * x22,
+        x31: u[3] + x11 * x22,
+        x32: u[4] + x21 * x22,
         x33: l1 - x23 - x24,
+        placed: u,
         s13,
         c13,
         s14,
@@ -182,12 +246,14 @@ pub fn error_sq_m2(nodes: &NetworkNodes, target_m: &[f64; 3]) -> f64 {
 /// ∂E_p/∂W by back-propagation of the error signals ε, eq. (37)–(47), with ε = ∂E_p/∂x
 /// (the chapter's ε31 = 2(x_d − x31) has the opposite sign; its eq. (48)–(52) then mix signs).
 pub fn gradient(
+    form: NetworkForm,
     link_lengths_m: &[f64; 3],
     q: &NetworkQ,
     nodes: &NetworkNodes,
     target_m: &[f64; 3],
 ) -> NetworkWeights {
     let [_, l2, l3] = *link_lengths_m;
+    let du = form.sensitivity(q);
     // Output layer, eq. (37).
     let e31 = 2.0 * (nodes.x31 - target_m[0]);
     let e32 = 2.0 * (nodes.x32 - target_m[1]);
@@ -204,12 +270,24 @@ pub fn gradient(
     let e14 = l3 * (e24 * nodes.c14 - e22 * nodes.s14);
     // x13 feeds x12 → x22, x23, and x14: eq. (43)–(44) without the arccos detour.
     let e13 = -e22 * l2 * nodes.s13 + e23 * l2 * nodes.c13 + e14;
-    [e_theta * q[0], e13 * q[1], e14 * q[2], e31 * q[3], e32 * q[4]]
+    [
+        e_theta * du[0],
+        e13 * du[1],
+        e14 * du[2],
+        e31 * du[3],
+        e32 * du[4],
+    ]
 }
 
 /// ∂(x31, x32, x33)/∂W: rows are outputs, columns weights.
-pub fn jacobian(link_lengths_m: &[f64; 3], q: &NetworkQ, nodes: &NetworkNodes) -> [[f64; 5]; 3] {
+pub fn jacobian(
+    form: NetworkForm,
+    link_lengths_m: &[f64; 3],
+    q: &NetworkQ,
+    nodes: &NetworkNodes,
+) -> [[f64; 5]; 3] {
     let [_, l2, l3] = *link_lengths_m;
+    let q = &form.sensitivity(q);
     let dreach_d13 = -l2 * nodes.s13 - l3 * nodes.s14;
     let dreach_d14 = -l3 * nodes.s14;
     let dz_d13 = -l2 * nodes.c13 - l3 * nodes.c14;
@@ -316,6 +394,7 @@ impl NetworkPosture {
 /// miss and the heading's times the preferred reach (metres of arc at the tool).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Objective {
+    form: NetworkForm,
     target_m: [f64; 3],
     /// [reach target, heading target, preferred reach]; `None` without a preference.
     posture: Option<[f64; 3]>,
@@ -324,7 +403,7 @@ struct Objective {
 impl Objective {
     const ROWS: usize = 5;
 
-    fn residual(&self, q: &NetworkQ, w: &NetworkWeights, nodes: &NetworkNodes) -> [f64; Self::ROWS] {
+    fn residual(&self, nodes: &NetworkNodes) -> [f64; Self::ROWS] {
         let o = nodes.outputs();
         let mut e = [
             o[0] - self.target_m[0],
@@ -335,7 +414,7 @@ impl Objective {
         ];
         if let Some([reach_m, heading_rad, scale_m]) = self.posture {
             e[3] = nodes.x22 - reach_m;
-            e[4] = scale_m * (w[0] * q[0] - heading_rad);
+            e[4] = scale_m * (nodes.placed[0] - heading_rad);
         }
         e
     }
@@ -347,10 +426,11 @@ impl Objective {
 
     /// ∂(residual)/∂W, rows as [`Objective::residual`].
     fn jacobian(&self, l: &[f64; 3], q: &NetworkQ, nodes: &NetworkNodes) -> [[f64; 5]; Self::ROWS] {
-        let j = jacobian(l, q, nodes);
+        let j = jacobian(self.form, l, q, nodes);
         let mut rows = [j[0], j[1], j[2], [0.0; 5], [0.0; 5]];
         if let Some([_, _, scale_m]) = self.posture {
             let [_, l2, l3] = *l;
+            let q = &self.form.sensitivity(q);
             rows[3] = [
                 0.0,
                 (-l2 * nodes.s13 - l3 * nodes.s14) * q[1],
@@ -436,7 +516,9 @@ impl Network {
         let q = &input.q;
         let target = &input.target_m;
         let tolerance_sq = cfg.tolerance_m * cfg.tolerance_m;
+        let form = cfg.form;
         let objective = Objective {
+            form,
             target_m: *target,
             posture: self.posture.map(|p| {
                 let [reach_m, heading_rad] = p.targets(input.previous_posture, input.heading_rad, q[0]);
@@ -444,9 +526,9 @@ impl Network {
             }),
         };
         let mut w: NetworkWeights = [1.0; 5];
-        let mut nodes = forward(l, q, &w);
+        let mut nodes = forward(form, l, q, &w);
         // The residual of the weights kept, reused by the next iteration's step.
-        let mut e = objective.residual(q, &w, &nodes);
+        let mut e = objective.residual(&nodes);
         let mut e_sq = Objective::error_sq(&e);
         let initial_error_m = error_sq_m2(&nodes, target).sqrt();
         let mut rate = self.state.learning_rate;
@@ -456,7 +538,7 @@ impl Network {
             iterations += 1;
             let step = match cfg.update {
                 NetworkUpdate::SteepestDescent => {
-                    let mut g = gradient(l, q, &nodes, target);
+                    let mut g = gradient(form, l, q, &nodes, target);
                     if objective.posture.is_some() {
                         // The posture rows' part of ∂E/∂W: 2 Σ e_r ∂e_r/∂W.
                         let j = objective.jacobian(l, q, &nodes);
@@ -485,8 +567,8 @@ impl Network {
                 }
             };
             let candidate: NetworkWeights = std::array::from_fn(|i| w[i] + step[i]);
-            let candidate_nodes = forward(l, q, &candidate);
-            let candidate_e = objective.residual(q, &candidate, &candidate_nodes);
+            let candidate_nodes = forward(form, l, q, &candidate);
+            let candidate_e = objective.residual(&candidate_nodes);
             let candidate_e_sq = Objective::error_sq(&candidate_e);
             if candidate_e_sq < e_sq {
                 w = candidate;
@@ -500,14 +582,14 @@ impl Network {
             }
         }
         self.state.learning_rate = rate;
-        let theta_ref = w[0] * q[0];
+        let u = nodes.placed;
         NetworkOutput {
             weights: w,
             reference: CoordinatedReference {
-                arm_q_rad: [theta_ref - input.heading_rad, w[1] * q[1], w[2] * q[2]],
-                arm_heading_world_rad: theta_ref,
-                b_x_m: w[3] * q[3],
-                b_y_m: w[4] * q[4],
+                arm_q_rad: [u[0] - input.heading_rad, u[1], u[2]],
+                arm_heading_world_rad: u[0],
+                b_x_m: u[3],
+                b_y_m: u[4],
             },
             initial_error_m,
             final_error_m: error_sq_m2(&nodes, target).sqrt(),

@@ -20,8 +20,9 @@ pub mod convert;
 /// and viewers started the time range at 0), and one message per controller step by default.
 /// 4: `NetworkInput.previous_posture` (the posture preference's starting point), and scenario
 /// keys whose absence means the behaviour before them
-/// ([`crate::scenario::parse_recorded_scenario`]). Readers take 2, 3 and 4 alike.
-pub const FORMAT_VERSION: u32 = 4;
+/// ([`crate::scenario::parse_recorded_scenario`]). 5: the scenario's `network.form` (absent:
+/// the chapter's form, as every file before it). Readers take 2 to 5 alike.
+pub const FORMAT_VERSION: u32 = 5;
 
 /// Every run file's FileDescriptorSet for `schemas/` (imports included), as MCAP schema data.
 pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_descriptor_set.bin"));

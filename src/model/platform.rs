@@ -60,6 +60,16 @@ pub struct WheelSpeeds {
     pub left_rad_per_s: f64,
 }
 
+impl WheelSpeeds {
+    /// Both wheels at `factor` times their speed: the same path, followed faster or slower.
+    pub fn scaled(&self, factor: f64) -> WheelSpeeds {
+        WheelSpeeds {
+            right_rad_per_s: self.right_rad_per_s * factor,
+            left_rad_per_s: self.left_rad_per_s * factor,
+        }
+    }
+}
+
 impl PlatformParams {
     /// Point B in the world frame, eq. (10)–(11).
     pub fn control_point_m(&self, state: &PlatformState) -> (f64, f64) {

@@ -545,6 +545,20 @@ impl Observer for Recorder<'_> {
         }
     }
 
+    fn lost_track(&mut self, lost: &crate::sim::LostTrack) {
+        self.log(
+            lost.time_nanos,
+            fg::log::Level::Error,
+            format!(
+                "not tracking: tool error {:.3} mm at step {} (t = {:.3} s) exceeds metrics.max_error_after_settle_m = {:.3} mm",
+                lost.error_m * 1e3,
+                lost.step,
+                lost.time_nanos as f64 * 1e-9,
+                lost.limit_m * 1e3
+            ),
+        );
+    }
+
     fn wants_snapshot(&self, tick: u64) -> bool {
         (tick * self.arm_period_nanos) % self.scenario.recording.snapshot_period_nanos == 0
     }
