@@ -1,9 +1,10 @@
-//! The sweep's cost: the shipped 96-run robustness grid (`fixtures/sweeps/robustness.toml`),
+//! The sweep's cost: the shipped robustness grid (`fixtures/sweeps/robustness.toml`, 192 runs
+//! since issue 28 added the fast move; 96 before),
 //! without recording, on 1 and 2 threads in the same process (the ratio is the parallel
 //! efficiency, issue 10's ≥ 85 %), and recorded to a scratch directory on 2 threads.
 //!
 //! `cargo bench --bench sweep`; each sample is a whole sweep (6–16 s), so the group takes 10
-//! samples and a few minutes.
+//! samples and several minutes.
 
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -16,7 +17,7 @@ fn grid(c: &mut Criterion) {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/sweeps/robustness.toml");
     let sweep = Sweep::load(&path, 10_000).unwrap();
     let scratch = std::env::temp_dir().join(format!("mm-bench-sweep-{}", std::process::id()));
-    let mut group = c.benchmark_group("robustness_96_runs");
+    let mut group = c.benchmark_group("robustness_192_runs");
     group.sample_size(10);
     group.measurement_time(Duration::from_secs(60));
     for threads in [1, 2] {

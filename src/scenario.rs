@@ -118,6 +118,13 @@ impl Default for Task {
 }
 
 impl Task {
+    /// X_E(t) is affine in t over [t0, t1]: the move at its one speed, or holding still
+    /// (the simulation's ramps then need no progress correction, `Simulation::ramp_s`).
+    pub fn moves_uniformly(&self, t0_s: f64, t1_s: f64) -> bool {
+        let end_s = self.move_duration_s;
+        (t1_s <= end_s) || (t0_s >= end_s)
+    }
+
     /// Desired end-effector position at time t.
     pub fn desired_m(&self, t_s: f64) -> [f64; 3] {
         let s = if self.move_duration_s > 0.0 {

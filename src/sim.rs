@@ -711,6 +711,11 @@ impl Simulation {
         let dt_s = Self::seconds(timing.arm_period_nanos);
         let tick_nanos = (tick - tick % self.ticks_per_coordinator) * timing.arm_period_nanos;
         let task = &self.scenario.task;
+        let next_tick_nanos = tick_nanos + timing.coordinator_period_nanos;
+        if task.moves_uniformly(Self::seconds(tick_nanos), Self::seconds(next_tick_nanos)) {
+            // The path's progress is the clock's: exactly, not to the last bit.
+            return (since_s, 1.0);
+        }
         let from = Vector3::from(task.desired_m(Self::seconds(tick_nanos)));
         let chord =
             Vector3::from(task.desired_m(Self::seconds(tick_nanos + timing.coordinator_period_nanos))) - from;

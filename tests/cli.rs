@@ -265,12 +265,22 @@ fn a_run_that_does_not_track_exits_1_and_marks_the_step_in_its_log() {
     let toml = "name = \"lost\"\n[timing]\nduration_s = 3.0\n\
                 [task]\nstart_m = [0.5, 0.0, 0.3]\ngoal_m = [2.0, 0.0, 0.3]\nmove_duration_s = 3.0\n\
                 [network]\nform = \"chapter\"\n[metrics]\nmax_error_after_settle_m = 0.02\n";
-    let (path, out) = record_with_scenario("lost-track", toml);
+    let dir = scratch("lost-track");
+    let path = dir.join("scenario.toml");
+    std::fs::write(&path, toml).unwrap();
+    let file = dir.join("lost.mcap");
+    let out = bin("mm-record")
+        .arg("--scenario")
+        .arg(&path)
+        .arg("--out")
+        .arg(&file)
+        .arg("--force")
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     assert_eq!(out.status.code(), Some(1), "{text}{}", stderr(&out));
     let lines: Vec<&str> = text.lines().filter(|l| l.contains("NOT TRACKING")).collect();
     assert_eq!(lines.len(), 1, "{text}");
-    let file = path.parent().unwrap().join("lost.mcap");
     assert!(text.contains("wrote "), "{text}");
     let replay = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
         .arg(&file)

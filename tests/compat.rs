@@ -13,6 +13,17 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The file's metadata record `name`.
+fn metadata(bytes: &[u8], name: &str) -> std::collections::BTreeMap<String, String> {
+    mcap::read::LinearReader::new(bytes)
+        .unwrap()
+        .find_map(|r| match r.unwrap() {
+            mcap::records::Record::Metadata(m) if m.name == name => Some(m.metadata),
+            _ => None,
+        })
+        .unwrap()
+}
+
 fn v2() -> PathBuf {
     root().join("fixtures/compat/format-2-chapter-kinematic.mcap")
 }
@@ -20,14 +31,7 @@ fn v2() -> PathBuf {
 #[test]
 fn a_format_2_file_replays_bit_for_bit_and_analyses_as_today_s_recording_of_it() {
     let bytes = std::fs::read(v2()).unwrap();
-    let build = mcap::read::LinearReader::new(&bytes)
-        .unwrap()
-        .find_map(|r| match r.unwrap() {
-            mcap::records::Record::Metadata(m) if m.name == "mm.build" => Some(m.metadata),
-            _ => None,
-        })
-        .unwrap();
-    assert_eq!(build["format_version"], "2");
+    assert_eq!(metadata(&bytes, "mm.build")["format_version"], "2");
 
     let report = verify_file(&v2(), &ReplayOptions::default()).unwrap();
     assert!(!report.diverged(), "{report}");
@@ -71,13 +75,8 @@ fn a_format_4_file_is_read_in_the_chapters_network_form_and_replays_bit_for_bit(
     let v4 = root().join("fixtures/compat/format-4-chapter-short.mcap");
     let bytes = std::fs::read(&v4).unwrap();
     let loaded = mm::read::load_embedded(std::io::Cursor::new(&bytes), &v4).unwrap();
-    let scenario_text = mcap::read::LinearReader::new(&bytes)
-        .unwrap()
-        .find_map(|r| match r.unwrap() {
-            mcap::records::Record::Metadata(m) if m.name == "mm.scenario" => m.metadata.get("toml").cloned(),
-            _ => None,
-        })
-        .unwrap();
+    assert_eq!(metadata(&bytes, "mm.build")["format_version"], "4");
+    let scenario_text = &metadata(&bytes, "mm.scenario")["toml"];
     let table: toml::Table = scenario_text.parse().unwrap();
     assert!(table["network"].get("form").is_none(), "recorded before the key");
     assert_eq!(loaded.scenario.network.form, mm::control::NetworkForm::Chapter);

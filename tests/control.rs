@@ -623,13 +623,8 @@ fn one_step_is_invariant_under_rigid_motions_of_the_world() {
                 // Equal iteration counts, equal references up to the moved coordinates'
                 // rounding: every update rule's step is equivariant (ARCHITECTURE.md, "The
                 // network's form").
-                let (iterations, close) = (0, 1e-12);
-                assert!(
-                    out.iterations.abs_diff(reference.iterations) <= iterations,
-                    "{what}: iterations {} vs {}",
-                    out.iterations,
-                    reference.iterations
-                );
+                let close = 1e-12;
+                assert_eq!(out.iterations, reference.iterations, "{what}: iterations");
                 assert!(
                     (r.b_x_m - want_b.0).abs() < close,
                     "{what}: B x {} vs {}",
@@ -675,7 +670,6 @@ fn one_step_is_invariant_under_rigid_motions_of_the_world() {
         },
         L,
     )
-    .clone()
     .step(&on_axis);
     assert_eq!(
         chapter.reference.b_y_m, 0.0,

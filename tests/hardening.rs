@@ -37,11 +37,13 @@ fn bad_input(o: &Output) -> String {
     err.trim_end().to_string()
 }
 
+/// The §7 line squeezed into `duration_s`: a workload, faster than the platform can follow, so
+/// the tracking limit is lifted (these tests are about the files, not the tracking).
 fn scenario_of(dir: &Path, name: &str, duration_s: f64) -> PathBuf {
     let path = dir.join("short.toml");
     std::fs::write(
         &path,
-        format!("name = {name:?}\n[timing]\nduration_s = {duration_s:?}\n[task]\nmove_duration_s = {duration_s:?}\n"),
+        format!("name = {name:?}\n[timing]\nduration_s = {duration_s:?}\n[task]\nmove_duration_s = {duration_s:?}\n[metrics]\nmax_error_after_settle_m = 1000.0\n"),
     )
     .unwrap();
     path
@@ -206,7 +208,7 @@ fn from_step_past_the_end_starts_at_the_last_snapshot() {
     let scenario = dir.join("s.toml");
     std::fs::write(
         &scenario,
-        "[timing]\nduration_s = 1.2\n[task]\nmove_duration_s = 1.2\n",
+        "[timing]\nduration_s = 1.2\n[task]\nmove_duration_s = 1.2\n[metrics]\nmax_error_after_settle_m = 1000.0\n",
     )
     .unwrap();
     let run = dir.join("run.mcap");

@@ -196,7 +196,8 @@ fn mutated_scenarios_keep_mm_record_s_contract() {
                 Path::new("--force"),
             ],
         );
-        check("mm-record", &o, peak, &scenario, &[0, 2], &format!("case {k}"));
+        // 1: it ran and recorded, and did not track (a mutated task or gain can do that).
+        check("mm-record", &o, peak, &scenario, &[0, 1, 2], &format!("case {k}"));
     }
 }
 
@@ -214,7 +215,13 @@ fn mutated_recordings_keep_mm_replay_s_and_mm_analyze_s_contract() {
         "mm-record",
         &[Path::new("--scenario"), &scenario, Path::new("--out"), &original],
     );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The §7 line in 2 s is faster than the platform can go: the run records and says it
+    // did not track (exit 1).
+    assert!(
+        matches!(o.status.code(), Some(0 | 1)),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let bytes = std::fs::read(&original).unwrap();
     let mut rng = Rng(0xdead_beef_cafe_f00d);
     let file = dir.join("m.mcap");

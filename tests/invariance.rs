@@ -119,13 +119,11 @@ fn worst_deviation(loaded: &LoadedScenario, motions: &[Motion]) -> Deviation {
 }
 
 /// The tolerances the issue asks for: 1 µm on every error metric, 1e-6 relative on counts and
-/// effort.
-fn tolerance(_loaded: &LoadedScenario) -> Deviation {
-    Deviation {
-        error_m: 1e-6,
-        relative: 1e-6,
-    }
-}
+/// effort. (Measured: 6·10⁻¹⁴ m and 10⁻⁹; the iteration counts are equal.)
+const TOLERANCE: Deviation = Deviation {
+    error_m: 1e-6,
+    relative: 1e-6,
+};
 
 #[test]
 fn every_shipped_scenario_tracks_the_same_when_moved_rigidly() {
@@ -145,7 +143,7 @@ fn every_shipped_scenario_tracks_the_same_when_moved_rigidly() {
             continue;
         }
         let worst = worst_deviation(&loaded, &motions(28 + i as u64, 3));
-        let tol = tolerance(&loaded);
+        let tol = TOLERANCE;
         assert!(
             worst.error_m <= tol.error_m && worst.relative <= tol.relative,
             "{}: moved rigidly, its metrics change by {:.3e} m / {:.3e} relative (tolerance {:?})",
@@ -168,7 +166,7 @@ fn a_sample_of_the_robustness_grid_tracks_the_same_when_moved_rigidly() {
         let k = rng.random_range(0..sweep.len());
         let loaded = sweep.scenario(k).unwrap();
         let worst = worst_deviation(&loaded, &motions(k as u64, 2));
-        let tol = tolerance(&loaded);
+        let tol = TOLERANCE;
         assert!(
             worst.error_m <= tol.error_m && worst.relative <= tol.relative,
             "robustness run {k}: moved rigidly, its metrics change by {:.3e} m / {:.3e} relative",

@@ -36,7 +36,7 @@ fn copy_suite(test: &str) -> PathBuf {
 fn the_shipped_suite_matches_its_golden_files() {
     let suite = Suite::discover(&fixtures().join("scenarios"), None).unwrap();
     let report = regress::run(&suite, &RunOptions::default());
-    assert_eq!(report.cases.len(), 8);
+    assert_eq!(report.cases.len(), 9);
     for c in &report.cases {
         assert_eq!(c.outcome, Outcome::Pass, "{}", regress::report_text(&report));
     }
@@ -147,7 +147,7 @@ fn a_missing_golden_file_is_an_error_naming_it() {
     );
     assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
     // The others still ran.
-    assert_eq!(stdout.matches("ok ").count(), 7, "{stdout}");
+    assert_eq!(stdout.matches("ok ").count(), 8, "{stdout}");
 }
 
 #[test]
@@ -231,7 +231,7 @@ fn shard_reports_written_by_the_command_merge_with_its_exit_status() {
         stdout.contains("first difference: /platform/flc/output"),
         "{stdout}"
     );
-    assert!(stdout.contains("(shards 0/2, 1/2 of a suite of 8)"), "{stdout}");
+    assert!(stdout.contains("(shards 0/2, 1/2 of a suite of 9)"), "{stdout}");
     let out = regress_bin(&["merge", &reports[0]], &root);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);

@@ -247,7 +247,8 @@ fn bad_sweep_files_are_refused_in_one_line_naming_the_place() {
 
 /// Issue 10's and 28's claims, held in CI: every run of the shipped robustness grid (192 runs,
 /// with the end of a fast move), of the held-out grid (128 runs, never tuned against) and of the
-/// invariance grid (36 runs on the world's axes and origin) meets its limits — after 2 s RMS ≤ 1 mm,
+/// invariance grid (36 runs on the world's axes and origin) and its held-out set (72 runs)
+/// meets its limits — after 2 s RMS ≤ 1 mm,
 /// max ≤ 5 mm, no saturated step; whole run ≤ 50 mm — and the limits are the ones the
 /// issue names.
 #[test]
@@ -257,6 +258,7 @@ fn every_run_of_the_shipped_grids_is_within_its_limits() {
         ("robustness.toml", 192),
         ("held-out.toml", 128),
         ("invariance.toml", 36),
+        ("held-out-origin.toml", 72),
     ] {
         let sweep = mm::sweep::Sweep::load(&root.join("fixtures/sweeps").join(file), 10_000).unwrap();
         assert_eq!(sweep.len(), runs, "{file}");
