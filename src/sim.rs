@@ -713,12 +713,11 @@ impl Simulation {
         let task = &self.scenario.task;
         let next_tick_nanos = tick_nanos + timing.coordinator_period_nanos;
         if task.moves_uniformly(Self::seconds(tick_nanos), Self::seconds(next_tick_nanos)) {
-            // The path's progress is the clock's: exactly, not to the last bit.
+            // The path's progress is the clock's, so the clock itself keeps every bit.
             return (since_s, 1.0);
         }
         let from = Vector3::from(task.desired_m(Self::seconds(tick_nanos)));
-        let chord =
-            Vector3::from(task.desired_m(Self::seconds(tick_nanos + timing.coordinator_period_nanos))) - from;
+        let chord = Vector3::from(task.desired_m(Self::seconds(next_tick_nanos))) - from;
         // Below 0.1 mm of chord the progress is the clock's: a period in which the path
         // hardly moves carries the references' corrections, not travel.
         let weight = 1.0 / (chord.norm_squared() + WARP_FLOOR_M * WARP_FLOOR_M);
