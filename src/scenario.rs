@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::control::{NetworkConfig, PidConfig, PlatformControllerConfig, PrecompensatorConfig};
 use crate::error::{Error, Result};
 use crate::fuzzy::{fcl, Engine, FunctionBlock};
-use crate::model::{ArmParams, PlatformParams};
+use crate::model::{ArmParams, PlatformParams, Trajectory};
 
 /// The shipped hand-designed rule bases, compiled in so that the default scenario needs no
 /// files.
@@ -25,7 +25,7 @@ pub struct Scenario {
     pub name: String,
     /// Durations, periods, epoch.
     pub timing: Timing,
-    /// The line P1 → P2.
+    /// X_E(t): the line P1 → P2 unless `kind` says otherwise.
     pub task: Task,
     /// The start pose.
     pub initial: Initial,
@@ -95,44 +95,166 @@ impl Default for Timing {
     }
 }
 
-/// The task-space reference: a straight line at uniform speed, then holding at the goal.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Task {
-    /// P1, the line's start (world frame).
-    pub start_m: [f64; 3],
-    /// P2, the line's end.
-    pub goal_m: [f64; 3],
-    /// Time to travel it at uniform speed.
-    pub move_duration_s: f64,
+/// Which trajectory a `[task]` table describes (ARCHITECTURE.md, "Trajectories").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskKind {
+    /// P1 → P2 at uniform speed: the chapter's §7 task, and the task of a table without `kind`.
+    #[default]
+    Line,
+    /// A horizontal circle.
+    Circle,
+    /// Straight segments at one speed, corners rounded by tangent arcs.
+    Waypoints,
+    /// A sampled path from a CSV file, through a cubic spline.
+    Samples,
 }
 
-impl Default for Task {
-    fn default() -> Self {
-        Task {
-            start_m: [1.0, 1.0, 0.2],
-            goal_m: [5.0, 5.0, 0.5],
-            move_duration_s: 20.0,
+impl TaskKind {
+    /// The name as the scenario file spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            TaskKind::Line => "line",
+            TaskKind::Circle => "circle",
+            TaskKind::Waypoints => "waypoints",
+            TaskKind::Samples => "samples",
+        }
+    }
+
+    /// The keys of its table besides `kind`.
+    pub fn keys(self) -> &'static [&'static str] {
+        match self {
+            TaskKind::Line => &["start_m", "goal_m", "move_duration_s"],
+            TaskKind::Circle => &["center_m", "radius_m", "period_s", "turns", "start_angle_rad"],
+            TaskKind::Waypoints => &["points_m", "speed_mps", "corner_radius_m"],
+            TaskKind::Samples => &["file"],
         }
     }
 }
 
+/// The `[task]` table: X_E(t) as the file writes it. Every kind's keys are optional here so
+/// that a key of another kind can be named with its line ([`validate`]); the trajectory
+/// itself is [`crate::model::Trajectory`], built from a validated table. A table without
+/// `kind` is the §7 line and serialises exactly as it always has (recordings keep their bytes).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Task {
+    /// The trajectory's kind; `None` is a line.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kind: Option<TaskKind>,
+    /// line: P1, the line's start (world frame).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_m: Option<[f64; 3]>,
+    /// line: P2, the line's end.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub goal_m: Option<[f64; 3]>,
+    /// line: time to travel it at uniform speed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub move_duration_s: Option<f64>,
+    /// circle: its centre; the circle lies at this height.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub center_m: Option<[f64; 3]>,
+    /// circle: its radius.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub radius_m: Option<f64>,
+    /// circle: the time of one turn; negative turns clockwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub period_s: Option<f64>,
+    /// circle: how many turns (1 by default; fractions allowed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub turns: Option<f64>,
+    /// circle: where it starts, centre + r (cos a, sin a, 0) (0 by default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_angle_rad: Option<f64>,
+    /// waypoints: the points, at least two.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub points_m: Option<Vec<[f64; 3]>>,
+    /// waypoints: the tool's speed along the path.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub speed_mps: Option<f64>,
+    /// waypoints: the radius of the arcs that round the corners (0 by default: sharp).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub corner_radius_m: Option<f64>,
+    /// samples: the CSV file (`t_s,x_m,y_m,z_m`), relative to the scenario file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub file: Option<PathBuf>,
+}
+
+/// The §7 task's P1.
+pub const DEFAULT_START_M: [f64; 3] = [1.0, 1.0, 0.2];
+/// The §7 task's P2.
+pub const DEFAULT_GOAL_M: [f64; 3] = [5.0, 5.0, 0.5];
+/// The §7 task's duration.
+pub const DEFAULT_MOVE_DURATION_S: f64 = 20.0;
+
 impl Task {
-    /// X_E(t) is affine in t over [t0, t1]: the move at its one speed, or holding still
-    /// (the simulation's ramps then need no progress correction, `Simulation::ramp_s`).
-    pub fn moves_uniformly(&self, t0_s: f64, t1_s: f64) -> bool {
-        let end_s = self.move_duration_s;
-        (t1_s <= end_s) || (t0_s >= end_s)
+    /// A straight line P1 → P2 in `move_duration_s`.
+    pub fn line(start_m: [f64; 3], goal_m: [f64; 3], move_duration_s: f64) -> Self {
+        Task {
+            start_m: Some(start_m),
+            goal_m: Some(goal_m),
+            move_duration_s: Some(move_duration_s),
+            ..Task::default()
+        }
     }
 
-    /// Desired end-effector position at time t.
-    pub fn desired_m(&self, t_s: f64) -> [f64; 3] {
-        let s = if self.move_duration_s > 0.0 {
-            (t_s / self.move_duration_s).clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
-        std::array::from_fn(|i| self.start_m[i] + (self.goal_m[i] - self.start_m[i]) * s)
+    /// Its kind (a table without `kind` is a line).
+    pub fn kind(&self) -> TaskKind {
+        self.kind.unwrap_or_default()
+    }
+
+    /// The line's P1 (the default when unset).
+    pub fn start_m(&self) -> [f64; 3] {
+        self.start_m.unwrap_or(DEFAULT_START_M)
+    }
+
+    /// The line's P2.
+    pub fn goal_m(&self) -> [f64; 3] {
+        self.goal_m.unwrap_or(DEFAULT_GOAL_M)
+    }
+
+    /// The line's duration.
+    pub fn move_duration_s(&self) -> f64 {
+        self.move_duration_s.unwrap_or(DEFAULT_MOVE_DURATION_S)
+    }
+
+    /// The keys this table sets, by name, whatever their kind.
+    fn given(&self) -> Vec<&'static str> {
+        let set = [
+            ("start_m", self.start_m.is_some()),
+            ("goal_m", self.goal_m.is_some()),
+            ("move_duration_s", self.move_duration_s.is_some()),
+            ("center_m", self.center_m.is_some()),
+            ("radius_m", self.radius_m.is_some()),
+            ("period_s", self.period_s.is_some()),
+            ("turns", self.turns.is_some()),
+            ("start_angle_rad", self.start_angle_rad.is_some()),
+            ("points_m", self.points_m.is_some()),
+            ("speed_mps", self.speed_mps.is_some()),
+            ("corner_radius_m", self.corner_radius_m.is_some()),
+            ("file", self.file.is_some()),
+        ];
+        set.iter().filter(|(_, on)| *on).map(|(k, _)| *k).collect()
+    }
+
+    /// The table with every key of its kind written out, as a recording stores it; a line
+    /// without `kind` stays without it.
+    fn written_out(&self) -> Task {
+        let mut t = self.clone();
+        match self.kind() {
+            TaskKind::Line => {
+                t.start_m = Some(self.start_m());
+                t.goal_m = Some(self.goal_m());
+                t.move_duration_s = Some(self.move_duration_s());
+            }
+            TaskKind::Circle => {
+                t.turns = Some(self.turns.unwrap_or(1.0));
+                t.start_angle_rad = Some(self.start_angle_rad.unwrap_or(0.0));
+            }
+            TaskKind::Waypoints => t.corner_radius_m = Some(self.corner_radius_m.unwrap_or(0.0)),
+            TaskKind::Samples => {}
+        }
+        t
     }
 }
 
@@ -378,6 +500,113 @@ pub struct LoadedScenario {
     pub precompensator_rules: RuleBase,
     /// The platform controller's rule base.
     pub platform_rules: RuleBase,
+    /// A `samples` task's path, as read (from its CSV file or a recording's own copy).
+    pub samples: Option<SampledPath>,
+}
+
+/// A `samples` task's CSV as loaded: where it came from, its text (to be stored in
+/// recordings, as rule bases are) and the spline through it.
+#[derive(Debug, Clone)]
+pub struct SampledPath {
+    /// Where it came from (a file, or `file:attachment` inside a recording).
+    pub origin: PathBuf,
+    /// The CSV text as read.
+    pub text: String,
+    /// The spline through its rows.
+    pub spline: crate::model::trajectory::Samples,
+}
+
+/// The columns a sampled path's CSV must have (others are ignored).
+pub const SAMPLES_COLUMNS: [&str; 4] = ["t_s", "x_m", "y_m", "z_m"];
+
+/// Fewest rows of a sampled path: a cubic needs four points to be more than a parabola.
+pub const MIN_SAMPLES: usize = 4;
+
+impl SampledPath {
+    /// Parses CSV text with the header `t_s,x_m,y_m,z_m` (in any order, other columns
+    /// ignored): times strictly increasing, every number finite, at least [`MIN_SAMPLES`] rows.
+    /// Errors name `origin`, the line and the column.
+    pub fn parse(text: String, origin: PathBuf) -> Result<Self> {
+        let at = |line: usize, column: usize, message: String| Error::Parse {
+            path: origin.clone(),
+            line,
+            column,
+            message,
+        };
+        let mut lines = text
+            .trim_start_matches('\u{feff}')
+            .lines()
+            .enumerate()
+            .map(|(k, l)| (k + 1, l.trim_end_matches('\r')))
+            .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
+        let Some((header_line, header)) = lines.next() else {
+            return Err(at(1, 1, format!("empty; a sampled path needs the header {}", SAMPLES_COLUMNS.join(","))));
+        };
+        let names: Vec<&str> = header.split(',').map(str::trim).collect();
+        let mut index = [0usize; 4];
+        for (k, want) in SAMPLES_COLUMNS.iter().enumerate() {
+            index[k] = names.iter().position(|n| n == want).ok_or_else(|| {
+                at(
+                    header_line,
+                    1,
+                    format!(
+                        "no column `{want}` in the header ({header:?}); a sampled path needs {}",
+                        SAMPLES_COLUMNS.join(",")
+                    ),
+                )
+            })?;
+        }
+        let mut times_s = Vec::new();
+        let mut points_m = Vec::new();
+        for (line, row) in lines {
+            let cells: Vec<&str> = row.split(',').collect();
+            if cells.len() != names.len() {
+                return Err(at(
+                    line,
+                    1,
+                    format!("{} fields; the header has {}", cells.len(), names.len()),
+                ));
+            }
+            let mut v = [0.0f64; 4];
+            for k in 0..4 {
+                let column = cells[..index[k]].iter().map(|c| c.chars().count() + 1).sum::<usize>() + 1;
+                let cell = cells[index[k]].trim();
+                let x: f64 = cell.parse().map_err(|_| {
+                    at(line, column, format!("{}: {cell:?} is not a number", SAMPLES_COLUMNS[k]))
+                })?;
+                if !x.is_finite() {
+                    return Err(at(line, column, format!("{}: must be finite, got {x}", SAMPLES_COLUMNS[k])));
+                }
+                if x.abs() > if k == 0 { 1e9 } else { WORLD_M } {
+                    return Err(at(line, column, format!("{}: {x} is out of range", SAMPLES_COLUMNS[k])));
+                }
+                v[k] = x;
+            }
+            if let Some(&previous) = times_s.last() {
+                if v[0] <= previous {
+                    return Err(at(
+                        line,
+                        cells[..index[0]].iter().map(|c| c.chars().count() + 1).sum::<usize>() + 1,
+                        format!("t_s: {} does not increase on the row before ({previous})", v[0]),
+                    ));
+                }
+            }
+            times_s.push(v[0]);
+            points_m.push([v[1], v[2], v[3]]);
+        }
+        if times_s.len() < MIN_SAMPLES {
+            return Err(at(
+                header_line,
+                1,
+                format!("{} rows; a sampled path needs at least {MIN_SAMPLES}", times_s.len()),
+            ));
+        }
+        if times_s[times_s.len() - 1] - times_s[0] > 1e7 {
+            return Err(at(header_line, 1, "t_s: the path lasts more than 10⁷ s".into()));
+        }
+        let spline = crate::model::trajectory::Samples::new(&times_s, &points_m);
+        Ok(SampledPath { origin, text, spline })
+    }
 }
 
 /// Which rule bases to use instead of the scenario's (command-line overrides).
@@ -424,6 +653,7 @@ impl LoadedScenario {
         let text = crate::error::read_text(path)?;
         let scenario = parse_scenario(&text, path)?;
         Self::from_scenario(scenario, path.to_path_buf(), path.parent(), overrides)
+            .map_err(|e| at_line(e, path, &text))
     }
 
     /// Validates a scenario and loads its rule bases (relative to `base_dir`, unless overridden).
@@ -476,38 +706,164 @@ impl LoadedScenario {
             DEFAULT_PLATFORM_FCL,
             "fixtures/rulebases/platform.fcl",
         )?;
-        Self::assemble(scenario, origin, precompensator_rules, platform_rules)
+        let samples = match (&scenario.task.file, scenario.task.kind()) {
+            (Some(p), TaskKind::Samples) => {
+                let resolved = match base_dir {
+                    Some(dir) if p.is_relative() => dir.join(p),
+                    _ => p.clone(),
+                };
+                match crate::error::read_text(&resolved) {
+                    Ok(text) => Some(SampledPath::parse(text, resolved)?),
+                    Err(Error::Io { source, .. }) => {
+                        return Err(Error::invalid(
+                            &origin,
+                            "task.file",
+                            format!("cannot read sampled path {}: {source}", resolved.display()),
+                        ))
+                    }
+                    Err(e) => return Err(e),
+                }
+            }
+            _ => None,
+        };
+        let loaded = Self::assemble(scenario, origin, precompensator_rules, platform_rules, samples)?;
+        // A recording is what happened and replays as it is; a new run must be possible.
+        check_feasible(&loaded)?;
+        Ok(loaded)
     }
 
-    /// A scenario with rule bases already in hand (a recording's own): its rule-base paths
-    /// are not read.
+    /// A scenario with rule bases (and sampled path) already in hand (a recording's own):
+    /// its paths are not read.
     pub fn from_parts(
         scenario: Scenario,
         origin: PathBuf,
         precompensator_rules: RuleBase,
         platform_rules: RuleBase,
+        samples: Option<SampledPath>,
     ) -> Result<Self> {
         validate(&scenario, &origin)?;
-        Self::assemble(scenario, origin, precompensator_rules, platform_rules)
+        Self::assemble(scenario, origin, precompensator_rules, platform_rules, samples)
     }
 
     /// A validated scenario with its rule bases, once they have the variables the
-    /// controllers read.
+    /// controllers read and the trajectory can be built and starts where the arm reaches.
     fn assemble(
         scenario: Scenario,
         origin: PathBuf,
         precompensator_rules: RuleBase,
         platform_rules: RuleBase,
+        samples: Option<SampledPath>,
     ) -> Result<Self> {
         precompensator_rules.expect_precompensator()?;
         platform_rules.expect_platform()?;
-        Ok(LoadedScenario {
+        if scenario.task.kind() == TaskKind::Samples && samples.is_none() {
+            return Err(Error::invalid(&origin, "task.file", "the sampled path is missing"));
+        }
+        let loaded = LoadedScenario {
             origin,
             scenario,
             precompensator_rules,
             platform_rules,
-        })
+            samples,
+        };
+        build_trajectory(&loaded.scenario.task, loaded.samples.as_ref(), &loaded.origin)?;
+        validate_reach(&Checker { origin: &loaded.origin }, &loaded)?;
+        Ok(loaded)
     }
+
+    /// The same experiment moved on the floor: turned by `turn_rad` about the world's z axis,
+    /// then shifted by `shift_m`; the task (its points, a circle's start angle, a sampled
+    /// path's rows) and the start heading move together, so the physics must not notice
+    /// (ARCHITECTURE.md, "The network's form").
+    pub fn moved_on_floor(&self, turn_rad: f64, shift_m: [f64; 2]) -> LoadedScenario {
+        let (sin, cos) = crate::math::sin_cos(turn_rad);
+        let point = |p: [f64; 3]| {
+            [
+                cos * p[0] - sin * p[1] + shift_m[0],
+                sin * p[0] + cos * p[1] + shift_m[1],
+                p[2],
+            ]
+        };
+        let mut moved = self.clone();
+        let t = &mut moved.scenario.task;
+        match t.kind() {
+            TaskKind::Line => {
+                t.start_m = Some(point(self.scenario.task.start_m()));
+                t.goal_m = Some(point(self.scenario.task.goal_m()));
+            }
+            TaskKind::Circle => {
+                t.center_m = t.center_m.map(point);
+                t.start_angle_rad = Some(t.start_angle_rad.unwrap_or(0.0) + turn_rad);
+            }
+            TaskKind::Waypoints => t.points_m = t.points_m.as_ref().map(|p| p.iter().map(|&x| point(x)).collect()),
+            TaskKind::Samples => {}
+        }
+        moved.scenario.initial.heading_rad += turn_rad;
+        if let Some(path) = &self.samples {
+            let (times_s, points_m) = path.spline.rows();
+            let points_m: Vec<[f64; 3]> = points_m.iter().map(|&p| point(p)).collect();
+            let mut text = String::from("t_s,x_m,y_m,z_m\n");
+            for (t, p) in times_s.iter().zip(&points_m) {
+                text.push_str(&format!("{t},{},{},{}\n", p[0], p[1], p[2]));
+            }
+            moved.samples = Some(SampledPath {
+                origin: path.origin.clone(),
+                spline: crate::model::trajectory::Samples::new(times_s, &points_m),
+                text,
+            });
+        }
+        moved
+    }
+
+    /// X_E(t) of the task. A scenario changed after loading must still be valid.
+    pub fn trajectory(&self) -> Trajectory {
+        build_trajectory(&self.scenario.task, self.samples.as_ref(), &self.origin)
+            .expect("validated when loaded: the task builds")
+    }
+}
+
+/// The trajectory a validated `[task]` table describes; a waypoint corner that cannot be
+/// rounded is the one error left to find here.
+pub fn build_trajectory(task: &Task, samples: Option<&SampledPath>, origin: &Path) -> Result<Trajectory> {
+    use crate::model::trajectory as tr;
+    Ok(match task.kind() {
+        TaskKind::Line => Trajectory::Line(tr::Line {
+            start_m: task.start_m(),
+            goal_m: task.goal_m(),
+            move_duration_s: task.move_duration_s(),
+        }),
+        TaskKind::Circle => Trajectory::Circle(tr::Circle::new(
+            task.center_m.unwrap_or_default(),
+            task.radius_m.unwrap_or(1.0),
+            task.period_s.unwrap_or(1.0),
+            task.turns.unwrap_or(1.0),
+            task.start_angle_rad.unwrap_or(0.0),
+        )),
+        TaskKind::Waypoints => {
+            let points = task.points_m.clone().unwrap_or_default();
+            let corner_field = if task.corner_radius_m.is_some() {
+                "task.corner_radius_m"
+            } else {
+                "task.points_m"
+            };
+            Trajectory::Waypoints(
+                tr::Waypoints::new(&points, task.speed_mps.unwrap_or(1.0), task.corner_radius_m.unwrap_or(0.0))
+                    .map_err(|e| {
+                        Error::invalid(
+                            origin,
+                            if e.message.contains("equal") { "task.points_m".to_string() } else { corner_field.to_string() },
+                            format!("waypoint {} {:?}: {}", e.waypoint, points[e.waypoint], e.message),
+                        )
+                    })?,
+            )
+        }
+        TaskKind::Samples => Trajectory::Samples(
+            samples
+                .ok_or_else(|| Error::invalid(origin, "task.file", "the sampled path is missing"))?
+                .spline
+                .clone(),
+        ),
+    })
 }
 
 /// Parses scenario TOML; syntax errors and unknown keys name the line and column.
@@ -542,8 +898,9 @@ pub fn parse_recorded_scenario(text: &str, path: &Path) -> Result<Scenario> {
         "mapping",
         toml::Value::String("turn-and-drive".into()),
     );
-    let [x0, y0, _] = scenario.task.start_m;
-    let [x1, y1, _] = scenario.task.goal_m;
+    // Recordings from before issue 20 hold lines only.
+    let [x0, y0, _] = scenario.task.start_m();
+    let [x1, y1, _] = scenario.task.goal_m();
     default_in(
         "initial",
         "heading_rad",
@@ -557,7 +914,9 @@ pub fn parse_recorded_scenario(text: &str, path: &Path) -> Result<Scenario> {
 
 /// Every scenario, with all defaults written out: what a recording stores.
 pub fn to_toml(scenario: &Scenario) -> String {
-    toml::to_string(scenario).expect("a scenario always serialises")
+    let mut written = scenario.clone();
+    written.task = scenario.task.written_out();
+    toml::to_string(&written).expect("a scenario always serialises")
 }
 
 struct Checker<'a> {
@@ -646,8 +1005,7 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
     validate_task(&c, s)?;
     validate_plant(&c, s)?;
     validate_controllers(&c, s)?;
-    validate_recording(&c, s)?;
-    validate_reach(&c, s)
+    validate_recording(&c, s)
 }
 
 /// Shortest arm period a scenario may ask for.
@@ -692,11 +1050,95 @@ fn validate_timing(c: &Checker, s: &Scenario) -> Result<()> {
     Ok(())
 }
 
-/// The line and the start pose.
+/// The trajectory's keys (its kind's only, the required ones present, each in range) and the
+/// start pose.
 fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
-    c.within_each("task.start_m", &s.task.start_m, -WORLD_M, WORLD_M)?;
-    c.within_each("task.goal_m", &s.task.goal_m, -WORLD_M, WORLD_M)?;
-    c.within("task.move_duration_s", s.task.move_duration_s, 0.0, 1e7)?;
+    let t = &s.task;
+    let kind = t.kind();
+    for key in t.given() {
+        if !kind.keys().contains(&key) {
+            let owner = [TaskKind::Line, TaskKind::Circle, TaskKind::Waypoints, TaskKind::Samples]
+                .into_iter()
+                .find(|k| k.keys().contains(&key))
+                .map_or("", TaskKind::name);
+            return Err(c.err(
+                &format!("task.{key}"),
+                format!(
+                    "is a key of a {owner}, not of a {} (whose keys are {})",
+                    kind.name(),
+                    kind.keys().join(", ")
+                ),
+            ));
+        }
+    }
+    let required = |key: &str, present: bool| {
+        if present {
+            Ok(())
+        } else {
+            Err(c.err(&format!("task.{key}"), format!("a {} needs it", kind.name())))
+        }
+    };
+    match kind {
+        TaskKind::Line => {
+            c.within_each("task.start_m", &t.start_m(), -WORLD_M, WORLD_M)?;
+            c.within_each("task.goal_m", &t.goal_m(), -WORLD_M, WORLD_M)?;
+            c.within("task.move_duration_s", t.move_duration_s(), 0.0, 1e7)?;
+        }
+        TaskKind::Circle => {
+            required("center_m", t.center_m.is_some())?;
+            required("radius_m", t.radius_m.is_some())?;
+            required("period_s", t.period_s.is_some())?;
+            c.within_each("task.center_m", &t.center_m.unwrap_or_default(), -WORLD_M, WORLD_M)?;
+            let radius_m = t.radius_m.unwrap_or_default();
+            c.positive("task.radius_m", radius_m)?;
+            c.within("task.radius_m", radius_m, TINY, WORLD_M)?;
+            let period_s = c.finite("task.period_s", t.period_s.unwrap_or_default())?;
+            if period_s.abs() < 1e-3 || period_s.abs() > 1e7 {
+                return Err(c.err(
+                    "task.period_s",
+                    format!("must be 0.001 to 10⁷ s either way (negative turns clockwise), got {period_s}"),
+                ));
+            }
+            let turns = t.turns.unwrap_or(1.0);
+            c.positive("task.turns", turns)?;
+            if turns * period_s.abs() > 1e7 {
+                return Err(c.err("task.turns", format!("{turns} turns last more than 10⁷ s")));
+            }
+            c.within("task.start_angle_rad", t.start_angle_rad.unwrap_or(0.0), -100.0, 100.0)?;
+        }
+        TaskKind::Waypoints => {
+            required("points_m", t.points_m.is_some())?;
+            required("speed_mps", t.speed_mps.is_some())?;
+            let points = t.points_m.as_deref().unwrap_or_default();
+            if points.len() < 2 {
+                return Err(c.err(
+                    "task.points_m",
+                    format!("has {} point(s); a path needs at least 2", points.len()),
+                ));
+            }
+            for (k, p) in points.iter().enumerate() {
+                c.within_each(&format!("task.points_m[{k}]"), p, -WORLD_M, WORLD_M)?;
+                if k > 0 && points[k - 1] == *p {
+                    return Err(c.err(
+                        &format!("task.points_m[{k}]"),
+                        format!("{p:?} equals the point before it (two equal consecutive waypoints)"),
+                    ));
+                }
+            }
+            let speed_mps = t.speed_mps.unwrap_or_default();
+            c.positive("task.speed_mps", speed_mps)?;
+            c.within("task.speed_mps", speed_mps, TINY, 1e3)?;
+            c.within("task.corner_radius_m", t.corner_radius_m.unwrap_or(0.0), 0.0, WORLD_M)?;
+            let length_m: f64 = points
+                .windows(2)
+                .map(|w| crate::model::trajectory::norm_m(std::array::from_fn(|i| w[1][i] - w[0][i])))
+                .sum();
+            if length_m / speed_mps > 1e7 {
+                return Err(c.err("task.speed_mps", "the path lasts more than 10⁷ s at this speed".into()));
+            }
+        }
+        TaskKind::Samples => required("file", t.file.is_some())?,
+    }
     c.within("initial.reach_m", s.initial.reach_m, TINY, 100.0)?;
     c.within("initial.arm_yaw_rad", s.initial.arm_yaw_rad, -100.0, 100.0)?;
     c.within("initial.heading_rad", s.initial.heading_rad, -100.0, 100.0)?;
@@ -855,9 +1297,10 @@ fn validate_recording(c: &Checker, s: &Scenario) -> Result<()> {
     Ok(())
 }
 
-/// The start posture exists: the arm reaches P1 at the start reach.
-fn validate_reach(c: &Checker, s: &Scenario) -> Result<()> {
-    let height = s.task.start_m[2];
+/// The start posture exists: the arm reaches X_E(0) at the start reach.
+fn validate_reach(c: &Checker, loaded: &LoadedScenario) -> Result<()> {
+    let s = &loaded.scenario;
+    let height = loaded.trajectory().position_m(0.0)[2];
     if crate::model::kinematics::arm_pitch_for(
         &s.arm.link_lengths_m,
         s.initial.reach_m,
@@ -875,4 +1318,103 @@ fn validate_reach(c: &Checker, s: &Scenario) -> Result<()> {
         ));
     }
     Ok(())
+}
+
+/// Refuses a trajectory the platform and arm cannot follow (issue 20), with the numbers:
+/// a path that outruns the platform's speed plus what the arm's reach can add, or a height
+/// the arm cannot reach. A path that is only demanding (tight curves the platform cannot
+/// follow, so the arm takes them) runs. Modes without the network do not track the task.
+fn check_feasible(loaded: &LoadedScenario) -> Result<()> {
+    let s = &loaded.scenario;
+    if !s.coordination.mode.has_network() {
+        return Ok(());
+    }
+    let c = Checker { origin: &loaded.origin };
+    let trajectory = loaded.trajectory();
+    let field = match s.task.kind() {
+        TaskKind::Line => "task.move_duration_s",
+        TaskKind::Circle => "task.period_s",
+        TaskKind::Waypoints => "task.speed_mps",
+        TaskKind::Samples => "task.file",
+    };
+    let [l1, l2, l3] = s.arm.link_lengths_m;
+    let (low_m, high_m) = trajectory.height_range_m();
+    let (floor_m, ceiling_m) = (l1 - (l2 + l3), l1 + (l2 + l3));
+    if low_m <= floor_m || high_m >= ceiling_m {
+        let (which, z) = if low_m <= floor_m { ("lowest", low_m) } else { ("highest", high_m) };
+        return Err(c.err(
+            field,
+            format!(
+                "the path's {which} point is at z = {z:.4} m; the arm (shoulder at {l1} m, links {l2} + {l3} m) reaches only between {floor_m:.4} and {ceiling_m:.4} m"
+            ),
+        ));
+    }
+    // The platform carries B at most max_speed_mps; the tool stays within the arm's reach
+    // of B, so over a window it can gain at most twice the reach on B.
+    let speed_mps = s.platform_controller.max_speed_mps;
+    let reach_m = l2 + l3;
+    if let Some((t0_s, window_s, distance_m)) = trajectory.outruns(speed_mps, 2.0 * reach_m) {
+        return Err(c.err(
+            field,
+            format!(
+                "the tool moves {distance_m:.3} m in {window_s:.3} s from t = {t0_s:.3} s ({:.3} m/s); the platform carries B at most {speed_mps} m/s (platform_controller.max_speed_mps: {:.3} m then) and the arm's reach adds at most 2 × {reach_m} m",
+                distance_m / window_s,
+                speed_mps * window_s
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A validation error of the file `path` (text `text`) with the line of its field, so that a
+/// refusal reads `file:line:column: field: why`; other errors as they are.
+pub fn at_line(e: Error, path: &Path, text: &str) -> Error {
+    match e {
+        Error::Invalid {
+            path: p,
+            field,
+            message,
+        } if p == path => match locate_field(text, &field) {
+            Some((line, column)) => Error::Parse {
+                path: p,
+                line,
+                column,
+                message: format!("{field}: {message}"),
+            },
+            None => Error::Invalid {
+                path: p,
+                field,
+                message,
+            },
+        },
+        e => e,
+    }
+}
+
+/// Where a dotted field (`task.points_m[2]`, `network.form`) is written in a TOML text:
+/// 1-based line and column of its key, or of its section when the key is not written there
+/// (a default the validation refused). `None` when neither is in the text.
+pub fn locate_field(text: &str, field: &str) -> Option<(usize, usize)> {
+    let doc = toml_edit::ImDocument::parse(text).ok()?;
+    let path: Vec<&str> = field.split('.').collect();
+    let mut table: &dyn toml_edit::TableLike = doc.as_table();
+    let mut found: Option<std::ops::Range<usize>> = None;
+    for part in path {
+        let name = part.split('[').next().unwrap_or(part);
+        let Some(key) = table.key(name) else { break };
+        found = key.span().or(found);
+        match table.get(name) {
+            Some(item) => match item.as_table_like() {
+                Some(t) => {
+                    if let Some(span) = item.span() {
+                        found = Some(span);
+                    }
+                    table = t;
+                }
+                None => break,
+            },
+            None => break,
+        }
+    }
+    found.map(|span| crate::error::line_column(text, span.start))
 }

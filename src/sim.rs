@@ -21,7 +21,7 @@ use crate::control::{
 };
 use crate::math::on_turn_of_rad;
 use crate::model::kinematics::{arm_pitch_for, arm_reach_and_height_m, world_from_tool_m};
-use crate::model::{ArmDynamics, ArmState, PlatformParams, PlatformState, WheelSpeeds};
+use crate::model::{ArmDynamics, ArmState, PlatformParams, PlatformState, Trajectory, WheelSpeeds};
 use crate::scenario::{CoordinationMode, LoadedScenario, Scenario};
 
 /// Everything about the plant at one instant, as a later recording stores it: per joint q, qd,
@@ -357,7 +357,7 @@ impl Controllers {
     pub fn new(loaded: &LoadedScenario) -> Self {
         let s = &loaded.scenario;
         Controllers {
-            pids: holding_pids(s, &initial_state(s).0.q_rad),
+            pids: holding_pids(s, &initial_state(loaded).0.q_rad),
             precompensators: std::array::from_fn(|i| {
                 Precompensator::new(loaded.precompensator_rules.engine.clone(), &s.precompensator, i)
             }),
@@ -399,6 +399,8 @@ struct NetworkTotals {
 pub struct Simulation {
     /// The scenario being run.
     pub scenario: Scenario,
+    /// Its task's X_E(t).
+    pub trajectory: Trajectory,
     dynamics: ArmDynamics,
     platform_params: PlatformParams,
     /// The arm's state now.
@@ -431,9 +433,14 @@ pub fn total_ticks(t: &crate::scenario::Timing) -> u64 {
     (t.duration_s * 1e9 / t.arm_period_nanos as f64).round() as u64
 }
 
-/// Initial plant state: the tool at the task's start with the arm in the configured posture.
-pub fn initial_state(s: &Scenario) -> (ArmState, PlatformState) {
-    let [x0, y0, z0] = s.task.start_m;
+/// Initial plant state: the tool at X_E(0) with the arm in the configured posture.
+pub fn initial_state(loaded: &LoadedScenario) -> (ArmState, PlatformState) {
+    initial_state_at(&loaded.scenario, loaded.trajectory().position_m(0.0))
+}
+
+/// [`initial_state`] with the tool at `start_m`.
+pub fn initial_state_at(s: &Scenario, start_m: [f64; 3]) -> (ArmState, PlatformState) {
+    let [x0, y0, z0] = start_m;
     let heading_rad = s.initial.heading_rad;
     let (q2, q3) = arm_pitch_for(&s.arm.link_lengths_m, s.initial.reach_m, z0, s.initial.elbow_up)
         .expect("validated: the start posture is reachable");
@@ -453,7 +460,8 @@ impl Simulation {
     pub fn new(loaded: &LoadedScenario) -> Self {
         let s = loaded.scenario.clone();
         let dynamics = ArmDynamics::new(s.arm.clone());
-        let (arm, platform) = initial_state(&s);
+        let trajectory = loaded.trajectory();
+        let (arm, platform) = initial_state_at(&s, trajectory.position_m(0.0));
         let controllers = Controllers::new(loaded);
         // What the PIDs apply before the first step: their integrators' holding torque, from
         // the nominal arm (a payload makes the plant sag from there).
@@ -478,6 +486,7 @@ impl Simulation {
             last_applied_torque_nm: holding_nm,
             start_q_rad: arm.q_rad.into(),
             scenario: s,
+            trajectory,
         }
     }
 
@@ -552,7 +561,7 @@ impl Simulation {
     /// The plant as it is now, with qdd evaluated for the torque last applied.
     pub fn sample(&self) -> PlantSample {
         let t_nanos = self.time_nanos();
-        let desired = self.scenario.task.desired_m(Self::seconds(t_nanos));
+        let desired = self.trajectory.position_m(Self::seconds(t_nanos));
         PlantSample {
             time_nanos: t_nanos,
             arm: self.arm,
@@ -605,7 +614,7 @@ impl Simulation {
     /// with the platform, so θ1's reference stays put).
     fn drive_platform_to_goal(&mut self, observer: &mut dyn Observer) {
         let heading = self.platform.heading_rad;
-        let goal = self.scenario.task.goal_m;
+        let goal = self.trajectory.position_m(self.trajectory.end_s());
         self.steer_platform_to(goal[0], goal[1], observer);
         let q0 = self.start_q_rad;
         self.arm_reference_from_rad = [q0[0] + heading, q0[1], q0[2]];
@@ -632,20 +641,35 @@ impl Simulation {
         } else {
             q0_world_rad
         };
-        let previous_posture = match &self.last_reference {
+        let mut previous_posture = match &self.last_reference {
             Some(r) => [
                 arm_reach_and_height_m(l, &Vector3::from(r.arm_q_rad)).0,
                 r.arm_heading_world_rad,
             ],
             None => [arm_reach_and_height_m(l, q).0, theta_rad],
         };
+        let target_m = self.trajectory.position_m(Self::seconds(t_nanos + period_nanos));
+        // The posture preference pulls the arm's yaw T/τ of the way to the platform's heading
+        // per step; on a path that turns at Ω (its mean over the coming period, so that the lead
+        // ends with the turning, not a period before or after) that pull lags by Ω τ, and when the path stops
+        // the lag is undone at once, which swings the platform round under the arm (a circle
+        // at 0.3 m/s: 5.5 mm at the stop). Leading the pull's starting point by Ω T / (1 − T/τ)
+        // makes the target lead by exactly Ω τ, so the arm sits at its preferred yaw while the
+        // path turns (ARCHITECTURE.md, "Trajectories"). A straight path has Ω = 0 exactly.
+        if let Some(posture) = &network.posture {
+            let turn_rad_per_s = mean_turn_rate_rad_per_s(
+                &self.trajectory,
+                Self::seconds(t_nanos),
+                Self::seconds(t_nanos + period_nanos),
+            );
+            if turn_rad_per_s != 0.0 && posture.step_fraction < 1.0 {
+                previous_posture[1] += turn_rad_per_s * period_s / (1.0 - posture.step_fraction);
+            }
+        }
         let input = NetworkInput {
             q: [theta_rad, q[1], q[2], b_x, b_y],
             heading_rad: heading,
-            target_m: self
-                .scenario
-                .task
-                .desired_m(Self::seconds(t_nanos + period_nanos)),
+            target_m,
             previous_posture,
         };
         let output = self.controllers.network.step(&input);
@@ -710,19 +734,19 @@ impl Simulation {
         let period_s = Self::seconds(timing.coordinator_period_nanos);
         let dt_s = Self::seconds(timing.arm_period_nanos);
         let tick_nanos = (tick - tick % self.ticks_per_coordinator) * timing.arm_period_nanos;
-        let task = &self.scenario.task;
+        let task = &self.trajectory;
         let next_tick_nanos = tick_nanos + timing.coordinator_period_nanos;
-        if task.moves_uniformly(Self::seconds(tick_nanos), Self::seconds(next_tick_nanos)) {
+        if task.is_affine_over(Self::seconds(tick_nanos), Self::seconds(next_tick_nanos)) {
             // The path's progress is the clock's, so the clock itself keeps every bit.
             return (since_s, 1.0);
         }
-        let from = Vector3::from(task.desired_m(Self::seconds(tick_nanos)));
-        let chord = Vector3::from(task.desired_m(Self::seconds(next_tick_nanos))) - from;
+        let from = Vector3::from(task.position_m(Self::seconds(tick_nanos)));
+        let chord = Vector3::from(task.position_m(Self::seconds(next_tick_nanos))) - from;
         // Below 0.1 mm of chord the progress is the clock's: a period in which the path
         // hardly moves carries the references' corrections, not travel.
         let weight = 1.0 / (chord.norm_squared() + WARP_FLOOR_M * WARP_FLOOR_M);
         let progress_s = |since_s: f64| {
-            let along = Vector3::from(task.desired_m(Self::seconds(tick_nanos) + since_s)) - from;
+            let along = Vector3::from(task.position_m(Self::seconds(tick_nanos) + since_s)) - from;
             since_s + period_s * (along - chord * (since_s / period_s)).dot(&chord) * weight
         };
         let (now_s, next_s) = (progress_s(since_s), progress_s(since_s + dt_s));
@@ -877,6 +901,30 @@ impl Simulation {
         summary.final_arm_q_rad = self.arm.q_rad.into();
         summary
     }
+}
+
+/// The mean over [t0, t1] of how fast the path's horizontal direction turns (midpoint rule on
+/// 8 instants; the path holding still counts as not turning). Exactly 0 on a straight path.
+fn mean_turn_rate_rad_per_s(trajectory: &Trajectory, t0_s: f64, t1_s: f64) -> f64 {
+    const N: usize = 8;
+    let mut sum = 0.0;
+    for k in 0..N {
+        let t_s = t0_s + (t1_s - t0_s) * (k as f64 + 0.5) / N as f64;
+        sum += planar_turn_rate_rad_per_s(&trajectory.motion(t_s));
+    }
+    sum / N as f64
+}
+
+/// How fast the direction of the path's horizontal velocity turns: (v × a)_z / |v|²; 0 when
+/// the path is (nearly) still or straight.
+fn planar_turn_rate_rad_per_s(m: &crate::model::Motion) -> f64 {
+    let [vx, vy, _] = m.velocity_mps;
+    let [ax, ay, _] = m.acceleration_mps2;
+    let speed_sq = vx * vx + vy * vy;
+    if speed_sq < 1e-12 {
+        return 0.0;
+    }
+    (vx * ay - vy * ax) / speed_sq
 }
 
 /// Chords shorter than this follow the clock ([`Simulation::ramp_s`]).

@@ -378,7 +378,10 @@ impl Sweep {
         }
         let mut loaded = self.scenario(0)?;
         loaded.scenario.timing.duration_s = 0.01;
-        loaded.scenario.task.move_duration_s = loaded.scenario.task.move_duration_s.min(0.01);
+        // A move that ends within the 10 ms, so that every metric has samples; the keys do not
+        // depend on the task's kind.
+        let start_m = loaded.trajectory().position_m(0.0);
+        loaded.scenario.task = crate::scenario::Task::line(start_m, start_m, 0.005);
         let metrics = metrics_of(&loaded, &self.path, false)?.0;
         for key in self.limits.keys() {
             if !metrics.contains_key(key) {

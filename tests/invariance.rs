@@ -20,24 +20,10 @@ struct Motion {
 }
 
 impl Motion {
-    fn point(&self, p: [f64; 3]) -> [f64; 3] {
-        let (s, c) = self.turn_rad.sin_cos();
-        [
-            c * p[0] - s * p[1] + self.shift_m[0],
-            s * p[0] + c * p[1] + self.shift_m[1],
-            p[2],
-        ]
-    }
-
     /// The same experiment, moved: the task's points and the start heading (the start pose
     /// is built from the task's start, so B moves with it).
     fn apply(&self, loaded: &LoadedScenario) -> LoadedScenario {
-        let mut moved = loaded.clone();
-        let s = &mut moved.scenario;
-        s.task.start_m = self.point(s.task.start_m);
-        s.task.goal_m = self.point(s.task.goal_m);
-        s.initial.heading_rad += self.turn_rad;
-        moved
+        loaded.moved_on_floor(self.turn_rad, self.shift_m)
     }
 }
 
@@ -188,8 +174,8 @@ fn the_chapters_form_is_not_invariant_and_says_why() {
     )
     .unwrap();
     base.scenario.timing.duration_s = 4.0;
-    base.scenario.task.move_duration_s = 4.0;
-    base.scenario.task.goal_m = [1.8, 1.8, 0.3];
+    base.scenario.task.move_duration_s = Some(4.0);
+    base.scenario.task.goal_m = Some([1.8, 1.8, 0.3]);
     // B starts 0.5 m behind the tool along heading 0: at (0.5, 1); moved by (0, −1) it is on
     // the x axis.
     let onto_axis = Motion {

@@ -191,7 +191,7 @@ fn recorded_joint_inputs_reproduce_recorded_outputs() {
             )
         })
         .collect();
-    let holding = dynamics.gravity_nm(&mm::sim::initial_state(&l.scenario).0.q_rad);
+    let holding = dynamics.gravity_nm(&mm::sim::initial_state(&l).0.q_rad);
     let mut pid: Vec<_> = (0..3)
         .map(|j| {
             let g = mm::control::PidGains::pole_placement(inertia[j], 20.0, 3.0);

@@ -246,7 +246,7 @@ fn plant_samples_are_consistent_with_the_dynamics() {
         );
         assert!(check.worst_friction_nm < 1e-15, "{}", check.worst_friction_nm);
         // The first torque is the nominal arm's gravity hold, whatever the payload.
-        let q0 = mm::sim::initial_state(&loaded.scenario).0.q_rad;
+        let q0 = mm::sim::initial_state(&loaded).0.q_rad;
         let nominal_hold = mm::model::ArmDynamics::new(mm::model::ArmParams::default()).gravity_nm(&q0);
         assert_eq!(
             check.first_torque_nm.unwrap(),
@@ -262,7 +262,7 @@ fn plant_samples_are_consistent_with_the_dynamics() {
 fn a_payload_the_controllers_do_not_know_is_carried() {
     let mut s = Scenario::default();
     s.timing.duration_s = 4.0;
-    let nominal_q0 = mm::sim::initial_state(&s).0.q_rad;
+    let nominal_q0 = mm::sim::initial_state_at(&s, s.task.start_m()).0.q_rad;
     let nominal = mm::sim::holding_pids(&s, &nominal_q0);
     s.arm.payload_kg = 1.0;
     let heavy = mm::sim::holding_pids(&s, &nominal_q0);

@@ -320,9 +320,8 @@ impl RuleFiring {
 /// Computes every metric the recording has the channels for.
 pub fn metrics(r: &Recording) -> Metrics {
     let loaded = &r.loaded;
-    let s = &loaded.scenario;
     let mut need = Needs::default();
-    let mut m = Metrics::empty(&r.path, s, r.tool_m.len() as u64, r.arm_period_s, &r.integrity);
+    let mut m = Metrics::empty(&r.path, loaded, r.tool_m.len() as u64, r.arm_period_s, &r.integrity);
 
     end_effector_metrics(r, &mut need, &mut m);
     joint_metrics(r, &mut need, &mut m);
@@ -359,12 +358,14 @@ impl Metrics {
     /// plant samples, the initial state included), every metric `None`.
     fn empty(
         file: &Path,
-        s: &crate::scenario::Scenario,
+        loaded: &LoadedScenario,
         plant_samples: u64,
         arm_period_s: f64,
         integrity: &crate::read::Integrity,
     ) -> Metrics {
         use crate::read::Integrity;
+        let s = &loaded.scenario;
+        let move_end_s = loaded.trajectory().end_s();
         let steps = plant_samples.saturating_sub(1);
         Metrics {
             file: file.to_path_buf(),
@@ -377,7 +378,7 @@ impl Metrics {
             ee_error_max_m: None,
             ee_error_whole_run: None,
             ee_error_after_settle: None,
-            move_end_s: s.task.move_duration_s,
+            move_end_s: move_end_s,
             ee_error_after_move_end: None,
             joint_error_rms_rad: None,
             joint_error_max_rad: None,

@@ -205,6 +205,8 @@ struct Totals {
 /// controllers that recompute firing strengths.
 struct Pass<'a> {
     loaded: &'a LoadedScenario,
+    /// When the task's motion ends.
+    move_end_s: f64,
     arm_period_s: f64,
     t: Totals,
     /// Tool samples from 1 on, against desired entries from 0 on.
@@ -348,7 +350,7 @@ impl Pass<'_> {
     fn tracking_pairs(&mut self, tools: Vec<[f64; 3]>, desired: Vec<[f64; 3]>) {
         self.t.desired_entries += desired.len() as u64;
         let settle_s = self.loaded.scenario.metrics.settle_s;
-        let move_end_s = self.loaded.scenario.task.move_duration_s;
+        let move_end_s = self.move_end_s;
         let (paired, last, whole, after, after_move_end, dt) = (
             &mut self.t.paired,
             &mut self.t.last_error,
@@ -400,6 +402,7 @@ fn stream<R: Read + Seek>(
     let platform_firing = no_firings(&platform_rules.block);
     let mut p = Pass {
         loaded,
+        move_end_s: loaded.trajectory().end_s(),
         arm_period_s: s.timing.arm_period_nanos as f64 * 1e-9,
         t: Totals::default(),
         tracking: Pairs::default(),
@@ -452,7 +455,7 @@ impl Totals {
     ) -> Metrics {
         let mut need = Needs::default();
         let have_plant = self.tool_samples > 0;
-        let mut m = Metrics::empty(path, &loaded.scenario, self.tool_samples, arm_period_s, integrity);
+        let mut m = Metrics::empty(path, loaded, self.tool_samples, arm_period_s, integrity);
         let tracking = [
             (names::PLANT, have_plant),
             (names::REFERENCE, self.desired_entries > 0),

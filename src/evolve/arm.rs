@@ -71,7 +71,7 @@ impl ArmFitness {
     ) -> Result<Self> {
         let s = &loaded.scenario;
         let dt_s = s.timing.arm_period_nanos as f64 * 1e-9;
-        let start = initial_state(s).0.q_rad;
+        let start = initial_state(loaded).0.q_rad;
         let trajectories: Vec<JointTrajectory> = config
             .trajectories
             .iter()

@@ -88,6 +88,9 @@ pub mod names {
     pub const ATTACH_PRECOMPENSATOR: &str = "precompensator.fcl";
     /// Attachment: the platform controller's FCL.
     pub const ATTACH_PLATFORM: &str = "platform.fcl";
+    /// A `samples` task's path (the CSV), in metadata `mm.scenario` under `samples` and as
+    /// this attachment; absent for the other kinds, whose files keep their bytes.
+    pub const ATTACH_SAMPLES: &str = "samples.csv";
     /// Evolution recordings: one `mm.v1.EvolutionGeneration` per generation.
     pub const GENERATION: &str = "/evolution/generation";
     /// Evolution recordings: metadata record of algorithm, seed, config, scenario, base rules.

@@ -4,6 +4,8 @@
 pub mod arm;
 pub mod kinematics;
 pub mod platform;
+pub mod trajectory;
 
 pub use arm::{ArmDynamics, ArmParams, ArmState};
 pub use platform::{PlatformParams, PlatformState, WheelSpeeds};
+pub use trajectory::{Motion, Trajectory};

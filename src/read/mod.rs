@@ -103,5 +103,13 @@ pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenari
         get(names::META_RULES, "platform")?,
         within(names::ATTACH_PLATFORM),
     )?;
-    LoadedScenario::from_parts(scenario, scenario_origin, precompensator, platform)
+    // A sampled path travels with the file (issue 20), as the rule bases do.
+    let samples = match metadata.get(names::META_SCENARIO).and_then(|m| m.get("samples")) {
+        Some(text) => Some(crate::scenario::SampledPath::parse(
+            text.clone(),
+            within(names::ATTACH_SAMPLES),
+        )?),
+        None => None,
+    };
+    LoadedScenario::from_parts(scenario, scenario_origin, precompensator, platform, samples)
 }

@@ -8,12 +8,13 @@ use crate::math::sin_cos;
 use crate::sim::PlantSample;
 
 /// What the visuals need of the scenario, copied out so drawing borrows nothing.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub(super) struct Geometry {
     pub(super) link_lengths_m: [f64; 3],
     /// Wheel radius, half track, control point offset.
     pub(super) platform: (f64, f64, f64),
-    pub(super) line: [[f64; 3]; 2],
+    /// The whole desired path as a polyline (the line's two ends for the §7 task).
+    pub(super) path: Vec<[f64; 3]>,
 }
 
 /// The frames world → base_link → arm_base → link1..3 → tool at one plant sample.
@@ -130,7 +131,7 @@ pub(super) fn scene(g: &Geometry, ts: Option<fg::Timestamp>) -> fg::SceneUpdate 
             thickness: 0.01,
             scale_invariant: false,
             points: g
-                .line
+                .path
                 .iter()
                 .map(|p| fg::Point3 {
                     x: p[0],

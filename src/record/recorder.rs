@@ -91,7 +91,7 @@ impl<'w> Recorder<'w> {
                     s.platform.half_track_m,
                     s.platform.control_point_offset_m,
                 ),
-                line: [s.task.start_m, s.task.goal_m],
+                path: loaded.trajectory().drawn_m(),
             },
             platform_params: s.platform.clone(),
             ch,

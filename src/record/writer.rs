@@ -223,12 +223,16 @@ pub(super) fn open_writer<W: Write + Seek>(
             .map(|(k, v)| (k.to_string(), v.to_string()))
             .collect()
     };
+    let origin = loaded.origin.display().to_string();
+    let mut scenario_meta: Vec<(&str, &str)> = vec![("toml", &scenario_toml), ("origin", &origin)];
+    let samples_origin = loaded.samples.as_ref().map(|p| p.origin.display().to_string());
+    if let (Some(samples), Some(samples_origin)) = (&loaded.samples, &samples_origin) {
+        scenario_meta.push(("samples", &samples.text));
+        scenario_meta.push(("samples_origin", samples_origin));
+    }
     writer.write_metadata(&mcap::records::Metadata {
         name: META_SCENARIO.into(),
-        metadata: meta(&[
-            ("toml", &scenario_toml),
-            ("origin", &loaded.origin.display().to_string()),
-        ]),
+        metadata: meta(&scenario_meta),
     })?;
     writer.write_metadata(&mcap::records::Metadata {
         name: META_RULES.into(),
@@ -252,19 +256,27 @@ pub(super) fn open_writer<W: Write + Seek>(
             ("format_version", &FORMAT_VERSION.to_string()),
         ]),
     })?;
+    let samples = loaded
+        .samples
+        .as_ref()
+        .map(|p| (ATTACH_SAMPLES, "text/csv", p.text.as_bytes()));
     for (name, media_type, data) in [
-        (ATTACH_SCENARIO, "application/toml", scenario_toml.as_bytes()),
-        (
+        Some((ATTACH_SCENARIO, "application/toml", scenario_toml.as_bytes())),
+        Some((
             ATTACH_PRECOMPENSATOR,
             "text/plain",
             loaded.precompensator_rules.text.as_bytes(),
-        ),
-        (
+        )),
+        Some((
             ATTACH_PLATFORM,
             "text/plain",
             loaded.platform_rules.text.as_bytes(),
-        ),
-    ] {
+        )),
+        samples,
+    ]
+    .into_iter()
+    .flatten()
+    {
         writer.attach(&mcap::Attachment {
             log_time: epoch,
             create_time: epoch,
