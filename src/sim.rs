@@ -650,20 +650,22 @@ impl Simulation {
         };
         let target_m = self.trajectory.position_m(Self::seconds(t_nanos + period_nanos));
         // The posture preference pulls the arm's yaw T/τ of the way to the platform's heading
-        // per step; on a path that turns at Ω (its mean over the coming period, so that the lead
-        // ends with the turning, not a period before or after) that pull lags by Ω τ, and when the path stops
-        // the lag is undone at once, which swings the platform round under the arm (a circle
-        // at 0.3 m/s: 5.5 mm at the stop). Leading the pull's starting point by Ω T / (1 − T/τ)
-        // makes the target lead by exactly Ω τ, so the arm sits at its preferred yaw while the
-        // path turns (ARCHITECTURE.md, "Trajectories"). A straight path has Ω = 0 exactly.
+        // per step: on a path that turns, that pull lags the platform by the turn still to
+        // come, and undoes the lag where the turning stops (a stop, a corner's end), which
+        // swings the platform round under the arm (a circle at 0.3 m/s: 5.5 mm at its stop).
+        // So the pull aims ahead by the path's turn over the next τ (Ω τ on a circle, what is
+        // left of a corner's arc): leading its starting point by that × (T/τ) / (1 − T/τ)
+        // makes this step's target lead by exactly it (ARCHITECTURE.md, "Trajectories"). A
+        // straight path turns by exactly 0.
         if let Some(posture) = &network.posture {
-            let turn_rad_per_s = mean_turn_rate_rad_per_s(
-                &self.trajectory,
-                Self::seconds(t_nanos),
-                Self::seconds(t_nanos + period_nanos),
-            );
-            if turn_rad_per_s != 0.0 && posture.step_fraction < 1.0 {
-                previous_posture[1] += turn_rad_per_s * period_s / (1.0 - posture.step_fraction);
+            let f = posture.step_fraction;
+            if f < 1.0 {
+                let ahead_s = period_s / f;
+                let t_s = Self::seconds(t_nanos);
+                let turn_rad = turn_over_rad(&self.trajectory, t_s, t_s + ahead_s);
+                if turn_rad != 0.0 {
+                    previous_posture[1] += turn_rad * f / (1.0 - f);
+                }
             }
         }
         let input = NetworkInput {
@@ -769,7 +771,10 @@ impl Simulation {
         match self.scenario.coordination.mode {
             CoordinationMode::ClosedLoop | CoordinationMode::ArmOnly | CoordinationMode::PlatformOnly => {
                 let (since_s, pace) = self.ramp_s(self.tick);
-                let applied = self.wheels.scaled(pace);
+                // Forward on the path's clock, turning on the simulation's: a turn sped up with the
+                // ramps (5x in a stop 4 ms into a period) spins the platform under the arm faster
+                // than joint 0's torque can follow (a square's stop at 0.3 m/s saturated it).
+                let applied = self.wheels.with_forward_scaled(pace);
                 // θ1 = θ − φ (eq. 56) with the heading and yaw rate of this instant.
                 let heading_rate_rad_per_s = self.platform_params.yaw_rate_rad_per_s(&applied);
                 let mut torque = Vector3::zeros();
@@ -903,16 +908,29 @@ impl Simulation {
     }
 }
 
-/// The mean over [t0, t1] of how fast the path's horizontal direction turns (midpoint rule on
-/// 8 instants; the path holding still counts as not turning). Exactly 0 on a straight path.
-fn mean_turn_rate_rad_per_s(trajectory: &Trajectory, t0_s: f64, t1_s: f64) -> f64 {
-    const N: usize = 8;
+/// How far the path's horizontal direction turns over [t0, t1] as the posture lead sees it:
+/// the integral of its turn rate (midpoint rule on 32 instants) up to the path's end, and past
+/// the end the turn rate it ended with, so that a path that stops while turning has the arm at
+/// its preferred yaw when it stops; once the path holds still nothing is ahead. Exactly 0 on
+/// a straight path.
+fn turn_over_rad(trajectory: &Trajectory, t0_s: f64, t1_s: f64) -> f64 {
+    const N: usize = 32;
+    let end_s = trajectory.end_s();
+    if t0_s >= end_s {
+        return 0.0;
+    }
+    let moving_s = t1_s.min(end_s);
+    let dt_s = (moving_s - t0_s) / N as f64;
     let mut sum = 0.0;
     for k in 0..N {
-        let t_s = t0_s + (t1_s - t0_s) * (k as f64 + 0.5) / N as f64;
-        sum += planar_turn_rate_rad_per_s(&trajectory.motion(t_s));
+        sum += planar_turn_rate_rad_per_s(&trajectory.motion(t0_s + dt_s * (k as f64 + 0.5)));
     }
-    sum / N as f64
+    let mut turn_rad = sum * dt_s;
+    if t1_s > end_s {
+        let last = trajectory.motion(end_s - 1e-9 * end_s.max(1.0));
+        turn_rad += planar_turn_rate_rad_per_s(&last) * (t1_s - end_s);
+    }
+    turn_rad
 }
 
 /// How fast the direction of the path's horizontal velocity turns: (v × a)_z / |v|²; 0 when

@@ -68,6 +68,20 @@ impl WheelSpeeds {
             left_rad_per_s: self.left_rad_per_s * factor,
         }
     }
+
+    /// The forward speed at `factor` times, the turning rate as it is: the platform drives
+    /// ahead on a faster clock without spinning faster under the arm.
+    pub fn with_forward_scaled(&self, factor: f64) -> WheelSpeeds {
+        if factor == 1.0 {
+            return *self;
+        }
+        let forward = (self.right_rad_per_s + self.left_rad_per_s) / 2.0 * factor;
+        let turn = (self.right_rad_per_s - self.left_rad_per_s) / 2.0;
+        WheelSpeeds {
+            right_rad_per_s: forward + turn,
+            left_rad_per_s: forward - turn,
+        }
+    }
 }
 
 impl PlatformParams {
