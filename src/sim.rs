@@ -662,7 +662,8 @@ impl Simulation {
             if f < 1.0 {
                 let ahead_s = period_s / f;
                 let t_s = Self::seconds(t_nanos);
-                let turn_rad = turn_over_rad(&self.trajectory, t_s, t_s + ahead_s);
+                let turn_rad = turn_over_rad(&self.trajectory, t_s, t_s + ahead_s)
+                    .clamp(-MAX_TURN_LEAD_RAD, MAX_TURN_LEAD_RAD);
                 if turn_rad != 0.0 {
                     previous_posture[1] += turn_rad * f / (1.0 - f);
                 }
@@ -908,42 +909,57 @@ impl Simulation {
     }
 }
 
-/// How far the path's horizontal direction turns over [t0, t1] as the posture lead sees it:
-/// the integral of its turn rate (midpoint rule on 32 instants) up to the path's end, and past
-/// the end the turn rate it ended with, so that a path that stops while turning has the arm at
-/// its preferred yaw when it stops; once the path holds still nothing is ahead. Exactly 0 on
-/// a straight path.
+/// How far the path's horizontal direction turns over [t0, t1] as the posture lead sees it.
+/// The direction is a chord's, X(t + h) − X(t − h) with h = [`TURN_CHORD_S`]: a logged path's
+/// noise turns its velocity at random (1 mm at 20 Hz, at rest: 50 rad/s), its chords hardly;
+/// a circle's chord is parallel to its tangent. The turn is the sum of the wrapped changes of
+/// direction between 33 instants, each weighted by v²/(v² + v0²) (v0 =
+/// [`TURN_SPEED_FLOOR_MPS`]): a slow path's direction is noise, not where the platform goes.
+/// Up to the path's end; past it, the turn rate it ended with, so that a path that stops
+/// while turning has the arm at its preferred yaw when it stops; once the path holds still
+/// nothing is ahead. A line is straight by definition: exactly 0, whatever the rounding.
 fn turn_over_rad(trajectory: &Trajectory, t0_s: f64, t1_s: f64) -> f64 {
     const N: usize = 32;
     let end_s = trajectory.end_s();
-    if t0_s >= end_s {
+    if matches!(trajectory, Trajectory::Line(_)) || t0_s >= end_s {
         return 0.0;
     }
+    let direction = |t_s: f64| {
+        let a = trajectory.position_m(t_s - TURN_CHORD_S);
+        let b = trajectory.position_m(t_s + TURN_CHORD_S);
+        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+        let speed_sq = (dx * dx + dy * dy) / (4.0 * TURN_CHORD_S * TURN_CHORD_S);
+        let weight = speed_sq / (speed_sq + TURN_SPEED_FLOOR_MPS * TURN_SPEED_FLOOR_MPS);
+        (crate::math::atan2(dy, dx), weight)
+    };
+    let turn = |(from_rad, w0): (f64, f64), (to_rad, w1): (f64, f64)| {
+        crate::math::wrap_angle_rad(to_rad - from_rad) * w0.min(w1)
+    };
     let moving_s = t1_s.min(end_s);
     let dt_s = (moving_s - t0_s) / N as f64;
-    let mut sum = 0.0;
-    for k in 0..N {
-        sum += planar_turn_rate_rad_per_s(&trajectory.motion(t0_s + dt_s * (k as f64 + 0.5)));
+    let mut previous = direction(t0_s);
+    let mut turn_rad = 0.0;
+    for k in 1..=N {
+        let next = direction(t0_s + dt_s * k as f64);
+        turn_rad += turn(previous, next);
+        previous = next;
     }
-    let mut turn_rad = sum * dt_s;
     if t1_s > end_s {
-        let last = trajectory.motion(end_s - 1e-9 * end_s.max(1.0));
-        turn_rad += planar_turn_rate_rad_per_s(&last) * (t1_s - end_s);
+        let rate = turn(direction(end_s - 2.0 * TURN_CHORD_S), direction(end_s - TURN_CHORD_S)) / TURN_CHORD_S;
+        turn_rad += rate * (t1_s - end_s);
     }
     turn_rad
 }
 
-/// How fast the direction of the path's horizontal velocity turns: (v × a)_z / |v|²; 0 when
-/// the path is (nearly) still or straight.
-fn planar_turn_rate_rad_per_s(m: &crate::model::Motion) -> f64 {
-    let [vx, vy, _] = m.velocity_mps;
-    let [ax, ay, _] = m.acceleration_mps2;
-    let speed_sq = vx * vx + vy * vy;
-    if speed_sq < 1e-12 {
-        return 0.0;
-    }
-    (vx * ay - vy * ax) / speed_sq
-}
+/// Half the chord whose direction is the path's for the posture lead.
+const TURN_CHORD_S: f64 = 0.1;
+
+/// The speed below which a path's turning counts less for the posture lead (a 1 m circle at
+/// 0.3 m/s counts 99.6 % of its turn).
+const TURN_SPEED_FLOOR_MPS: f64 = 0.02;
+
+/// The most the posture lead aims ahead: a quarter turn (a square's corner).
+const MAX_TURN_LEAD_RAD: f64 = std::f64::consts::FRAC_PI_2;
 
 /// Chords shorter than this follow the clock ([`Simulation::ramp_s`]).
 const WARP_FLOOR_M: f64 = 1e-4;

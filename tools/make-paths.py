@@ -10,6 +10,7 @@ with a speed that rises and falls over the first and last RAMP_S seconds as (1 -
 """
 import math
 import os
+import random
 
 RAMP_S = 2.0
 
@@ -34,6 +35,17 @@ def write(name, comment, rows):
         for t, x, y, z in rows:
             f.write(f"{t!r},{x!r},{y!r},{z!r}\n")
 
+def noisy(k, rng):
+    """A logged-looking path for the held-out sweep: a slow S-curve across the world's y axis
+    (x from -1.5 to 1.5 m, y = 2 + 0.6 sin) in 24 s with 1 mm of seeded Gaussian noise on every
+    coordinate, at 20 Hz."""
+    t = 0.05 * k
+    u = progress(t, 24.0)
+    x = -1.5 + 3.0 * u
+    y = 2.0 + 0.6 * math.sin(2.0 * math.pi * u)
+    z = 0.3 + 0.1 * math.sin(math.pi * u)
+    return (t, x + rng.gauss(0.0, 0.001), y + rng.gauss(0.0, 0.001), z + rng.gauss(0.0, 0.001))
+
 def figure_eight(k):
     """2 m x 1 m in 20 s about (3, 2, 0.35): x = 3 + sin(2 pi u), y = 2 + 0.5 sin(4 pi u)."""
     t = 0.05 * k
@@ -51,3 +63,6 @@ write("figure-eight.csv", "A figure-eight 2 m x 1 m in 20 s at z = 0.35 m, every
       [figure_eight(k) for k in range(401)])
 write("spiral.csv", "A spiral of 0.8 m climbing 0.4 m over 1.5 turns in 24 s, every 100 ms, from rest to rest.",
       [spiral(k) for k in range(241)])
+rng = random.Random(20)
+write("held-out-noisy.csv", "Held out (issue 20): an S-curve across the y axis in 24 s at 20 Hz, 1 mm noise (seed 20).",
+      [noisy(k, rng) for k in range(481)])
