@@ -70,6 +70,15 @@ impl fmt::Display for SummaryText<'_> {
             r.arm_q_min_rad[2],
             r.arm_q_max_rad[2]
         )?;
+        let c = &r.closest_reach;
+        writeln!(
+            f,
+            "arm reach: closest to its limits at t = {:.3} s, {:.4} m from {} (shoulder to tool {:.4} m)",
+            c.time_nanos as f64 * 1e-9,
+            c.margin_m,
+            if c.stretched { "full stretch" } else { "folding" },
+            c.shoulder_to_tool_m
+        )?;
         writeln!(
             f,
             "platform: path {:.3} m, B ends at ({:.4}, {:.4}); tool ends at ({:.4}, {:.4}, {:.4})",

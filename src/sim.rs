@@ -245,6 +245,23 @@ pub struct RunSummary {
     /// The first sample after the settle time whose error broke the scenario's limit
     /// (`metrics.max_error_after_settle_m`); `None` for a run that tracked.
     pub lost_track: Option<LostTrack>,
+    /// Where the arm came closest to the edge of its reach (issue 20: a demanding path runs,
+    /// and says how close it came).
+    pub closest_reach: ReachMargin,
+}
+
+/// How close the arm came to the edge of its workspace: the shoulder-to-tool distance d
+/// against full stretch l2 + l3 and the fold |l2 − l3|.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ReachMargin {
+    /// Simulated time of the closest sample.
+    pub time_nanos: u64,
+    /// The smaller of (l2 + l3) − d and d − |l2 − l3| there.
+    pub margin_m: f64,
+    /// d there.
+    pub shoulder_to_tool_m: f64,
+    /// Whether that margin was to full stretch (else to the fold).
+    pub stretched: bool,
 }
 
 /// Where a run stopped tracking: the first sample from the settle time on whose tool error
@@ -838,6 +855,19 @@ impl Simulation {
             ..RunSummary::default()
         };
         observer.plant(&self.sample());
+        let [l1, l2, l3] = self.scenario.arm.link_lengths_m;
+        let margin = |q: &Vector3<f64>, time_nanos: u64| {
+            let (reach_m, height_m) = arm_reach_and_height_m(&[l1, l2, l3], q);
+            let d = crate::math::hypot(reach_m, height_m - l1);
+            let (out_m, in_m) = (l2 + l3 - d, d - (l2 - l3).abs());
+            ReachMargin {
+                time_nanos,
+                margin_m: out_m.min(in_m),
+                shoulder_to_tool_m: d,
+                stretched: out_m <= in_m,
+            }
+        };
+        summary.closest_reach = margin(&self.arm.q_rad, 0);
         let dt_s = Self::seconds(self.scenario.timing.arm_period_nanos);
         let mut previous_b = self.platform_params.control_point_m(&self.platform);
         while self.tick < total {
@@ -865,6 +895,10 @@ impl Simulation {
             }
             let error = sample.tool_world_m - sample.desired_tool_world_m;
             summary.whole_run.add(&error);
+            let reach = margin(&sample.arm.q_rad, sample.time_nanos);
+            if reach.margin_m < summary.closest_reach.margin_m {
+                summary.closest_reach = reach;
+            }
             let settled = Self::seconds(sample.time_nanos) >= settle_s;
             if settled {
                 summary.after_settle.add(&error);
