@@ -1,5 +1,6 @@
 //! The speed targets of the core: one 7×7 precompensator evaluation, one full control step
-//! (three joints, platform, network), and the whole default 20 s scenario without recording.
+//! (three joints, platform, network), one evaluation of each trajectory kind (issue 20: at
+//! most 5 % of an arm step), and the whole default 20 s scenario without recording.
 
 use std::hint::black_box;
 
@@ -49,6 +50,33 @@ fn control_step(c: &mut Criterion) {
     });
 }
 
+/// X_E(t) of each shipped trajectory kind at a time inside its path (a sampled path's
+/// bisection, a waypoint path's piece search included), and a step of each scenario between
+/// coordinator ticks, the baseline it is held against.
+fn trajectory(c: &mut Criterion) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/scenarios");
+    let mut group = c.benchmark_group("trajectory");
+    for name in ["circle", "square", "figure-eight", "spiral"] {
+        let loaded = LoadedScenario::load(&root.join(format!("{name}.toml")), &Default::default()).unwrap();
+        let t = loaded.trajectory();
+        let at_s = 0.37 * t.end_s();
+        group.bench_function(format!("{name}_position"), |b| {
+            b.iter(|| black_box(t.position_m(black_box(at_s))))
+        });
+        group.bench_function(format!("{name}_motion"), |b| {
+            b.iter(|| black_box(t.motion(black_box(at_s))))
+        });
+        let mut sim = Simulation::new(&loaded);
+        for _ in 0..501 {
+            sim.step(&mut NoObserver);
+        }
+        group.bench_function(format!("{name}_arm_step"), |b| {
+            b.iter_batched_ref(|| sim.clone(), |s| s.step(&mut NoObserver), BatchSize::SmallInput)
+        });
+    }
+    group.finish();
+}
+
 fn whole_scenario(c: &mut Criterion) {
     let loaded = LoadedScenario::default_scenario().unwrap();
     let mut group = c.benchmark_group("scenario");
@@ -59,5 +87,5 @@ fn whole_scenario(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, precompensator, control_step, whole_scenario);
+criterion_group!(benches, precompensator, control_step, trajectory, whole_scenario);
 criterion_main!(benches);

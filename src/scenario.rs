@@ -540,7 +540,14 @@ impl SampledPath {
             .map(|(k, l)| (k + 1, l.trim_end_matches('\r')))
             .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
         let Some((header_line, header)) = lines.next() else {
-            return Err(at(1, 1, format!("empty; a sampled path needs the header {}", SAMPLES_COLUMNS.join(","))));
+            return Err(at(
+                1,
+                1,
+                format!(
+                    "empty; a sampled path needs the header {}",
+                    SAMPLES_COLUMNS.join(",")
+                ),
+            ));
         };
         let names: Vec<&str> = header.split(',').map(str::trim).collect();
         let mut index = [0usize; 4];
@@ -569,16 +576,32 @@ impl SampledPath {
             }
             let mut v = [0.0f64; 4];
             for k in 0..4 {
-                let column = cells[..index[k]].iter().map(|c| c.chars().count() + 1).sum::<usize>() + 1;
+                let column = cells[..index[k]]
+                    .iter()
+                    .map(|c| c.chars().count() + 1)
+                    .sum::<usize>()
+                    + 1;
                 let cell = cells[index[k]].trim();
                 let x: f64 = cell.parse().map_err(|_| {
-                    at(line, column, format!("{}: {cell:?} is not a number", SAMPLES_COLUMNS[k]))
+                    at(
+                        line,
+                        column,
+                        format!("{}: {cell:?} is not a number", SAMPLES_COLUMNS[k]),
+                    )
                 })?;
                 if !x.is_finite() {
-                    return Err(at(line, column, format!("{}: must be finite, got {x}", SAMPLES_COLUMNS[k])));
+                    return Err(at(
+                        line,
+                        column,
+                        format!("{}: must be finite, got {x}", SAMPLES_COLUMNS[k]),
+                    ));
                 }
                 if x.abs() > if k == 0 { 1e9 } else { WORLD_M } {
-                    return Err(at(line, column, format!("{}: {x} is out of range", SAMPLES_COLUMNS[k])));
+                    return Err(at(
+                        line,
+                        column,
+                        format!("{}: {x} is out of range", SAMPLES_COLUMNS[k]),
+                    ));
                 }
                 v[k] = x;
             }
@@ -586,7 +609,11 @@ impl SampledPath {
                 if v[0] <= previous {
                     return Err(at(
                         line,
-                        cells[..index[0]].iter().map(|c| c.chars().count() + 1).sum::<usize>() + 1,
+                        cells[..index[0]]
+                            .iter()
+                            .map(|c| c.chars().count() + 1)
+                            .sum::<usize>()
+                            + 1,
                         format!("t_s: {} does not increase on the row before ({previous})", v[0]),
                     ));
                 }
@@ -598,7 +625,10 @@ impl SampledPath {
             return Err(at(
                 header_line,
                 1,
-                format!("{} rows; a sampled path needs at least {MIN_SAMPLES}", times_s.len()),
+                format!(
+                    "{} rows; a sampled path needs at least {MIN_SAMPLES}",
+                    times_s.len()
+                ),
             ));
         }
         if times_s[times_s.len() - 1] - times_s[0] > 1e7 {
@@ -757,7 +787,11 @@ impl LoadedScenario {
         precompensator_rules.expect_precompensator()?;
         platform_rules.expect_platform()?;
         if scenario.task.kind() == TaskKind::Samples && samples.is_none() {
-            return Err(Error::invalid(&origin, "task.file", "the sampled path is missing"));
+            return Err(Error::invalid(
+                &origin,
+                "task.file",
+                "the sampled path is missing",
+            ));
         }
         let loaded = LoadedScenario {
             origin,
@@ -767,7 +801,12 @@ impl LoadedScenario {
             samples,
         };
         build_trajectory(&loaded.scenario.task, loaded.samples.as_ref(), &loaded.origin)?;
-        validate_reach(&Checker { origin: &loaded.origin }, &loaded)?;
+        validate_reach(
+            &Checker {
+                origin: &loaded.origin,
+            },
+            &loaded,
+        )?;
         Ok(loaded)
     }
 
@@ -795,7 +834,9 @@ impl LoadedScenario {
                 t.center_m = t.center_m.map(point);
                 t.start_angle_rad = Some(t.start_angle_rad.unwrap_or(0.0) + turn_rad);
             }
-            TaskKind::Waypoints => t.points_m = t.points_m.as_ref().map(|p| p.iter().map(|&x| point(x)).collect()),
+            TaskKind::Waypoints => {
+                t.points_m = t.points_m.as_ref().map(|p| p.iter().map(|&x| point(x)).collect())
+            }
             TaskKind::Samples => {}
         }
         moved.scenario.initial.heading_rad += turn_rad;
@@ -847,14 +888,22 @@ pub fn build_trajectory(task: &Task, samples: Option<&SampledPath>, origin: &Pat
                 "task.points_m"
             };
             Trajectory::Waypoints(
-                tr::Waypoints::new(&points, task.speed_mps.unwrap_or(1.0), task.corner_radius_m.unwrap_or(0.0))
-                    .map_err(|e| {
-                        Error::invalid(
-                            origin,
-                            if e.message.contains("equal") { "task.points_m".to_string() } else { corner_field.to_string() },
-                            format!("waypoint {} {:?}: {}", e.waypoint, points[e.waypoint], e.message),
-                        )
-                    })?,
+                tr::Waypoints::new(
+                    &points,
+                    task.speed_mps.unwrap_or(1.0),
+                    task.corner_radius_m.unwrap_or(0.0),
+                )
+                .map_err(|e| {
+                    Error::invalid(
+                        origin,
+                        if e.message.contains("equal") {
+                            "task.points_m".to_string()
+                        } else {
+                            corner_field.to_string()
+                        },
+                        format!("waypoint {} {:?}: {}", e.waypoint, points[e.waypoint], e.message),
+                    )
+                })?,
             )
         }
         TaskKind::Samples => Trajectory::Samples(
@@ -1057,10 +1106,15 @@ fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
     let kind = t.kind();
     for key in t.given() {
         if !kind.keys().contains(&key) {
-            let owner = [TaskKind::Line, TaskKind::Circle, TaskKind::Waypoints, TaskKind::Samples]
-                .into_iter()
-                .find(|k| k.keys().contains(&key))
-                .map_or("", TaskKind::name);
+            let owner = [
+                TaskKind::Line,
+                TaskKind::Circle,
+                TaskKind::Waypoints,
+                TaskKind::Samples,
+            ]
+            .into_iter()
+            .find(|k| k.keys().contains(&key))
+            .map_or("", TaskKind::name);
             return Err(c.err(
                 &format!("task.{key}"),
                 format!(
@@ -1088,7 +1142,12 @@ fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
             required("center_m", t.center_m.is_some())?;
             required("radius_m", t.radius_m.is_some())?;
             required("period_s", t.period_s.is_some())?;
-            c.within_each("task.center_m", &t.center_m.unwrap_or_default(), -WORLD_M, WORLD_M)?;
+            c.within_each(
+                "task.center_m",
+                &t.center_m.unwrap_or_default(),
+                -WORLD_M,
+                WORLD_M,
+            )?;
             let radius_m = t.radius_m.unwrap_or_default();
             c.positive("task.radius_m", radius_m)?;
             c.within("task.radius_m", radius_m, TINY, WORLD_M)?;
@@ -1104,7 +1163,12 @@ fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
             if turns * period_s.abs() > 1e7 {
                 return Err(c.err("task.turns", format!("{turns} turns last more than 10⁷ s")));
             }
-            c.within("task.start_angle_rad", t.start_angle_rad.unwrap_or(0.0), -100.0, 100.0)?;
+            c.within(
+                "task.start_angle_rad",
+                t.start_angle_rad.unwrap_or(0.0),
+                -100.0,
+                100.0,
+            )?;
         }
         TaskKind::Waypoints => {
             required("points_m", t.points_m.is_some())?;
@@ -1128,13 +1192,21 @@ fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
             let speed_mps = t.speed_mps.unwrap_or_default();
             c.positive("task.speed_mps", speed_mps)?;
             c.within("task.speed_mps", speed_mps, TINY, 1e3)?;
-            c.within("task.corner_radius_m", t.corner_radius_m.unwrap_or(0.0), 0.0, WORLD_M)?;
+            c.within(
+                "task.corner_radius_m",
+                t.corner_radius_m.unwrap_or(0.0),
+                0.0,
+                WORLD_M,
+            )?;
             let length_m: f64 = points
                 .windows(2)
                 .map(|w| crate::model::trajectory::norm_m(std::array::from_fn(|i| w[1][i] - w[0][i])))
                 .sum();
             if length_m / speed_mps > 1e7 {
-                return Err(c.err("task.speed_mps", "the path lasts more than 10⁷ s at this speed".into()));
+                return Err(c.err(
+                    "task.speed_mps",
+                    "the path lasts more than 10⁷ s at this speed".into(),
+                ));
             }
         }
         TaskKind::Samples => required("file", t.file.is_some())?,
@@ -1329,7 +1401,9 @@ fn check_feasible(loaded: &LoadedScenario) -> Result<()> {
     if !s.coordination.mode.has_network() {
         return Ok(());
     }
-    let c = Checker { origin: &loaded.origin };
+    let c = Checker {
+        origin: &loaded.origin,
+    };
     let trajectory = loaded.trajectory();
     let field = match s.task.kind() {
         TaskKind::Line => "task.move_duration_s",
@@ -1341,7 +1415,11 @@ fn check_feasible(loaded: &LoadedScenario) -> Result<()> {
     let (low_m, high_m) = trajectory.height_range_m();
     let (floor_m, ceiling_m) = (l1 - (l2 + l3), l1 + (l2 + l3));
     if low_m <= floor_m || high_m >= ceiling_m {
-        let (which, z) = if low_m <= floor_m { ("lowest", low_m) } else { ("highest", high_m) };
+        let (which, z) = if low_m <= floor_m {
+            ("lowest", low_m)
+        } else {
+            ("highest", high_m)
+        };
         return Err(c.err(
             field,
             format!(

@@ -979,7 +979,10 @@ fn turn_over_rad(trajectory: &Trajectory, t0_s: f64, t1_s: f64) -> f64 {
         previous = next;
     }
     if t1_s > end_s {
-        let rate = turn(direction(end_s - 2.0 * TURN_CHORD_S), direction(end_s - TURN_CHORD_S)) / TURN_CHORD_S;
+        let rate = turn(
+            direction(end_s - 2.0 * TURN_CHORD_S),
+            direction(end_s - TURN_CHORD_S),
+        ) / TURN_CHORD_S;
         turn_rad += rate * (t1_s - end_s);
     }
     turn_rad

@@ -22,7 +22,7 @@ fn regress_bin(args: &[&str], dir: &Path) -> Output {
 fn copy_suite(test: &str) -> PathBuf {
     let root = std::env::temp_dir().join(format!("mm-regress-{}-{test}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
-    for dir in ["scenarios", "rulebases", "golden"] {
+    for dir in ["scenarios", "rulebases", "golden", "paths"] {
         std::fs::create_dir_all(root.join(dir)).unwrap();
         for entry in std::fs::read_dir(fixtures().join(dir)).unwrap() {
             let path = entry.unwrap().path();
@@ -36,7 +36,7 @@ fn copy_suite(test: &str) -> PathBuf {
 fn the_shipped_suite_matches_its_golden_files() {
     let suite = Suite::discover(&fixtures().join("scenarios"), None).unwrap();
     let report = regress::run(&suite, &RunOptions::default());
-    assert_eq!(report.cases.len(), 9);
+    assert_eq!(report.cases.len(), 13);
     for c in &report.cases {
         assert_eq!(c.outcome, Outcome::Pass, "{}", regress::report_text(&report));
     }
@@ -49,6 +49,10 @@ fn the_shipped_suite_matches_its_golden_files() {
         "steepest-descent",
         "platform-only",
         "arm-only-step",
+        "circle",
+        "square",
+        "figure-eight",
+        "spiral",
     ] {
         assert!(names.contains(&needed), "{needed} missing from {names:?}");
     }
@@ -56,8 +60,9 @@ fn the_shipped_suite_matches_its_golden_files() {
         .unwrap()
         .map(|e| e.unwrap().metadata().unwrap().len())
         .sum();
-    // One message per controller step (format 3) made them 6.5 MB, from 4.7 MB.
-    assert!(total < 8_000_000, "golden files take {total} bytes");
+    // One message per controller step (format 3) made them 6.5 MB, from 4.7 MB; the four
+    // trajectory kinds (issue 20) 12.9 MB.
+    assert!(total < 14_000_000, "golden files take {total} bytes");
 }
 
 #[test]
@@ -147,7 +152,7 @@ fn a_missing_golden_file_is_an_error_naming_it() {
     );
     assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
     // The others still ran.
-    assert_eq!(stdout.matches("ok ").count(), 8, "{stdout}");
+    assert_eq!(stdout.matches("ok ").count(), 12, "{stdout}");
 }
 
 #[test]
@@ -231,7 +236,7 @@ fn shard_reports_written_by_the_command_merge_with_its_exit_status() {
         stdout.contains("first difference: /platform/flc/output"),
         "{stdout}"
     );
-    assert!(stdout.contains("(shards 0/2, 1/2 of a suite of 9)"), "{stdout}");
+    assert!(stdout.contains("(shards 0/2, 1/2 of a suite of 13)"), "{stdout}");
     let out = regress_bin(&["merge", &reports[0]], &root);
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);

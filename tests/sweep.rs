@@ -245,9 +245,10 @@ fn bad_sweep_files_are_refused_in_one_line_naming_the_place() {
     assert!(err.contains("6 runs") && err.contains("--max-runs 5"), "{err}");
 }
 
-/// Issue 10's and 28's claims, held in CI: every run of the shipped robustness grid (192 runs,
-/// with the end of a fast move), of the held-out grid (128 runs, never tuned against) and of the
-/// invariance grid (36 runs on the world's axes and origin) and its held-out set (72 runs)
+/// Issue 10's, 28's and 20's claims, held in CI: every run of the shipped robustness grid (192
+/// runs, with the end of a fast move), of the held-out grid (128 runs, never tuned against), of
+/// the invariance grid (36 runs on the world's axes and origin) and its held-out set (72 runs),
+/// and of the trajectory grid (128 runs: circle, square, figure-eight, spiral)
 /// meets its limits — after 2 s RMS ≤ 1 mm,
 /// max ≤ 5 mm, no saturated step; whole run ≤ 50 mm — and the limits are the ones the
 /// issue names.
@@ -259,6 +260,7 @@ fn every_run_of_the_shipped_grids_is_within_its_limits() {
         ("held-out.toml", 128),
         ("invariance.toml", 36),
         ("held-out-origin.toml", 72),
+        ("trajectories.toml", 128),
     ] {
         let sweep = mm::sweep::Sweep::load(&root.join("fixtures/sweeps").join(file), 10_000).unwrap();
         assert_eq!(sweep.len(), runs, "{file}");
@@ -284,5 +286,32 @@ fn every_run_of_the_shipped_grids_is_within_its_limits() {
         assert!(summary.runs.iter().all(|r| r.error.is_none()), "{file}");
         assert!(summary.violations.is_empty(), "{file}: {:?}", summary.violations);
         assert_eq!(summary.exit_code(), 0);
+    }
+}
+
+/// The held-out trajectories (issue 20, never tuned against) do not all meet issue 20's
+/// after-settle bounds (the README gives the worst cases and why); what holds for every one of
+/// its 80 runs is that it runs, keeps tracking (whole run within the 50 mm limit) and has
+/// every stop's error back under 1 mm by the run's end.
+#[test]
+fn every_held_out_trajectory_keeps_tracking() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let sweep =
+        mm::sweep::Sweep::load(&root.join("fixtures/sweeps/held-out-trajectories.toml"), 10_000).unwrap();
+    assert_eq!(sweep.len(), 80);
+    let summary = sweep
+        .run(&mm::sweep::SweepOptions {
+            out_dir: None,
+            threads: 2,
+            shard: None,
+            progress: false,
+        })
+        .unwrap();
+    for r in &summary.runs {
+        assert!(r.error.is_none(), "run {}: {:?}", r.index, r.error);
+        let whole = r.metrics["ee_error_whole_run.max_m"];
+        assert!(whole <= 0.05, "run {} {:?}: {whole} m", r.index, r.axes);
+        let last = r.metrics["ee_final_error_m"];
+        assert!(last <= 0.001, "run {} {:?}: ends {last} m off", r.index, r.axes);
     }
 }

@@ -94,7 +94,11 @@ fn waypoint_corners_are_arcs_tangent_to_both_segments() {
     let w = Waypoints::new(&points, speed, r).unwrap();
     // Each 90° corner trades 2 r of straight line for a quarter circle.
     let length = 0.5 + 2.0 + 2.0 + 2.0 + 1.5 - 4.0 * (2.0 * r - std::f64::consts::FRAC_PI_2 * r);
-    assert!((w.length_m() - length).abs() < 1e-12, "{} vs {length}", w.length_m());
+    assert!(
+        (w.length_m() - length).abs() < 1e-12,
+        "{} vs {length}",
+        w.length_m()
+    );
     let t = Trajectory::Waypoints(w);
     let end = t.end_s();
     // The velocity is continuous everywhere, and of constant magnitude.
@@ -132,7 +136,8 @@ fn corners_that_cannot_be_rounded_are_refused_with_the_numbers() {
 fn figure_eight(t: f64) -> [f64; 3] {
     let ramp_s = 2.0;
     let total_s = 20.0;
-    let ramp = |s: f64| s / 2.0 - ramp_s * (std::f64::consts::PI * s / ramp_s).sin() / (2.0 * std::f64::consts::PI);
+    let ramp =
+        |s: f64| s / 2.0 - ramp_s * (std::f64::consts::PI * s / ramp_s).sin() / (2.0 * std::f64::consts::PI);
     let cruise = total_s - ramp_s;
     let g = if t < ramp_s {
         ramp(t)
@@ -171,7 +176,10 @@ fn a_sampled_path_passes_through_its_rows_and_the_fixture_is_its_formula() {
     check_derivatives(&t, &[0.51, 3.333, 10.02, 17.7], 1e-5);
     // A cubic through 4 points of a cubic is that cubic: the spline of x = t³ (natural ends
     // differ, so only the interior agrees well) stays close.
-    let cubic = Samples::new(&[0.0, 1.0, 2.0, 3.0], &[[0.0; 3], [1.0, 0.0, 0.0], [8.0, 0.0, 0.0], [27.0, 0.0, 0.0]]);
+    let cubic = Samples::new(
+        &[0.0, 1.0, 2.0, 3.0],
+        &[[0.0; 3], [1.0, 0.0, 0.0], [8.0, 0.0, 0.0], [27.0, 0.0, 0.0]],
+    );
     let c = Trajectory::Samples(cubic);
     assert_eq!(c.position_m(2.0), [8.0, 0.0, 0.0]);
     assert_eq!(c.end_s(), 3.0);
@@ -193,9 +201,15 @@ fn the_shipped_trajectory_scenarios_start_the_tool_on_the_path_and_draw_it_whole
         );
         assert!(norm(sub(tool.into(), t.position_m(0.0))) < 1e-12, "{name}");
         let drawn = t.drawn_m();
-        assert!(drawn.len() > 2 && drawn.len() <= mm::model::trajectory::MAX_DRAWN_POINTS, "{name}");
+        assert!(
+            drawn.len() > 2 && drawn.len() <= mm::model::trajectory::MAX_DRAWN_POINTS,
+            "{name}"
+        );
         assert!(norm(sub(drawn[0], t.position_m(0.0))) < 1e-9, "{name}");
-        assert!(norm(sub(*drawn.last().unwrap(), t.position_m(t.end_s()))) < 1e-9, "{name}");
+        assert!(
+            norm(sub(*drawn.last().unwrap(), t.position_m(t.end_s()))) < 1e-9,
+            "{name}"
+        );
     }
 }
 
@@ -228,8 +242,16 @@ fn a_sampled_path_travels_inside_its_recording() {
     std::fs::remove_file(dir.join("path.csv")).unwrap();
     let embedded = mm::read::load_embedded(std::fs::File::open(&out).unwrap(), &out).unwrap();
     assert_eq!(embedded.samples.as_ref().unwrap().text, csv);
-    let o = Command::new(env!("CARGO_BIN_EXE_mm-replay")).arg(&out).output().unwrap();
-    assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(env!("CARGO_BIN_EXE_mm-replay"))
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// Exit 2, one line on stderr that starts with `file:line:` and names `field`, and no
@@ -316,17 +338,47 @@ fn bad_sampled_paths_are_one_line_naming_the_csv_line_and_column() {
     let header = "t_s,x_m,y_m,z_m\n";
     let rows = "0.0,1,1,0.3\n1.0,1.1,1,0.3\n2.0,1.2,1,0.3\n3.0,1.3,1,0.3\n";
     for (test, csv, want) in [
-        ("not-increasing", format!("{header}0.0,1,1,0.3\n1.0,1.1,1,0.3\n1.0,1.2,1,0.3\n3.0,1.3,1,0.3\n"), vec!["p.csv:4:1:", "t_s", "does not increase"]),
-        ("non-finite", format!("{header}0.0,1,1,0.3\n1.0,NaN,1,0.3\n2.0,1.2,1,0.3\n3.0,1.3,1,0.3\n"), vec!["p.csv:3:", "x_m", "finite"]),
-        ("missing-column", "t_s,x_m,y_m\n0,1,1\n".to_string(), vec!["p.csv:1:", "no column `z_m`"]),
-        ("three-rows", format!("{header}0.0,1,1,0.3\n1.0,1.1,1,0.3\n2.0,1.2,1,0.3\n"), vec!["p.csv:1:", "at least 4"]),
-        ("not-a-number", format!("{header}{rows}4.0,x,1,0.3\n"), vec!["p.csv:6:", "x_m", "not a number"]),
+        (
+            "not-increasing",
+            format!("{header}0.0,1,1,0.3\n1.0,1.1,1,0.3\n1.0,1.2,1,0.3\n3.0,1.3,1,0.3\n"),
+            vec!["p.csv:4:1:", "t_s", "does not increase"],
+        ),
+        (
+            "non-finite",
+            format!("{header}0.0,1,1,0.3\n1.0,NaN,1,0.3\n2.0,1.2,1,0.3\n3.0,1.3,1,0.3\n"),
+            vec!["p.csv:3:", "x_m", "finite"],
+        ),
+        (
+            "missing-column",
+            "t_s,x_m,y_m\n0,1,1\n".to_string(),
+            vec!["p.csv:1:", "no column `z_m`"],
+        ),
+        (
+            "three-rows",
+            format!("{header}0.0,1,1,0.3\n1.0,1.1,1,0.3\n2.0,1.2,1,0.3\n"),
+            vec!["p.csv:1:", "at least 4"],
+        ),
+        (
+            "not-a-number",
+            format!("{header}{rows}4.0,x,1,0.3\n"),
+            vec!["p.csv:6:", "x_m", "not a number"],
+        ),
     ] {
         assert_refused(scenario, Some(("p.csv", &csv)), &want, test);
     }
     // Over the 16 MiB text cap.
     let big = format!("{header}{}", "0.0,1,1,0.3\n".repeat((16 << 20) / 12 + 1));
-    assert_refused(scenario, Some(("p.csv", &big)), &["p.csv", "16777216 bytes"], "too-big");
+    assert_refused(
+        scenario,
+        Some(("p.csv", &big)),
+        &["p.csv", "16777216 bytes"],
+        "too-big",
+    );
     // A missing file names the scenario's field.
-    assert_refused(scenario, None, &["s.toml:3:", "task.file", "cannot read sampled path"], "missing-file");
+    assert_refused(
+        scenario,
+        None,
+        &["s.toml:3:", "task.file", "cannot read sampled path"],
+        "missing-file",
+    );
 }

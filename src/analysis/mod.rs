@@ -321,7 +321,13 @@ impl RuleFiring {
 pub fn metrics(r: &Recording) -> Metrics {
     let loaded = &r.loaded;
     let mut need = Needs::default();
-    let mut m = Metrics::empty(&r.path, loaded, r.tool_m.len() as u64, r.arm_period_s, &r.integrity);
+    let mut m = Metrics::empty(
+        &r.path,
+        loaded,
+        r.tool_m.len() as u64,
+        r.arm_period_s,
+        &r.integrity,
+    );
 
     end_effector_metrics(r, &mut need, &mut m);
     joint_metrics(r, &mut need, &mut m);
@@ -378,7 +384,7 @@ impl Metrics {
             ee_error_max_m: None,
             ee_error_whole_run: None,
             ee_error_after_settle: None,
-            move_end_s: move_end_s,
+            move_end_s,
             ee_error_after_move_end: None,
             joint_error_rms_rad: None,
             joint_error_max_rad: None,

@@ -239,7 +239,9 @@ impl Waypoints {
             if c_half < 1e-9 {
                 return Err(CornerError {
                     waypoint: k,
-                    message: "the path reverses there; a reversal cannot be rounded (add a waypoint beside it)".into(),
+                    message:
+                        "the path reverses there; a reversal cannot be rounded (add a waypoint beside it)"
+                            .into(),
                 });
             }
             let tangent_m = corner_radius_m * s_half / c_half;
@@ -305,7 +307,10 @@ impl Waypoints {
     /// The piece holding arc length `s` (the earlier one at a boundary), and where it starts.
     #[inline]
     fn piece_at(&self, s_m: f64) -> (usize, f64) {
-        let k = self.ends_m.partition_point(|&end| end < s_m).min(self.pieces.len() - 1);
+        let k = self
+            .ends_m
+            .partition_point(|&end| end < s_m)
+            .min(self.pieces.len() - 1);
         (k, if k == 0 { 0.0 } else { self.ends_m[k - 1] })
     }
 
@@ -315,7 +320,9 @@ impl Waypoints {
         let (k, start_m) = self.piece_at(s_m);
         let along_m = s_m - start_m;
         match self.pieces[k] {
-            Piece::Segment { from_m, direction } => (from_m + direction * along_m, direction, Vector3::zeros()),
+            Piece::Segment { from_m, direction } => {
+                (from_m + direction * along_m, direction, Vector3::zeros())
+            }
             Piece::Arc {
                 center_m,
                 radius_m,
@@ -412,7 +419,11 @@ impl Samples {
     #[inline]
     fn interval(&self, t_s: f64) -> (usize, f64) {
         let t = t_s.clamp(0.0, self.end_s());
-        let k = self.times_s.partition_point(|&x| x <= t).clamp(1, self.times_s.len() - 1) - 1;
+        let k = self
+            .times_s
+            .partition_point(|&x| x <= t)
+            .clamp(1, self.times_s.len() - 1)
+            - 1;
         (k, t - self.times_s[k])
     }
 
@@ -593,10 +604,14 @@ impl Trajectory {
             Trajectory::Samples(s) => {
                 let end_s = s.end_s();
                 let n = (s.times_s.len() * 8).min(1 << 16);
-                (0..=n).map(|k| self.position_m(end_s * k as f64 / n as f64)[2]).collect()
+                (0..=n)
+                    .map(|k| self.position_m(end_s * k as f64 / n as f64)[2])
+                    .collect()
             }
         };
-        z.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)))
+        z.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        })
     }
 }
 

@@ -251,7 +251,7 @@ pub fn run(suite: &Suite, options: &RunOptions) -> SuiteReport {
 }
 
 /// Records a scenario into memory, as `mm-record --scenario` would write it but with the
-/// origins stored in the file (scenario and rule-base paths) made relative to `root`, so that
+/// origins stored in the file (scenario, rule-base and sampled-path paths) made relative to `root`, so that
 /// the bytes do not depend on where the suite is checked out or run from.
 pub fn record_scenario(path: &Path, root: &Path) -> Result<(Vec<u8>, u64)> {
     let mut loaded = LoadedScenario::load(path, &RuleOverrides::default())?;
@@ -262,6 +262,9 @@ pub fn record_scenario(path: &Path, root: &Path) -> Result<(Vec<u8>, u64)> {
     }
     if loaded.scenario.platform_controller.rules.is_some() {
         loaded.platform_rules.origin = portable(&loaded.platform_rules.origin, root);
+    }
+    if let Some(samples) = &mut loaded.samples {
+        samples.origin = portable(&samples.origin, root);
     }
     let mut out = Cursor::new(Vec::new());
     let (_, messages) = crate::record::record_to(&loaded, &mut out, None).map_err(|e| e.at(path))?;
