@@ -136,7 +136,7 @@ impl TaskKind {
 /// that a key of another kind can be named with its line ([`validate`]); the trajectory
 /// itself is [`crate::model::Trajectory`], built from a validated table. A table without
 /// `kind` is the §7 line and serialises exactly as it always has (recordings keep their bytes).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Task {
     /// The trajectory's kind; `None` is a line.
@@ -186,6 +186,45 @@ pub const DEFAULT_START_M: [f64; 3] = [1.0, 1.0, 0.2];
 pub const DEFAULT_GOAL_M: [f64; 3] = [5.0, 5.0, 0.5];
 /// The §7 task's duration.
 pub const DEFAULT_MOVE_DURATION_S: f64 = 20.0;
+
+/// Two tables are the same task when they are with every default written out: a line that
+/// names P1 is the line that leaves it to the default.
+impl PartialEq for Task {
+    fn eq(&self, other: &Task) -> bool {
+        let (a, b) = (self.written_out(), other.written_out());
+        (
+            a.kind(),
+            a.start_m,
+            a.goal_m,
+            a.move_duration_s,
+            a.center_m,
+            a.radius_m,
+            a.period_s,
+        ) == (
+            b.kind(),
+            b.start_m,
+            b.goal_m,
+            b.move_duration_s,
+            b.center_m,
+            b.radius_m,
+            b.period_s,
+        ) && (
+            a.turns,
+            a.start_angle_rad,
+            &a.points_m,
+            a.speed_mps,
+            a.corner_radius_m,
+            &a.file,
+        ) == (
+            b.turns,
+            b.start_angle_rad,
+            &b.points_m,
+            b.speed_mps,
+            b.corner_radius_m,
+            &b.file,
+        )
+    }
+}
 
 impl Task {
     /// A straight line P1 → P2 in `move_duration_s`.
@@ -1398,7 +1437,9 @@ fn validate_reach(c: &Checker, loaded: &LoadedScenario) -> Result<()> {
 /// follow, so the arm takes them) runs. Modes without the network do not track the task.
 fn check_feasible(loaded: &LoadedScenario) -> Result<()> {
     let s = &loaded.scenario;
-    if !s.coordination.mode.has_network() {
+    // The line keeps its behaviour (issue 20: "today's task, unchanged"): one too fast to
+    // follow runs and is reported as not tracking (exit 1), as it always was.
+    if !s.coordination.mode.has_network() || s.task.kind() == TaskKind::Line {
         return Ok(());
     }
     let c = Checker {

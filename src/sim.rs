@@ -856,9 +856,10 @@ impl Simulation {
         };
         observer.plant(&self.sample());
         let [l1, l2, l3] = self.scenario.arm.link_lengths_m;
-        let margin = |q: &Vector3<f64>, time_nanos: u64| {
-            let (reach_m, height_m) = arm_reach_and_height_m(&[l1, l2, l3], q);
-            let d = crate::math::hypot(reach_m, height_m - l1);
+        // The shoulder sits l1 above B: d = |tool − (B, l1)|, from what each step has anyway.
+        let margin = |tool_m: &Vector3<f64>, (b_x, b_y): (f64, f64), time_nanos: u64| {
+            let (dx, dy, dz) = (tool_m[0] - b_x, tool_m[1] - b_y, tool_m[2] - l1);
+            let d = crate::math::sqrt(dx * dx + dy * dy + dz * dz);
             let (out_m, in_m) = (l2 + l3 - d, d - (l2 - l3).abs());
             ReachMargin {
                 time_nanos,
@@ -867,7 +868,11 @@ impl Simulation {
                 stretched: out_m <= in_m,
             }
         };
-        summary.closest_reach = margin(&self.arm.q_rad, 0);
+        summary.closest_reach = margin(
+            &self.tool_world_m(),
+            self.platform_params.control_point_m(&self.platform),
+            0,
+        );
         let dt_s = Self::seconds(self.scenario.timing.arm_period_nanos);
         let mut previous_b = self.platform_params.control_point_m(&self.platform);
         while self.tick < total {
@@ -895,10 +900,7 @@ impl Simulation {
             }
             let error = sample.tool_world_m - sample.desired_tool_world_m;
             summary.whole_run.add(&error);
-            let reach = margin(&sample.arm.q_rad, sample.time_nanos);
-            if reach.margin_m < summary.closest_reach.margin_m {
-                summary.closest_reach = reach;
-            }
+
             let settled = Self::seconds(sample.time_nanos) >= settle_s;
             if settled {
                 summary.after_settle.add(&error);
@@ -928,6 +930,10 @@ impl Simulation {
                 summary.arm_q_max_rad[i] = summary.arm_q_max_rad[i].max(sample.arm.q_rad[i]);
             }
             let b = self.platform_params.control_point_m(&self.platform);
+            let reach = margin(&sample.tool_world_m, b, sample.time_nanos);
+            if reach.margin_m < summary.closest_reach.margin_m {
+                summary.closest_reach = reach;
+            }
             summary.platform_path_length_m += crate::math::hypot(b.0 - previous_b.0, b.1 - previous_b.1);
             previous_b = b;
         }

@@ -75,7 +75,7 @@ fn nan_in_a_scenario_names_the_field() {
     assert_eq!(
         line,
         format!(
-            "mm-record: {}: arm.link_masses_kg[1]: must be a finite number, got NaN",
+            "mm-record: {}:2:1: arm.link_masses_kg[1]: must be a finite number, got NaN",
             path.display()
         )
     );
@@ -88,7 +88,7 @@ fn negative_length_names_the_field() {
     assert_eq!(
         line,
         format!(
-            "mm-record: {}: arm.link_lengths_m[1]: must be between 0.001 and 100, got -0.4",
+            "mm-record: {}:2:1: arm.link_lengths_m[1]: must be between 0.001 and 100, got -0.4",
             path.display()
         )
     );
@@ -117,7 +117,7 @@ fn missing_rule_base_file_names_the_scenario_field_and_the_file() {
     let missing = path.parent().unwrap().join("nowhere.fcl");
     assert!(
         line.starts_with(&format!(
-            "mm-record: {}: precompensator.rules: cannot read rule base {}:",
+            "mm-record: {}:2:1: precompensator.rules: cannot read rule base {}:",
             path.display(),
             missing.display()
         )),
@@ -351,7 +351,7 @@ fn a_tracking_limit_that_is_not_positive_and_finite_is_refused_with_its_range() 
         let line = assert_bad_input(&out);
         assert!(
             line.starts_with(&format!(
-                "mm-record: {}: metrics.max_error_after_settle_m: must be positive, finite and at most 1000 (metres), got",
+                "mm-record: {}:2:1: metrics.max_error_after_settle_m: must be positive, finite and at most 1000 (metres), got",
                 path.display()
             )),
             "{line}"
