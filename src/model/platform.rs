@@ -61,14 +61,6 @@ pub struct WheelSpeeds {
 }
 
 impl WheelSpeeds {
-    /// Both wheels at `factor` times their speed: the same path, followed faster or slower.
-    pub fn scaled(&self, factor: f64) -> WheelSpeeds {
-        WheelSpeeds {
-            right_rad_per_s: self.right_rad_per_s * factor,
-            left_rad_per_s: self.left_rad_per_s * factor,
-        }
-    }
-
     /// The forward speed at `factor` times, the turning rate as it is: the platform drives
     /// ahead on a faster clock without spinning faster under the arm.
     pub fn with_forward_scaled(&self, factor: f64) -> WheelSpeeds {
