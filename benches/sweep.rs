@@ -27,6 +27,7 @@ fn grid(c: &mut Criterion) {
                 threads,
                 shard: None,
                 progress: false,
+                stop: None,
             };
             b.iter(|| black_box(sweep.run(&options).unwrap()))
         });
@@ -38,6 +39,7 @@ fn grid(c: &mut Criterion) {
             threads: 2,
             shard: None,
             progress: false,
+            stop: None,
         };
         b.iter(|| black_box(sweep.run(&options).unwrap()))
     });

@@ -78,11 +78,35 @@ pub fn parse_args<A: clap::Parser>(tool: &str) -> std::result::Result<A, ExitCod
 }
 
 /// The exit code of a failed run: 0 (and nothing said) when standard output was closed by
-/// its reader, otherwise the error on one line of standard error as `tool: error` and 2.
+/// its reader, otherwise the error on one line of standard error as `tool: error` and 2
+/// ([`EXIT_INTERRUPTED`] for [`Error::Interrupted`]).
 pub fn failure(tool: &str, error: &(dyn std::error::Error + 'static)) -> ExitCode {
-    if matches!(error.downcast_ref::<Error>(), Some(Error::StdoutClosed)) {
-        return ExitCode::SUCCESS;
-    }
+    let code = match error.downcast_ref::<Error>() {
+        Some(Error::StdoutClosed) => return ExitCode::SUCCESS,
+        Some(Error::Interrupted { .. }) => EXIT_INTERRUPTED,
+        _ => 2,
+    };
     let _ = writeln!(std::io::stderr(), "{tool}: {error}");
-    ExitCode::from(2)
+    ExitCode::from(code)
+}
+
+/// The exit code of a run that an interrupt or termination signal ended before its end
+/// without a result to show (an `mm-sweep` writes no summary then): 128 + SIGINT's 2, as a
+/// shell reports a command its Ctrl-C ended.
+pub const EXIT_INTERRUPTED: u8 = 130;
+
+/// A flag that Ctrl-C, SIGTERM and SIGHUP set, so a long tool finishes what it writes and
+/// stops (README, "Interrupting a run"). A second signal ends the process at once (exit
+/// [`EXIT_INTERRUPTED`]): the way out when finishing takes too long. Installed once per
+/// process; a failure to install leaves the default (the process ends at the signal).
+pub fn stop_on_signal() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    let _ = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::Relaxed) {
+            std::process::exit(i32::from(EXIT_INTERRUPTED));
+        }
+    });
+    stop
 }

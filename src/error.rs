@@ -47,6 +47,14 @@ pub enum Error {
     /// ([`crate::cli::failure`]).
     #[error("standard output was closed")]
     StdoutClosed,
+
+    /// An interrupt or termination signal ended a job before it had a result to write; what
+    /// it says is what was kept (exit [`crate::cli::EXIT_INTERRUPTED`]).
+    #[error("interrupted: {kept}")]
+    Interrupted {
+        /// What was finished and kept, and what was not written.
+        kept: String,
+    },
 }
 
 impl Error {
@@ -139,6 +147,30 @@ pub fn read_text(path: &std::path::Path) -> Result<String> {
             column,
             message: "not valid UTF-8".into(),
         }
+    })
+}
+
+/// [`read_text`] of a file that `field` of `referrer` names (a scenario's rule base, an
+/// evolve config's scenario): a file that cannot be read is the referrer's error at that
+/// field, so the message leads to the line that pointed there
+/// (`s.toml:23:9: precompensator.rules: rule base /dev/zero is not a regular file …`). What is wrong
+/// inside a file that was read (its UTF-8) is that file's, with its own line.
+pub fn read_referenced(
+    path: &std::path::Path,
+    referrer: &std::path::Path,
+    field: &str,
+    what: &str,
+) -> Result<String> {
+    read_text(path).map_err(|e| match e {
+        Error::Io { source, .. } => Error::invalid(
+            referrer,
+            field,
+            format!("cannot read {what} {}: {source}", path.display()),
+        ),
+        Error::Invalid { path: p, message, .. } if p == path => {
+            Error::invalid(referrer, field, format!("{what} {} {message}", p.display()))
+        }
+        e => e,
     })
 }
 

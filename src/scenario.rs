@@ -719,7 +719,12 @@ impl LoadedScenario {
     /// Reads, parses and validates a scenario file, then loads its rule bases (paths in the
     /// file are relative to it; overrides relative to the working directory).
     pub fn load(path: &Path, overrides: &RuleOverrides) -> Result<Self> {
-        let text = crate::error::read_text(path)?;
+        Self::load_text(path, crate::error::read_text(path)?, overrides)
+    }
+
+    /// [`LoadedScenario::load`] of a scenario file's text, read by the caller (which names
+    /// the file that pointed to it when it cannot be read).
+    pub fn load_text(path: &Path, text: String, overrides: &RuleOverrides) -> Result<Self> {
         let scenario = parse_scenario(&text, path)?;
         Self::from_scenario(scenario, path.to_path_buf(), path.parent(), overrides)
             .map_err(|e| at_line(e, path, &text))
@@ -749,15 +754,8 @@ impl LoadedScenario {
                         Some(dir) if p.is_relative() => dir.join(p),
                         _ => p.clone(),
                     };
-                    match crate::error::read_text(&resolved) {
-                        Ok(text) => RuleBase::parse(text, resolved),
-                        Err(Error::Io { source, .. }) => Err(Error::invalid(
-                            &origin,
-                            field,
-                            format!("cannot read rule base {}: {source}", resolved.display()),
-                        )),
-                        Err(e) => Err(e),
-                    }
+                    let text = crate::error::read_referenced(&resolved, &origin, field, "rule base")?;
+                    RuleBase::parse(text, resolved)
                 }
             }
         };
@@ -781,17 +779,8 @@ impl LoadedScenario {
                     Some(dir) if p.is_relative() => dir.join(p),
                     _ => p.clone(),
                 };
-                match crate::error::read_text(&resolved) {
-                    Ok(text) => Some(SampledPath::parse(text, resolved)?),
-                    Err(Error::Io { source, .. }) => {
-                        return Err(Error::invalid(
-                            &origin,
-                            "task.file",
-                            format!("cannot read sampled path {}: {source}", resolved.display()),
-                        ))
-                    }
-                    Err(e) => return Err(e),
-                }
+                let text = crate::error::read_referenced(&resolved, &origin, "task.file", "sampled path")?;
+                Some(SampledPath::parse(text, resolved)?)
             }
             _ => None,
         };
@@ -1291,10 +1280,12 @@ fn validate_plant(c: &Checker, s: &Scenario) -> Result<()> {
     let p = &s.platform;
     c.within("platform.wheel_radius_m", p.wheel_radius_m, 1e-3, 10.0)?;
     c.within("platform.half_track_m", p.half_track_m, 1e-3, 100.0)?;
+    // B must lie off the axle: steering it divides by d (its sideways motion is ω d), so
+    // d = 0 made the run NaN at its first step. 1 mm, like the other lengths here.
     c.within(
         "platform.control_point_offset_m",
         p.control_point_offset_m,
-        0.0,
+        1e-3,
         100.0,
     )?;
     c.within(

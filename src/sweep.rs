@@ -12,7 +12,8 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
@@ -113,6 +114,10 @@ pub struct SweepOptions {
     pub shard: Option<Shard>,
     /// Print progress to stderr.
     pub progress: bool,
+    /// Set (Ctrl-C, SIGTERM): runs under way stop at their next step and are dropped, no
+    /// more start, and [`Sweep::run`] is [`Error::Interrupted`]; every recording already
+    /// written is whole.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// One run's axis values and metrics.
@@ -203,7 +208,8 @@ impl Sweep {
         let (base, base_dir) = match &file.base {
             Some(b) => {
                 let b = resolve(b);
-                let base_text = crate::error::read_text(&b)?;
+                let base_text = crate::error::read_referenced(&b, path, "base", "scenario")
+                    .map_err(|e| crate::scenario::at_line(e, path, &text))?;
                 (
                     crate::scenario::parse_scenario(&base_text, &b)?,
                     b.parent().map(Path::to_path_buf),
@@ -382,7 +388,7 @@ impl Sweep {
         // depend on the task's kind.
         let start_m = loaded.trajectory().position_m(0.0);
         loaded.scenario.task = crate::scenario::Task::line(start_m, start_m, 0.005);
-        let metrics = metrics_of(&loaded, &self.path, false)?.0;
+        let metrics = metrics_of(&loaded, &self.path, false, None)?.0;
         for key in self.limits.keys() {
             if !metrics.contains_key(key) {
                 let known: Vec<&str> = metrics.keys().map(String::as_str).take(12).collect();
@@ -409,17 +415,36 @@ impl Sweep {
             std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         }
         let done = AtomicUsize::new(0);
+        let stopped = || options.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
         let runs = crate::parallel::map(&indices, options.threads, |&index| {
-            let result = self.run_one(index, options);
+            if stopped() {
+                return None;
+            }
+            let result = self.run_one(index, options)?;
             let finished = done.fetch_add(1, Ordering::Relaxed) + 1;
             if options.progress {
                 progress(finished, indices.len());
             }
-            result
+            Some(result)
         });
         if options.progress {
             eprintln!();
         }
+        // A summary of part of the grid would read as the whole sweep's (or a shard's, to
+        // `merge`): none is made.
+        let Some(runs) = runs.into_iter().collect::<Option<Vec<_>>>() else {
+            let finished = done.load(Ordering::Relaxed);
+            let files = match &options.out_dir {
+                Some(dir) => format!("; the {finished} recordings in {} are whole", dir.display()),
+                None => String::new(),
+            };
+            return Err(Error::Interrupted {
+                kept: format!(
+                    "{finished} of {} runs finished, no summary was written{files}",
+                    indices.len()
+                ),
+            });
+        };
         Ok(summarise(
             self.path.clone(),
             self.len(),
@@ -429,7 +454,8 @@ impl Sweep {
         ))
     }
 
-    fn run_one(&self, index: usize, options: &SweepOptions) -> RunResult {
+    /// `None` when the sweep was stopped during the run (nothing is written for it).
+    fn run_one(&self, index: usize, options: &SweepOptions) -> Option<RunResult> {
         let mut result = RunResult {
             index,
             axes: self.labels(index),
@@ -438,7 +464,12 @@ impl Sweep {
             error: None,
         };
         let outcome = self.scenario(index).and_then(|loaded| {
-            let (metrics, bytes) = metrics_of(&loaded, &self.path, options.out_dir.is_some())?;
+            let (metrics, bytes) = metrics_of(
+                &loaded,
+                &self.path,
+                options.out_dir.is_some(),
+                options.stop.clone(),
+            )?;
             result.metrics = metrics;
             if let Some(dir) = &options.out_dir {
                 let target = dir.join(format!("run-{index:04}.mcap"));
@@ -446,10 +477,12 @@ impl Sweep {
             }
             Ok(())
         });
-        if let Err(e) = outcome {
-            result.error = Some(e.to_string());
+        match outcome {
+            Err(Error::Interrupted { .. }) => return None,
+            Err(e) => result.error = Some(e.to_string()),
+            Ok(()) => {}
         }
-        result
+        Some(result)
     }
 }
 
@@ -502,11 +535,17 @@ fn metrics_of(
     loaded: &LoadedScenario,
     sweep: &Path,
     compress: bool,
+    stop: Option<Arc<AtomicBool>>,
 ) -> Result<(BTreeMap<String, f64>, Vec<u8>)> {
     let mut out = std::io::Cursor::new(Vec::new());
     let origin = PathBuf::from(format!("{}:{}", sweep.display(), loaded.scenario.name));
     let (summary, _) =
-        crate::record::record_inline_to(loaded, &mut out, compress).map_err(|e| e.at(&origin))?;
+        crate::record::record_inline_to(loaded, &mut out, compress, stop).map_err(|e| e.at(&origin))?;
+    if summary.stopped_early {
+        return Err(Error::Interrupted {
+            kept: format!("{} stopped at step {}", origin.display(), summary.arm_steps),
+        });
+    }
     if let Some(e) = summary.non_finite_error(&origin) {
         return Err(e);
     }

@@ -492,6 +492,7 @@ fn a_sweep_test_set_scores_what_the_sweep_measures() {
         threads: 2,
         shard: None,
         progress: false,
+        stop: None,
     };
     let measured = |file: &Path| -> Vec<f64> {
         Sweep::load(file, 100)

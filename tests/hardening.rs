@@ -2,6 +2,8 @@
 //! concurrent writers, names that escape the directory, a closed stdout, one output named
 //! twice, a rule base of the wrong shape, values that pass as numbers but not as physics.
 
+mod common;
+
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -202,8 +204,13 @@ fn replay_refuses_a_rule_base_of_the_wrong_shape_as_record_does() {
     assert_eq!(tail(&replay), tail(&record));
 }
 
+/// Issue 21, item 3: a replay of part of a file (`--from-step`) never reads as a
+/// verification of all of it: verdict `window_verified`, exit 4, and the steps it covered
+/// named, also past the end (it starts at the last snapshot), over a tampered output before
+/// the window and over a malformed step-0 snapshot (which the whole replay refuses).
 #[test]
-fn from_step_past_the_end_starts_at_the_last_snapshot() {
+fn a_replay_from_a_step_is_a_window_verified_never_a_whole_verification() {
+    use prost::Message;
     let dir = scratch("from-step");
     let scenario = dir.join("s.toml");
     std::fs::write(
@@ -221,23 +228,89 @@ fn from_step_past_the_end_starts_at_the_last_snapshot() {
         .unwrap()
         .status
         .success());
-    let o = bin("mm-replay")
-        .arg(&run)
-        .arg("--from-step")
-        .arg("5000")
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&o.stdout);
-    assert_eq!(
-        o.status.code(),
-        Some(0),
-        "{text}{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let replay = |file: &Path, from: Option<&str>| {
+        let mut c = bin("mm-replay");
+        c.arg(file);
+        if let Some(step) = from {
+            c.arg("--from-step").arg(step);
+        }
+        let o = c.output().unwrap();
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(!text.contains("panicked"), "{text}");
+        (o.status.code(), text)
+    };
+    let window = "window verified: steps 1000 to 1200 of 1200 recomputed bit for bit; the 1000 steps before it were not checked";
+    let (code, text) = replay(&run, Some("5000"));
+    assert_eq!(code, Some(4), "{text}");
     assert!(
         text.contains("started from the state snapshot at step 1000"),
         "{text}"
     );
+    assert!(text.contains(window), "{text}");
+    assert!(!text.contains("all recomputed outputs equal"), "{text}");
+    let (code, json) = {
+        let o = bin("mm-replay")
+            .arg(&run)
+            .args(["--from-step", "1000", "--json"])
+            .output()
+            .unwrap();
+        (o.status.code(), String::from_utf8_lossy(&o.stdout).into_owned())
+    };
+    assert_eq!(code, Some(4), "{json}");
+    assert!(json.contains("\"verdict\": \"window_verified\""), "{json}");
+    // The whole file still verifies with 0.
+    assert_eq!(replay(&run, None).0, Some(0));
+
+    let bytes = std::fs::read(&run).unwrap();
+    type Change<'c> = &'c dyn Fn(&str, &[u8]) -> Option<Vec<u8>>;
+    let edit = |name: &str, change: Change<'_>| {
+        let out = common::rewrite_messages(&bytes, mcap::WriteOptions::new(), &mut |messages| {
+            for m in messages.iter_mut() {
+                if let Some(data) = change(&m.channel.topic, &m.data) {
+                    m.data = data.into();
+                }
+            }
+        });
+        let path = dir.join(name);
+        std::fs::write(&path, out).unwrap();
+        path
+    };
+    // A PID torque changed at step 600, before the window.
+    let tampered = edit("tampered.mcap", &|topic, data| {
+        (topic == mm::format::names::PID_OUTPUT).then(|| {
+            let mut m = mm::wire::PidOutput::decode(data).unwrap();
+            if m.first_step <= 600 && 600 < m.first_step + u64::from(m.steps) {
+                let k = (600 - m.first_step) as usize;
+                m.torque_nm[3 * k] += 1e-3;
+            }
+            m.encode_to_vec()
+        })
+    });
+    let (code, text) = replay(&tampered, None);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("step 600"), "{text}");
+    let (code, text) = replay(&tampered, Some("5000"));
+    assert_eq!(code, Some(4), "{text}");
+    assert!(text.contains(window), "{text}");
+    // The step-0 snapshot's arrays cut short.
+    let malformed = edit("malformed.mcap", &|topic, data| {
+        (topic == mm::format::names::SNAPSHOT).then(|| {
+            let mut m = mm::wire::Snapshot::decode(data).unwrap();
+            if m.step == 0 {
+                m.arm_q_rad.truncate(1);
+            }
+            m.encode_to_vec()
+        })
+    });
+    let (code, text) = replay(&malformed, None);
+    assert_eq!(code, Some(2), "{text}");
+    let (code, text) = replay(&malformed, Some("5000"));
+    assert_eq!(code, Some(4), "{text}");
+    assert!(text.contains(window), "{text}");
 }
 
 #[test]
@@ -249,6 +322,10 @@ fn numbers_that_parse_but_are_not_physics_are_refused_by_name() {
         ("platform", "half_track_m", "1e308"),
         ("platform", "wheel_radius_m", "5e-324"),
         ("arm", "link_masses_kg", "[1e308, 1.0, 1.0]"),
+        // Issue 21, item 4: B on the axle (the steering divides by d) or next to it.
+        ("platform", "control_point_offset_m", "0.0"),
+        ("platform", "control_point_offset_m", "-0.0"),
+        ("platform", "control_point_offset_m", "5e-324"),
     ] {
         let scenario = dir.join("s.toml");
         std::fs::write(&scenario, format!("[{section}]\n{key} = {value}\n")).unwrap();
@@ -264,6 +341,7 @@ fn numbers_that_parse_but_are_not_physics_are_refused_by_name() {
             err.contains(&format!("{section}.{key}")) && err.contains("must be between"),
             "{err}"
         );
+        assert!(!dir.join("x.mcap").exists());
     }
     let scenario = dir.join("s.toml");
     std::fs::write(&scenario, "[task]\ngoal_m = [1e308, 0.0, 0.5]\n").unwrap();
@@ -503,4 +581,197 @@ fn export_refuses_bad_arguments_in_one_line_and_keeps_an_existing_out() {
     );
     assert!(err.contains("kept.fll") && err.contains("--force"), "{err}");
     assert_eq!(std::fs::read_to_string(&out).unwrap(), "mine");
+}
+
+/// Runs `command`, failing the test if it has not ended after `limit` (a hang guard, far above
+/// the seconds the issue asks for; the measured times are in the closing note). Its output is
+/// read as it comes, so a full pipe cannot stall it.
+fn within(mut command: Command, limit: std::time::Duration) -> Output {
+    let child = command
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let id = child.id();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || tx.send(child.wait_with_output().unwrap()));
+    match rx.recv_timeout(limit) {
+        Ok(output) => output,
+        Err(_) => {
+            let _ = Command::new("kill").arg("-KILL").arg(id.to_string()).status();
+            panic!("still running after {limit:?}: {command:?}");
+        }
+    }
+}
+
+/// Issue 21, item 2: every number an FCL holds is bounded however it is written (a
+/// singleton, a shape's parameter), and `surface`/`export` end on the largest rule base that is
+/// accepted: 128 + 128 input terms, all 16 384 rules, singletons at ±1e9.
+#[test]
+fn every_number_of_a_rule_base_is_bounded_and_surface_and_export_end() {
+    let dir = scratch("fcl-bounds");
+    let text = std::fs::read_to_string(fixtures().join("rulebases/platform.fcl")).unwrap();
+    let line_of = |t: &str, what: &str| t[..t.find(what).unwrap()].matches('\n').count() + 1;
+    for (what, with) in [
+        ("TERM NB := -90.0;", "TERM NB := -1e308;"),
+        ("TERM PB := 90.0;", "TERM PB := 9e9;"),
+        ("TERM NB := -90.0;", "TERM NB := Singleton -2e9;"),
+        (
+            "TERM NZ := (-30.0, 0.0) (-10.0, 1.0) (10.0, 0.0);",
+            "TERM NZ := Triangle -1e300 0 10;",
+        ),
+    ] {
+        let start = text.rfind(what).unwrap();
+        let bad = format!("{}{with}{}", &text[..start], &text[start + what.len()..]);
+        let line = line_of(&bad, with);
+        let column = with.find(|c: char| c.is_ascii_digit() || c == '-').unwrap()
+            + 1
+            + bad.lines().nth(line - 1).unwrap().find("TERM").unwrap();
+        let rules = dir.join("bad.fcl");
+        std::fs::write(&rules, &bad).unwrap();
+        let png = dir.join("s.png");
+        let o = within(
+            {
+                let mut c = bin("mm-fuzzy");
+                c.arg("surface").arg(&rules).arg("--png").arg(&png);
+                c
+            },
+            std::time::Duration::from_secs(60),
+        );
+        let err = bad_input(&o);
+        assert!(
+            err.starts_with(&format!("mm-fuzzy: {}:{line}:{column}: ", rules.display())),
+            "{with}: {err}"
+        );
+        assert!(err.contains("must be finite and at most 1e9"), "{with}: {err}");
+        assert!(!png.exists());
+    }
+
+    // The largest accepted rule base.
+    let terms = |name: &str| {
+        (0..128)
+            .map(|k| {
+                let peak = -9e8 + 1.8e9 * k as f64 / 127.0;
+                let w = 1.8e9 / 127.0;
+                format!(
+                    "    TERM {name}{k} := ({:e}, 0.0) ({peak:e}, 1.0) ({:e}, 0.0);\n",
+                    peak - w,
+                    peak + w
+                )
+            })
+            .collect::<String>()
+    };
+    let mut fcl = format!(
+        "FUNCTION_BLOCK big\nVAR_INPUT\n    a : REAL;\n    b : REAL;\nEND_VAR\nVAR_OUTPUT\n    y : REAL;\nEND_VAR\n\
+         FUZZIFY a\n{}    RANGE := (-1e9 .. 1e9);\nEND_FUZZIFY\nFUZZIFY b\n{}    RANGE := (-1e9 .. 1e9);\nEND_FUZZIFY\n\
+         DEFUZZIFY y\n    TERM LO := -1e9;\n    TERM HI := 1e9;\n    METHOD : COGS;\n    DEFAULT := 0.0;\nEND_DEFUZZIFY\n\
+         RULEBLOCK all\n    AND : MIN;\n",
+        terms("A"),
+        terms("B")
+    );
+    for i in 0..128 {
+        for j in 0..128 {
+            let out = if (i + j) % 2 == 0 { "LO" } else { "HI" };
+            fcl.push_str(&format!(
+                "    RULE {} : IF a IS A{i} AND b IS B{j} THEN y IS {out};\n",
+                i * 128 + j + 1
+            ));
+        }
+    }
+    fcl.push_str("END_RULEBLOCK\nEND_FUNCTION_BLOCK\n");
+    let rules = dir.join("big.fcl");
+    std::fs::write(&rules, &fcl).unwrap();
+    let png = dir.join("big.png");
+    let limit = std::time::Duration::from_secs(120);
+    let mut surface = bin("mm-fuzzy");
+    surface
+        .arg("surface")
+        .arg(&rules)
+        .arg("--png")
+        .arg(&png)
+        .arg("--resolution")
+        .arg(mm::analysis::plots::MAX_SURFACE_RESOLUTION.to_string());
+    let o = within(surface, limit);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    for to in ["fll", "fuzzylite-fcl"] {
+        let mut export = bin("mm-fuzzy");
+        export.arg("export").arg(&rules).args(["--to", to]);
+        if to == "fll" {
+            export.args(["--resolution", "1000000"]);
+        }
+        let o = within(export, limit);
+        assert!(o.status.success(), "{to}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            String::from_utf8_lossy(&o.stdout).matches(" and ").count() >= 16_384,
+            "{to}"
+        );
+    }
+}
+
+/// Issue 21, item 5: a rule base or scenario that cannot be read is the error of the file and
+/// key that pointed there, at its line: a directory and `/dev/zero`, from a scenario's two
+/// rule bases and from an evolve config's scenario (the six cases), and a sweep's base.
+#[test]
+fn an_unreadable_referenced_file_is_named_with_the_key_and_line_that_pointed_there() {
+    let dir = scratch("referenced");
+    std::fs::create_dir_all(dir.join("a-directory")).unwrap();
+    for target in ["a-directory", "/dev/zero"] {
+        let shown = if target.starts_with('/') {
+            target.to_string()
+        } else {
+            dir.join(target).display().to_string()
+        };
+        for key in ["precompensator.rules", "platform_controller.rules"] {
+            let (section, leaf) = key.split_once('.').unwrap();
+            let s = dir.join("s.toml");
+            std::fs::write(&s, format!("name = \"r\"\n\n[{section}]\n{leaf} = {target:?}\n")).unwrap();
+            let err = bad_input(&bin("mm-record").arg("--scenario").arg(&s).output().unwrap());
+            assert_eq!(
+                err,
+                format!(
+                    "mm-record: {}:4:1: {key}: rule base {shown} is not a regular file (a directory, device or FIFO); give a file",
+                    s.display()
+                )
+            );
+        }
+        let config = dir.join("e.toml");
+        std::fs::write(&config, format!("seed = 1\nscenario = {target:?}\n")).unwrap();
+        let err = bad_input(
+            &bin("mm-evolve")
+                .args(["ga", "--out", "x.fcl", "--config"])
+                .arg(&config)
+                .current_dir(&dir)
+                .output()
+                .unwrap(),
+        );
+        assert_eq!(
+            err,
+            format!(
+                "mm-evolve: {}:2:1: scenario: scenario {shown} is not a regular file (a directory, device or FIFO); give a file",
+                config.display()
+            )
+        );
+        assert!(!dir.join("x.fcl").exists());
+        let sweep = dir.join("w.toml");
+        std::fs::write(
+            &sweep,
+            format!("base = {target:?}\n[axes]\n\"arm.payload_kg\" = [0.0]\n"),
+        )
+        .unwrap();
+        let err = bad_input(
+            &Command::new(env!("CARGO_BIN_EXE_mm-sweep"))
+                .arg(&sweep)
+                .arg("--no-record")
+                .output()
+                .unwrap(),
+        );
+        assert!(
+            err.starts_with(&format!(
+                "mm-sweep: {}:1:1: base: scenario {shown} is not a regular file",
+                sweep.display()
+            )),
+            "{err}"
+        );
+    }
 }

@@ -58,12 +58,16 @@ fn the_writer_inline_writes_the_same_file_and_uncompressed_the_same_messages() {
     let l = loaded(short());
     let threaded = record(short());
     let mut inline = Cursor::new(Vec::new());
-    let (summary, count) = mm::record::record_inline_to(&l, &mut inline, true).ok().unwrap();
+    let (summary, count) = mm::record::record_inline_to(&l, &mut inline, true, None)
+        .ok()
+        .unwrap();
     assert_eq!(Sha256::digest(inline.get_ref()), Sha256::digest(&threaded));
     assert_eq!(count as usize, messages(&threaded).len());
     assert_eq!(summary.arm_steps, 3000);
     let mut plain = Cursor::new(Vec::new());
-    mm::record::record_inline_to(&l, &mut plain, false).ok().unwrap();
+    mm::record::record_inline_to(&l, &mut plain, false, None)
+        .ok()
+        .unwrap();
     let plain = plain.into_inner();
     assert_ne!(plain, threaded);
     let (a, b) = (messages(&plain), messages(&threaded));

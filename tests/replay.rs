@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use mm::record::names;
-use mm::replay::{verify_bytes, ReplayOptions};
+use mm::replay::{verify_bytes, ReplayOptions, Verdict};
 use mm::scenario::{LoadedScenario, RuleOverrides, Scenario};
 use prost::Message;
 
@@ -264,6 +264,13 @@ fn replay_from_a_snapshot_gives_the_outputs_of_a_replay_from_the_start() {
     let later = from(&original, 1500);
     assert_eq!(later.started_at_step, 1000, "the snapshot at or before step 1500");
     assert!(!later.diverged());
+    assert_eq!(whole.verdict, Verdict::Verified);
+    assert_eq!(
+        later.verdict,
+        Verdict::WindowVerified,
+        "a window, never the whole file"
+    );
+    assert_eq!(later.verified_to_step, 3000);
     assert_eq!(whole.verified_steps["precompensator"], 3000);
     assert_eq!(later.verified_steps["precompensator"], 2000);
     assert_eq!(later.verified_steps["network"], 100);

@@ -270,6 +270,7 @@ fn every_run_of_the_shipped_grids_is_within_its_limits() {
                 threads: 2,
                 shard: None,
                 progress: false,
+                stop: None,
             })
             .unwrap();
         let bound = |key: &str| summary.limits[key].max.unwrap();
@@ -305,6 +306,7 @@ fn every_held_out_trajectory_keeps_tracking() {
             threads: 2,
             shard: None,
             progress: false,
+            stop: None,
         })
         .unwrap();
     for r in &summary.runs {

@@ -659,6 +659,12 @@ fn label_at(names: &[String], v: f64) -> String {
     }
 }
 
+/// The largest `mm-fuzzy surface --resolution`: a 900 px picture shows no finer grid (200
+/// points is 4 px a cell), and drawing is what grows: the largest accepted rule base's most
+/// jagged surface (16 384 rules, a checkerboard of ±1e9) draws in 1.6 s at 200 and 23 s at
+/// 1000 (README, "Limits on inputs").
+pub const MAX_SURFACE_RESOLUTION: usize = 200;
+
 /// A two-input rule base's control surface: its first output over the inputs' ranges (their
 /// RANGE, else the extent of their terms), evaluated on a `resolution`² grid.
 pub fn control_surface(rules: &crate::scenario::RuleBase, path: &Path, resolution: usize) -> Result<PathBuf> {
@@ -674,31 +680,39 @@ pub fn control_surface(rules: &crate::scenario::RuleBase, path: &Path, resolutio
         ));
     }
     let (r0, r1) = (block.inputs[0].universe(), block.inputs[1].universe());
-    // The grid is resolution² evaluations: 1000² draws in seconds, 10⁶² never would.
-    if !(2..=1000).contains(&resolution) {
+    if !(2..=MAX_SURFACE_RESOLUTION).contains(&resolution) {
         return Err(Error::invalid(
             path,
             "--resolution",
-            format!("must be 2 to 1000 points per input, got {resolution}"),
+            format!("must be 2 to {MAX_SURFACE_RESOLUTION} points per input, got {resolution}"),
         ));
     }
     let n = resolution;
-    let grid = |(lo, hi): (f64, f64)| (0..n).map(move |k| lo + (hi - lo) * k as f64 / (n - 1) as f64);
+    let at = |(lo, hi): (f64, f64), k: usize| lo + (hi - lo) * k as f64 / (n - 1) as f64;
+    let grid = |r: (f64, f64)| (0..n).map(move |k| at(r, k));
     let output = &block.outputs[0];
     let fallback = output.default.unwrap_or(0.0);
-    let eval = |a: f64, b: f64| {
-        let mut out = vec![0.0; block.outputs.len()];
-        rules.engine.eval(&[a, b], &mut out);
-        if out[0].is_finite() {
-            out[0]
-        } else {
-            fallback
-        }
-    };
-    let values: Vec<f64> = grid(r0)
-        .flat_map(|a| grid(r1).map(move |b| (a, b)))
-        .map(|(a, b)| eval(a, b))
+    let mut out = vec![0.0; block.outputs.len()];
+    let values: Vec<f64> = (0..n * n)
+        .map(|i| {
+            rules.engine.eval(&[at(r0, i / n), at(r1, i % n)], &mut out);
+            if out[0].is_finite() {
+                out[0]
+            } else {
+                fallback
+            }
+        })
         .collect();
+    // Each grid point is evaluated once; the drawing looks its value up by position.
+    let index = |(lo, hi): (f64, f64), x: f64| {
+        let k = if hi > lo {
+            (x - lo) / (hi - lo) * (n - 1) as f64
+        } else {
+            0.0
+        };
+        (k.round().max(0.0) as usize).min(n - 1)
+    };
+    let eval = |a: f64, b: f64| values[index(r0, a) * n + index(r1, b)];
     let yr = span(values.iter().copied());
     let (lo, hi) = (yr.start, yr.end);
     let title = format!("{}: control surface of {}", block.name, output.name);

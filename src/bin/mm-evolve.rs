@@ -86,6 +86,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         force: args.force,
         live,
         wait_for_subscriber: args.wait,
+        // Ctrl-C or SIGTERM: the generation under way is the last; the outputs are whole.
+        stop: Some(mm::cli::stop_on_signal()),
     };
     let show = !args.quiet && std::io::stderr().is_terminal();
     let started = Instant::now();
@@ -117,6 +119,13 @@ fn run(args: Args) -> anyhow::Result<()> {
         report.base_origin.display(),
         report.base_fitness
     )?;
+    if report.generations < report.planned_generations {
+        mm::outln!(
+            "interrupted after generation {} of {}: the rule base is that generation's best and the files are whole",
+            report.generations,
+            report.planned_generations
+        )?;
+    }
     mm::outln!("wrote {}", options.out.display())?;
     if let Some(r) = &options.record {
         mm::outln!("wrote {}", r.display())?;

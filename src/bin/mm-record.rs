@@ -3,7 +3,6 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use clap::Parser;
@@ -83,10 +82,9 @@ fn run(args: Args) -> mm::Result<ExitCode> {
         }
         None => None,
     };
-    // Ctrl-C ends the run at the next step and the file is finished with its summary.
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let _ = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed));
+    // Ctrl-C or SIGTERM ends the run at the next step and the file is finished with its
+    // summary.
+    let stop = mm::cli::stop_on_signal();
     let report = record_file(
         &loaded,
         &out,

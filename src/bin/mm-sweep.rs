@@ -109,6 +109,8 @@ fn run(args: Args) -> anyhow::Result<u8> {
         threads,
         shard: args.shard,
         progress: !args.json && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        // Ctrl-C or SIGTERM: the runs under way are dropped and no summary is written.
+        stop: Some(mm::cli::stop_on_signal()),
     })?;
     write_summary(&summary, &args.out, args.report.as_deref())?;
     let figures = mm::analysis::plots::sweep_figures(&summary, &args.out)?;

@@ -9,6 +9,8 @@
 //! Each rule's consequent becomes a singleton term of its own, so the output is the
 //! firing-weighted mean of the rules' consequents (COGS).
 
+use std::ops::ControlFlow;
+
 use super::config::{EpConfig, PlatformFitnessConfig};
 use super::ga::check_evolvable;
 use super::platform::PlatformFitness;
@@ -116,7 +118,7 @@ pub fn run(
     config: &EpConfig,
     seed: u64,
     threads: usize,
-    on_generation: &mut dyn FnMut(&Generation),
+    on_generation: &mut dyn FnMut(&Generation) -> ControlFlow<()>,
 ) -> EpOutcome {
     let l = problem.length();
     let (lo, hi) = CONSEQUENT_RANGE_DEG;
@@ -136,7 +138,7 @@ pub fn run(
         .collect();
     let mut costs = evaluate(&population);
     let mut evaluations = population.len() as u64;
-    on_generation(&summarise(0, evaluations, &population, &costs));
+    let mut go_on = on_generation(&summarise(0, evaluations, &population, &costs)).is_continue();
     // Parents stay in rank order from here on (the survivors below are taken in rank order);
     // offspring k descends from parent k mod μ.
     let order = ranking(&costs);
@@ -146,6 +148,11 @@ pub fn run(
     let tau = 1.0 / crate::math::sqrt(2.0 * crate::math::sqrt(l as f64));
     let tau_prime = 1.0 / crate::math::sqrt(2.0 * l as f64);
     for generation in 1..=config.generations as u32 {
+        // A `Break` (an interrupt) ends the run with the generation it saw: the outcome is
+        // what a run of that many generations gives.
+        if !go_on {
+            break;
+        }
         let offspring: Vec<Individual> = (0..config.lambda)
             .map(|k| {
                 let parent = &population[k % config.mu];
@@ -179,7 +186,7 @@ pub fn run(
             .map(|&i| population[i].clone())
             .collect();
         costs = order[..config.mu].iter().map(|&i| costs[i]).collect();
-        on_generation(&summarise(generation, evaluations, &population, &costs));
+        go_on = on_generation(&summarise(generation, evaluations, &population, &costs)).is_continue();
     }
     let best = ranking(&costs)[0];
     EpOutcome {

@@ -1,6 +1,8 @@
 //! The GA of §4.1.2: chromosomes of l consequents drawn from S_m (the output terms of the base
 //! rule base), selection, crossover, per-gene mutation and elitism, eq. (28)–(30).
 
+use std::ops::ControlFlow;
+
 use super::arm::{ArmCost, ArmFitness};
 use super::config::{ArmFitnessConfig, Crossover, GaConfig, Selection};
 use super::random::Stream;
@@ -127,7 +129,7 @@ pub fn run(
     config: &GaConfig,
     seed: u64,
     threads: usize,
-    on_generation: &mut dyn FnMut(&Generation),
+    on_generation: &mut dyn FnMut(&Generation) -> ControlFlow<()>,
 ) -> GaOutcome {
     let l = problem.length();
     let k = problem.alleles.len();
@@ -142,9 +144,14 @@ pub fn run(
         .collect();
     let mut costs = evaluate(&population);
     let mut evaluations = d as u64;
-    on_generation(&summarise(problem, 0, evaluations, &population, &costs));
+    let mut go_on = on_generation(&summarise(problem, 0, evaluations, &population, &costs)).is_continue();
 
     for generation in 1..=config.generations as u32 {
+        // A `Break` (an interrupt) ends the run with the generation it saw: the outcome is
+        // what a run of that many generations gives.
+        if !go_on {
+            break;
+        }
         let order = ranking(&costs);
         let elite: Vec<usize> = order[..config.elite].to_vec();
         let children: Vec<Genes> = (config.elite..d)
@@ -161,7 +168,8 @@ pub fn run(
         next_costs.extend(child_costs);
         population = next;
         costs = next_costs;
-        on_generation(&summarise(problem, generation, evaluations, &population, &costs));
+        go_on =
+            on_generation(&summarise(problem, generation, evaluations, &population, &costs)).is_continue();
     }
     let best = ranking(&costs)[0];
     GaOutcome {

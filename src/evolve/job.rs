@@ -1,6 +1,7 @@
 //! One `mm-evolve` run: config and scenario in, evolved FCL (and optionally a recording) out.
 
 use std::io::Write;
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use super::config::EvolveConfig;
@@ -54,6 +55,9 @@ pub struct JobOptions {
     pub live: Option<std::sync::Arc<crate::record::live::LiveServer>>,
     /// With `live`: start evolving once a client has subscribed.
     pub wait_for_subscriber: bool,
+    /// Set (Ctrl-C, SIGTERM): the run ends after the generation under way, and writes its
+    /// best rule base and a whole recording as a run of that many generations would.
+    pub stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -65,6 +69,8 @@ pub struct JobReport {
     pub seed: u64,
     /// The last generation.
     pub generations: u32,
+    /// The generations the config asked for; more than `generations` when interrupted.
+    pub planned_generations: u32,
     /// Fitness evaluations in all.
     pub evaluations: u64,
     /// Fitness (a cost) of the scenario's rule base and of the evolved one.
@@ -88,7 +94,16 @@ pub fn load(config_path: Option<&Path>) -> Result<(EvolveConfig, LoadedScenario)
                 Some(dir) if s.is_relative() => dir.join(s),
                 _ => s.clone(),
             };
-            LoadedScenario::load(&resolved, &RuleOverrides::default())?
+            let text = match base {
+                // An unreadable scenario is the config's `scenario` key's error, at its line.
+                Some(config) => crate::error::read_referenced(&resolved, config, "scenario", "scenario")
+                    .map_err(|e| match crate::error::read_text(config) {
+                        Ok(config_text) => crate::scenario::at_line(e, config, &config_text),
+                        Err(_) => e,
+                    })?,
+                None => crate::error::read_text(&resolved)?,
+            };
+            LoadedScenario::load_text(&resolved, text, &RuleOverrides::default())?
         }
     };
     Ok((config, loaded))
@@ -184,7 +199,7 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         live.advertise(&[super::record::live_channel()])
             .map_err(|e| Error::invalid(&options.out, "--live", e))?;
         if options.wait_for_subscriber {
-            live.wait_for_subscriber(None);
+            live.wait_for_subscriber(options.stop.as_deref());
         }
     }
     let epoch_nanos = loaded.scenario.timing.epoch_nanos;
@@ -206,6 +221,12 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
             }
         }
         progress(g);
+        let stop = options.stop.as_ref();
+        if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
     };
     let threads = options.threads.max(1);
     let Evolved {
@@ -215,6 +236,15 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         evaluations,
         describe,
     } = evolve(&problem, &config, &base.engine, threads, &mut on_generation);
+    let planned_generations = match options.algorithm {
+        Algorithm::Ga => config.ga.generations,
+        Algorithm::Ep => config.ep.generations,
+    } as u32;
+    let describe = if last_generation < planned_generations {
+        format!("{describe}; interrupted after generation {last_generation} (the best of it, as a run of {last_generation} generations gives)")
+    } else {
+        describe
+    };
     let text = format!(
         "(* Evolved by {} {}: {describe}; seed {}.\n   Fitness (a cost, lower is better) {best_fitness:.6}; the base rule base {} has {base_fitness:.6}.\n   Antecedents and terms are the base's. *)\n{}",
         crate::format::program_version(),
@@ -239,6 +269,7 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         algorithm: options.algorithm,
         seed: config.seed,
         generations: last_generation,
+        planned_generations,
         evaluations,
         base_fitness,
         best_fitness,
@@ -268,7 +299,7 @@ fn evolve(
     config: &EvolveConfig,
     base: &crate::fuzzy::Engine,
     threads: usize,
-    on_generation: &mut dyn FnMut(&Generation),
+    on_generation: &mut dyn FnMut(&Generation) -> ControlFlow<()>,
 ) -> Evolved {
     // Each arm: the base's cost first, then the run, then how it was run.
     let (base_fitness, (block, best_fitness, evaluations), describe) = match problem {

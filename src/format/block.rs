@@ -19,6 +19,19 @@ impl std::fmt::Display for ShortBlock {
 
 impl std::error::Error for ShortBlock {}
 
+/// The first two fields every block message starts with (`first_step = 1`, `steps = 2`):
+/// decoding a block as this skips its arrays, for a reader that needs only where the block
+/// lies (the verifier learns where a run ended from its plant blocks this way).
+#[derive(Clone, Copy, PartialEq, Eq, prost::Message)]
+pub struct BlockSpan {
+    /// The block's first step.
+    #[prost(uint64, tag = "1")]
+    pub first_step: u64,
+    /// How many consecutive steps it holds.
+    #[prost(uint32, tag = "2")]
+    pub steps: u32,
+}
+
 /// Position of joint `joint` at block step `k` in a per-joint array.
 pub const fn index(k: usize, joint: usize) -> usize {
     k * JOINTS + joint

@@ -125,8 +125,20 @@ fn lex(text: &str, path: &Path) -> Result<Vec<Token>> {
                 }
             }
             let s = &text[start..i];
+            // Every number of a rule base (ranges, points, singletons however written,
+            // shape parameters, defaults, weights) is bounded here, where it is read, so no
+            // evaluation on finite inputs can overflow to ∞ or NaN (COG's moments stay below
+            // 1e27) and no surface or export meets a span it cannot step through.
             match s.parse::<f64>() {
-                Ok(v) if v.is_finite() => Tok::Number(v),
+                Ok(v) if v.is_finite() && v.abs() <= MAX_MAGNITUDE => Tok::Number(v),
+                Ok(v) if v.is_finite() => {
+                    return Err(err(
+                        start,
+                        format!(
+                            "{v:e} is out of range: numbers in a rule base must be finite and at most {MAX_MAGNITUDE:e} in magnitude"
+                        ),
+                    ))
+                }
                 _ => return Err(err(start, format!("`{s}` is not a number"))),
             }
         } else {
@@ -291,15 +303,8 @@ impl<'a> Parser<'a> {
             Some(Token {
                 tok: Tok::Number(v), ..
             }) => {
+                // Bounded by the tokenizer (`MAX_MAGNITUDE`).
                 let v = *v;
-                // Every number of a rule base (ranges, points, singletons, defaults,
-                // weights) is bounded, so no evaluation on finite inputs can overflow to
-                // ∞ or NaN (COG's moments stay below 1e27).
-                if !(v.is_finite() && v.abs() <= MAX_MAGNITUDE) {
-                    return Err(self.error(format!(
-                        "{v:e} is out of range: numbers in a rule base must be finite and at most {MAX_MAGNITUDE:e} in magnitude"
-                    )));
-                }
                 self.pos += 1;
                 Ok(v)
             }

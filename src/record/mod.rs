@@ -157,6 +157,7 @@ pub fn record_inline_to<W: Write + Seek>(
     loaded: &LoadedScenario,
     out: W,
     compress: bool,
+    stop: Option<Arc<AtomicBool>>,
 ) -> std::result::Result<(RunSummary, u64), RecordError> {
     let mut options = write_options(&loaded.scenario);
     if !compress {
@@ -168,7 +169,7 @@ pub fn record_inline_to<W: Write + Seek>(
     let (summary, messages) = {
         let writer_failed = failed.clone();
         let sink = recorder::Sink::Inline(Box::new(|batch| batches.write(batch, &writer_failed)));
-        let mut recorder = Recorder::new(loaded, channels, sink, failed, None, None);
+        let mut recorder = Recorder::new(loaded, channels, sink, failed, stop, None);
         let summary = crate::sim::run(loaded, &mut recorder);
         let (messages, _) = recorder.finish(&summary);
         (summary, messages)

@@ -103,15 +103,22 @@ pub enum Verdict {
     /// The file was cut short at its tail (a crash, a copy in progress): everything that is
     /// there was verified, up to [`ReplayReport::verified_to_step`]. Exit 3.
     CutShort,
+    /// `--from-step`: every controller output from [`ReplayReport::started_at_step`] to
+    /// [`ReplayReport::verified_to_step`] was recomputed bit for bit, and nothing before it
+    /// was checked (its records, the step-0 snapshot). Not a verification of the file, so
+    /// not exit 0: exit 4.
+    WindowVerified,
 }
 
 impl Verdict {
-    /// 0 verified, 1 diverged or damaged, 3 cut short (2 is a bad input, before any verdict).
+    /// 0 verified, 1 diverged or damaged, 3 cut short, 4 a window verified (2 is a bad
+    /// input, before any verdict).
     pub fn exit_code(&self) -> u8 {
         match self {
             Verdict::Verified => 0,
             Verdict::Diverged | Verdict::Damaged => 1,
             Verdict::CutShort => 3,
+            Verdict::WindowVerified => 4,
         }
     }
 }
@@ -248,6 +255,11 @@ impl fmt::Display for ReplayReport {
                     self.verified_to_step, self.total_steps
                 ),
                 Verdict::Verified => writeln!(f, "all recomputed outputs equal the recorded ones bit for bit"),
+                Verdict::WindowVerified => writeln!(
+                    f,
+                    "window verified: steps {} to {} of {} recomputed bit for bit; the {} steps before it were not checked (replay without --from-step to verify the file)",
+                    self.started_at_step, self.verified_to_step, self.total_steps, self.started_at_step
+                ),
                 Verdict::CutShort => writeln!(
                     f,
                     "verified up to step {} of {}: the file is cut short; everything in it equals the recomputation bit for bit",

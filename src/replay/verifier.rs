@@ -288,6 +288,15 @@ impl<'a> Verifier<'a> {
             log_time,
             data,
         };
+        // The plant's samples say how far the run got: sample k follows step k − 1, so a
+        // block whose last sample is N shows steps 0..N ran. A coordinator tick says only
+        // that its own step ran (an interrupted run may stop inside its period).
+        if topic == names::PLANT {
+            let span: crate::format::block::BlockSpan = m.decode("wire::PlantState")?;
+            if span.steps > 0 {
+                self.reaches(span.first_step.saturating_add(u64::from(span.steps) - 1));
+            }
+        }
         match topic {
             names::RUN => self.run_header(m.decode("wire::RunHeader")?)?,
             names::PLANT if self.resim.is_some() => return self.plant(topic, m.decode("wire::PlantState")?),
@@ -311,14 +320,14 @@ impl<'a> Verifier<'a> {
             names::NETWORK_INPUT => {
                 let input: wire::NetworkInput = m.decode("wire::NetworkInput")?;
                 self.progress(input.step);
-                self.reaches(input.step.saturating_add(self.steps_per_tick));
+                self.reaches(input.step.saturating_add(1));
                 self.pending.network = Some(input);
                 self.required_seen[2] = true;
             }
             names::NETWORK_OUTPUT => return self.network(topic, m.decode("wire::NetworkOutput")?),
             names::PLATFORM_INPUT => {
                 let input: wire::PlatformControlInput = m.decode("wire::PlatformControlInput")?;
-                self.reaches(input.step.saturating_add(self.steps_per_tick));
+                self.reaches(input.step.saturating_add(1));
                 self.pending.platform = Some(input);
                 self.required_seen[3] = true;
             }
@@ -777,6 +786,8 @@ impl<'a> Verifier<'a> {
             Verdict::Damaged
         } else if tail_cut {
             Verdict::CutShort
+        } else if start > 0 {
+            Verdict::WindowVerified
         } else {
             Verdict::Verified
         };
