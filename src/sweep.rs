@@ -432,10 +432,11 @@ impl Sweep {
         }
         // A summary of part of the grid would read as the whole sweep's (or a shard's, to
         // `merge`): none is made.
+        let written = runs.iter().flatten().filter(|r| r.file.is_some()).count();
         let Some(runs) = runs.into_iter().collect::<Option<Vec<_>>>() else {
             let finished = done.load(Ordering::Relaxed);
             let files = match &options.out_dir {
-                Some(dir) => format!("; the {finished} recordings in {} are whole", dir.display()),
+                Some(dir) => format!("; the {written} recordings in {} are whole", dir.display()),
                 None => String::new(),
             };
             return Err(Error::Interrupted {
