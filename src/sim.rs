@@ -69,6 +69,8 @@ pub struct JointStep {
 /// One joint's control step, as every loop applies it (the simulation, the GA's arm-only
 /// runs): the precompensator turns θd into θc, eq. (16)–(21), and the PID acts on
 /// e' = θc − θ and ė = θ̇d − θ̇.
+/// With `firing`, the precompensator's rule firing strengths land there from the same
+/// evaluation ([`Precompensator::step_with_firing`]).
 pub fn control_joint(
     precompensator: &mut Precompensator,
     pid: &mut Pid,
@@ -76,12 +78,13 @@ pub fn control_joint(
     [desired_rad, desired_rate_rad_per_s]: [f64; 2],
     [measured_rad, measured_rate_rad_per_s]: [f64; 2],
     dt_s: f64,
+    firing: Option<&mut [f64]>,
 ) -> JointStep {
     let precompensator_input = PrecompensatorInput {
         desired_rad,
         measured_rad,
     };
-    let precompensator_output = precompensator.step(&precompensator_input);
+    let precompensator_output = precompensator.step_with_firing(&precompensator_input, firing);
     let pid_input = PidInput {
         error_rad: precompensator_output.corrected_rad - measured_rad,
         error_rate_rad_per_s: desired_rate_rad_per_s - measured_rate_rad_per_s,
@@ -123,6 +126,15 @@ pub trait Observer {
     /// The first sample from the settle time on whose tool error exceeds
     /// `metrics.max_error_after_settle_m`: the run is not tracking (it goes on to its end).
     fn lost_track(&mut self, _lost: &LostTrack) {}
+    /// Asked before each arm tick's joint steps: `true` has each precompensator's rule
+    /// firing strengths handed to [`Observer::precompensator_firing`], from its own
+    /// evaluation (what an analysis of the recording recomputes from e and Δe).
+    fn wants_precompensator_firing(&self) -> bool {
+        false
+    }
+    /// One joint's precompensator rule firing strengths, in rule order, right after its
+    /// [`Observer::joint`].
+    fn precompensator_firing(&mut self, _joint: usize, _firing: &[f64]) {}
     /// Checked before each arm tick: `true` ends the run there (Ctrl-C, a failed write).
     fn should_stop(&self) -> bool {
         false
@@ -443,6 +455,8 @@ pub struct Simulation {
     network_totals: NetworkTotals,
     /// The arm's posture at the start: what `arm-only` and `platform-only` hold.
     start_q_rad: [f64; 3],
+    /// A joint step's precompensator firing strengths, for an observer that wants them.
+    firing_buffer: Vec<f64>,
 }
 
 /// Arm steps in a run of the scenario's duration.
@@ -502,6 +516,7 @@ impl Simulation {
             tick: 0,
             last_applied_torque_nm: holding_nm,
             start_q_rad: arm.q_rad.into(),
+            firing_buffer: vec![0.0; loaded.precompensator_rules.engine.rule_count()],
             scenario: s,
             trajectory,
         }
@@ -796,6 +811,7 @@ impl Simulation {
                 // θ1 = θ − φ (eq. 56) with the heading and yaw rate of this instant.
                 let heading_rate_rad_per_s = self.platform_params.yaw_rate_rad_per_s(&applied);
                 let mut torque = Vector3::zeros();
+                let wants_firing = observer.wants_precompensator_firing();
                 for i in 0..3 {
                     let (mut rate, mut desired) = (
                         self.arm_reference_rate_rad_per_s[i] * pace,
@@ -812,9 +828,13 @@ impl Simulation {
                         [desired, rate],
                         [self.arm.q_rad[i], self.arm.qd_rad_per_s[i]],
                         dt_s,
+                        wants_firing.then_some(&mut self.firing_buffer[..]),
                     );
                     torque[i] = step.pid_output.torque_nm;
                     observer.joint(t_nanos, &step);
+                    if wants_firing {
+                        observer.precompensator_firing(i, &self.firing_buffer);
+                    }
                 }
                 self.arm = self.dynamics.rk4_step(&self.arm, &torque, dt_s);
                 self.platform = self.platform_params.step(&self.platform, &applied, dt_s);

@@ -529,19 +529,33 @@ fn progress(done: usize, total: usize) {
     );
 }
 
-/// Records `loaded` to memory and analyses the bytes as `mm-analyze` does; the metrics
-/// flattened to dotted keys, and the recording. On this thread only (the sweep's workers keep
-/// the cores busy), and uncompressed unless `compress` (the bytes are to be written out).
+/// A run's metrics, flattened to dotted keys, and its recording when `record`. Recorded, the
+/// bytes are analysed as `mm-analyze` does; not, the metrics come from the simulation as it
+/// runs (`analysis::stream::MetricsObserver`), bit for bit the same numbers at the cost of the
+/// simulation alone (ARCHITECTURE.md, "Sweeps"). On this thread only: the sweep's workers keep
+/// the cores busy.
 fn metrics_of(
     loaded: &LoadedScenario,
     sweep: &Path,
-    compress: bool,
+    record: bool,
     stop: Option<Arc<AtomicBool>>,
 ) -> Result<(BTreeMap<String, f64>, Vec<u8>)> {
-    let mut out = std::io::Cursor::new(Vec::new());
     let origin = PathBuf::from(format!("{}:{}", sweep.display(), loaded.scenario.name));
-    let (summary, _) =
-        crate::record::record_inline_to(loaded, &mut out, compress, stop).map_err(|e| e.at(&origin))?;
+    let (metrics, summary, bytes) = if record {
+        let mut out = std::io::Cursor::new(Vec::new());
+        let (summary, _) =
+            crate::record::record_inline_to(loaded, &mut out, true, stop).map_err(|e| e.at(&origin))?;
+        let bytes = out.into_inner();
+        // A stopped or non-finite run is refused below, unanalysed.
+        let metrics = match summary.stopped_early || summary.non_finite.is_some() {
+            true => None,
+            false => Some(crate::analysis::stream::metrics_of_bytes(&bytes, &origin)?),
+        };
+        (metrics, summary, bytes)
+    } else {
+        let (metrics, summary) = crate::analysis::stream::metrics_of_run(loaded, &origin, stop);
+        (Some(metrics), summary, Vec::new())
+    };
     if summary.stopped_early {
         return Err(Error::Interrupted {
             kept: format!("{} stopped at step {}", origin.display(), summary.arm_steps),
@@ -550,8 +564,7 @@ fn metrics_of(
     if let Some(e) = summary.non_finite_error(&origin) {
         return Err(e);
     }
-    let bytes = out.into_inner();
-    let metrics = crate::analysis::stream::metrics_of_bytes(&bytes, &origin)?;
+    let metrics = metrics.expect("a run that ended normally is analysed");
     let value =
         serde_json::to_value(&metrics).map_err(|e| Error::invalid(&origin, "metrics", e.to_string()))?;
     let mut flat = BTreeMap::new();

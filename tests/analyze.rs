@@ -392,3 +392,60 @@ fn streamed_figures_and_csv_equal_the_in_memory_ones_byte_for_byte() {
         }
     }
 }
+
+/// Issue 22: a run's metrics computed as it runs (`MetricsObserver`, what `mm-sweep
+/// --no-record` uses) equal to the last bit those `mm-analyze` computes from its recording:
+/// on every run of the robustness grid, on arm-only and platform-only runs (channels absent),
+/// on a circle, and on a run cut short by a non-finite number. Compared through `Debug`, which
+/// prints each f64 exactly (and NaN as NaN).
+#[test]
+fn metrics_of_a_run_without_its_recording_equal_the_recordings_bit_for_bit() {
+    use mm::analysis::stream::{metrics_of_bytes, metrics_of_bytes_of, metrics_of_run};
+    use mm::scenario::{LoadedScenario, RuleOverrides};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let compare = |loaded: &LoadedScenario, what: &str| {
+        let path = Path::new("run.mcap");
+        let mut out = std::io::Cursor::new(Vec::new());
+        let (recorded_summary, _) = mm::record::record_inline_to(loaded, &mut out, false, None)
+            .ok()
+            .unwrap();
+        let bytes = out.into_inner();
+        // As mm-analyze reads it, scenario and all, unless the scenario is past validation.
+        let recorded = match recorded_summary.non_finite {
+            None => metrics_of_bytes(&bytes, path).unwrap(),
+            Some(_) => metrics_of_bytes_of(&bytes, path, loaded).unwrap(),
+        };
+        let (observed, summary) = metrics_of_run(loaded, path, None);
+        assert_eq!(format!("{observed:?}"), format!("{recorded:?}"), "{what}");
+        assert_eq!(format!("{summary:?}"), format!("{recorded_summary:?}"), "{what}");
+        recorded
+    };
+    let sweep = mm::sweep::Sweep::load(&root.join("fixtures/sweeps/robustness.toml"), 10_000).unwrap();
+    let runs: Vec<usize> = (0..sweep.len()).collect();
+    assert_eq!(runs.len(), 192);
+    std::thread::scope(|scope| {
+        for half in runs.chunks(96) {
+            let sweep = &sweep;
+            scope.spawn(move || {
+                for &i in half {
+                    let m = compare(&sweep.scenario(i).unwrap(), &format!("robustness run {i}"));
+                    assert!(m.precompensator_rule_firing.is_some() && m.platform_rule_firing.is_some());
+                }
+            });
+        }
+    });
+    for scenario in ["arm-only-step", "platform-only", "circle"] {
+        let path = root.join(format!("fixtures/scenarios/{scenario}.toml"));
+        let loaded = LoadedScenario::load(&path, &RuleOverrides::default()).unwrap();
+        let m = compare(&loaded, scenario);
+        if scenario == "arm-only-step" {
+            assert!(!m.missing.is_empty(), "the platform's metrics are missing");
+        }
+    }
+    // Past validation, as a programmatic caller can: one link of infinite mass.
+    let mut loaded = LoadedScenario::default_scenario().unwrap();
+    loaded.scenario.timing.duration_s = 1.0;
+    loaded.scenario.arm.link_masses_kg[2] = f64::INFINITY;
+    let m = compare(&loaded, "non-finite");
+    assert!(m.arm_steps < 1000, "the run stopped early: {} steps", m.arm_steps);
+}

@@ -149,6 +149,28 @@ fn run_20s() {
 }
 
 #[test]
+fn metrics_20s() {
+    check("metrics_20s");
+}
+
+/// Issue 22: a run's metrics without its recording cost at most 1.15× the bare run, in
+/// instructions counted in this process (exact, so the ratio holds on any machine).
+#[test]
+fn metrics_without_recording_cost_at_most_the_run_and_15_percent() {
+    if cfg!(debug_assertions) || !valgrind_available() {
+        assert!(std::env::var_os("MM_REQUIRE_VALGRIND").is_none() || cfg!(debug_assertions));
+        return;
+    }
+    let (bare, metrics) = (instructions("run_20s"), instructions("metrics_20s"));
+    let ratio = metrics as f64 / bare as f64;
+    eprintln!("metrics_20s / run_20s = {metrics} / {bare} = {ratio:.3}");
+    assert!(
+        ratio <= 1.15,
+        "metrics without recording cost {ratio:.3}× the bare run"
+    );
+}
+
+#[test]
 fn record_20s() {
     check("record_20s");
 }

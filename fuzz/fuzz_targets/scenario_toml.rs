@@ -16,6 +16,7 @@ libfuzzer_sys::fuzz_target!(|data: &[u8]| {
         PathBuf::from("fuzz.toml"),
         defaults.precompensator_rules.clone(),
         defaults.platform_rules.clone(),
+        None,
     ) else {
         return;
     };

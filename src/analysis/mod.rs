@@ -558,13 +558,16 @@ fn precompensator_firing_metrics(r: &Recording, need: &mut Needs, m: &mut Metric
         let rules = &r.loaded.precompensator_rules;
         let mut counts = no_firings(&rules.block);
         let mut firing = vec![0.0; counts.labels.len()];
-        for j in 0..3 {
-            let pre = Precompensator::new(rules.engine.clone(), &s.precompensator, j);
-            for (e, de) in r
-                .precompensator_error_rad
-                .iter()
-                .zip(&r.precompensator_delta_error_rad)
-            {
+        let precompensators: [Precompensator; 3] =
+            std::array::from_fn(|j| Precompensator::new(rules.engine.clone(), &s.precompensator, j));
+        // Step after step, joint after joint within a step: the order a running simulation
+        // produces them in (`stream::MetricsObserver` sums them as they come).
+        for (e, de) in r
+            .precompensator_error_rad
+            .iter()
+            .zip(&r.precompensator_delta_error_rad)
+        {
+            for (j, pre) in precompensators.iter().enumerate() {
                 pre.firing(e[j], de[j], &mut firing);
                 counts.add(&firing);
             }

@@ -3,11 +3,11 @@
 //! metrics are the same numbers, bit for bit (`tests/analyze.rs` compares the two on whole,
 //! cut and stripped recordings). Every sum runs in the order the in-memory path runs it:
 //!
-//! * pairs (tool sample k + 1 with desired entry k, θd with θ, e with Δe) are matched across
-//!   messages as the in-memory `zip` matches them, through short queues;
-//! * the precompensator's rule-firing strengths are summed joint after joint (all of joint 0's
-//!   steps, then joint 1's, then joint 2's), so joints 1 and 2 take a pass of their own over
-//!   the file each: a single pass would interleave the joints and change the sums' last bits.
+//! * tool sample k + 1 and desired entry k, which the plant and reference blocks carry apart,
+//!   are matched across messages as the in-memory `zip` matches them, through a short queue;
+//! * the precompensator's rule-firing strengths are summed step after step, joint after joint
+//!   within a step: the order a running simulation produces them in, so the same accumulators
+//!   ([`MetricsObserver`]) give a run's metrics without recording it, and one pass suffices.
 
 // The per-joint index loops mirror the in-memory code these sums must equal bit for bit.
 #![allow(clippy::needless_range_loop)]
@@ -30,8 +30,7 @@ use crate::read::{Integrity, Walk};
 use crate::scenario::LoadedScenario;
 use crate::wire;
 
-/// [`super::metrics`] of a file, streamed: one pass for everything but joints 1 and 2's
-/// rule firings, one pass each for those.
+/// [`super::metrics`] of a file, streamed in one pass.
 pub fn metrics_of_file(path: &Path) -> Result<Metrics> {
     analyze_file(path, &Outputs::default()).map(|(m, _)| m)
 }
@@ -39,6 +38,20 @@ pub fn metrics_of_file(path: &Path) -> Result<Metrics> {
 /// [`metrics_of_file`] for a file in memory.
 pub fn metrics_of_bytes(bytes: &[u8], path: &Path) -> Result<Metrics> {
     analyze_bytes(bytes, path, &Outputs::default()).map(|(m, _)| m)
+}
+
+/// [`metrics_of_bytes`] of a recording of `loaded`, which is taken as it is instead of being
+/// read back from the file (and validated): for a run a programmatic caller made past
+/// validation, whose scenario the file's reader would refuse.
+pub fn metrics_of_bytes_of(bytes: &[u8], path: &Path, loaded: &LoadedScenario) -> Result<Metrics> {
+    let ends_with_magic = crate::read::bytes_end_with_magic(bytes);
+    stream(
+        &mut || Ok(std::io::Cursor::new(bytes)),
+        path,
+        ends_with_magic,
+        loaded,
+    )
+    .map(|(m, _)| m)
 }
 
 /// What to write besides the metrics.
@@ -201,61 +214,158 @@ struct Totals {
     platform_outputs: u64,
 }
 
-/// Everything the first pass keeps: the totals, the pairings in progress, and the
-/// controllers that recompute firing strengths.
-struct Pass<'a> {
+/// The accumulators every metric is summed in, fed one step at a time in simulation order,
+/// from a recording's blocks ([`Pass`]) or straight from a running simulation
+/// ([`MetricsObserver`]): the one place a metric is computed (ARCHITECTURE.md, "Analysis in
+/// flat memory").
+struct Sums<'a> {
     loaded: &'a LoadedScenario,
     /// When the task's motion ends.
     move_end_s: f64,
     arm_period_s: f64,
     t: Totals,
-    /// Tool samples from 1 on, against desired entries from 0 on.
-    tracking: Pairs<[f64; 3], [f64; 3]>,
-    joints: Pairs<[f64; 3], [f64; 3]>,
-    firing_joint0: Firing<'a>,
+    /// One precompensator per joint, for the rule firings of its recorded (e, Δe).
+    precompensators: [Precompensator; 3],
+    precompensator_firing: RuleFiring,
     platform_firing: RuleFiring,
     platform_controller: PlatformController,
     firing_buffer: Vec<f64>,
 }
 
-/// One joint's precompensator firings, fed the recorded (e, Δe) pairs in order.
-struct Firing<'a> {
-    joint: usize,
-    pairs: Pairs<[f64; 3], [f64; 3]>,
-    precompensator: Precompensator,
-    counts: &'a mut RuleFiring,
-    buffer: Vec<f64>,
-}
-
-impl<'c> Firing<'c> {
-    fn new(loaded: &LoadedScenario, joint: usize, counts: &'c mut RuleFiring) -> Self {
+impl<'a> Sums<'a> {
+    fn new(loaded: &'a LoadedScenario) -> Self {
+        let s = &loaded.scenario;
         let rules = &loaded.precompensator_rules;
-        let n = counts.labels.len();
-        Firing {
-            joint,
-            pairs: Pairs::default(),
-            precompensator: Precompensator::new(rules.engine.clone(), &loaded.scenario.precompensator, joint),
-            counts,
-            buffer: vec![0.0; n],
+        let platform_rules = &loaded.platform_rules;
+        let precompensator_firing = no_firings(&rules.block);
+        let platform_firing = no_firings(&platform_rules.block);
+        Sums {
+            loaded,
+            move_end_s: loaded.trajectory().end_s(),
+            arm_period_s: s.timing.arm_period_nanos as f64 * 1e-9,
+            t: Totals::default(),
+            precompensators: std::array::from_fn(|j| {
+                Precompensator::new(rules.engine.clone(), &s.precompensator, j)
+            }),
+            firing_buffer: vec![
+                0.0;
+                precompensator_firing
+                    .labels
+                    .len()
+                    .max(platform_firing.labels.len())
+            ],
+            precompensator_firing,
+            platform_firing,
+            platform_controller: PlatformController::new(
+                platform_rules.engine.clone(),
+                s.platform_controller.clone(),
+                s.platform.clone(),
+            ),
         }
     }
 
-    fn add(&mut self, out: &wire::PrecompensatorOutput) {
-        let (j, pre, counts, buffer) = (
-            self.joint,
-            &self.precompensator,
-            &mut *self.counts,
-            &mut self.buffer,
-        );
-        self.pairs.extend(
-            block::steps(&out.error_rad),
-            block::steps(&out.delta_error_rad),
-            |e, de| {
-                pre.firing(e[j], de[j], buffer);
-                counts.add(buffer);
-            },
-        );
+    /// A plant sample's applied torque (the initial state's first, which no step applied).
+    fn effort(&mut self, torque_nm: [f64; 3]) {
+        if self.t.torque_samples > 0 {
+            for j in 0..3 {
+                self.t.effort[j] += torque_nm[j] * torque_nm[j] * self.arm_period_s;
+            }
+        }
+        self.t.torque_samples += 1;
     }
+
+    /// A plant sample's platform pose (x_O, y_O, φ): the path its point B travels.
+    fn platform_pose(&mut self, pose: [f64; 3]) {
+        let [x, y] = super::series::b_of(&self.loaded.scenario.platform, pose);
+        if let Some([px, py]) = self.t.last_b {
+            self.t.path_length_m += crate::math::hypot(x - px, y - py);
+        }
+        self.t.last_b = Some([x, y]);
+    }
+
+    /// The next plant sample's tool position (from sample 1 on) with its desired one.
+    fn tracked(&mut self, tool: [f64; 3], desired: [f64; 3]) {
+        let t = &mut self.t;
+        t.paired += 1;
+        let e = [tool[0] - desired[0], tool[1] - desired[1], tool[2] - desired[2]];
+        t.last_error = e;
+        t.whole.add(e);
+        // This pair is plant sample `paired` (the state after step paired − 1).
+        let t_s = t.paired as f64 * self.arm_period_s;
+        if t_s >= self.loaded.scenario.metrics.settle_s {
+            t.after.add(e);
+        }
+        if t_s >= self.move_end_s {
+            t.after_move_end.add(e);
+        }
+    }
+
+    /// An arm step's joint references θd and measured θ.
+    fn joint_error(&mut self, desired_rad: [f64; 3], measured_rad: [f64; 3]) {
+        for j in 0..3 {
+            let e = desired_rad[j] - measured_rad[j];
+            self.t.joint_sum_sq[j] += e * e;
+            self.t.joint_max[j] = self.t.joint_max[j].max(e.abs());
+        }
+    }
+
+    /// An arm step's precompensator inputs (e, Δe) per joint: its rule firings, joint after
+    /// joint within the step.
+    fn precompensator_step(&mut self, error_rad: [f64; 3], delta_error_rad: [f64; 3]) {
+        self.t.precompensator_steps += 1;
+        let n = self.precompensator_firing.labels.len();
+        for j in 0..3 {
+            let buffer = &mut self.firing_buffer[..n];
+            self.precompensators[j].firing(error_rad[j], delta_error_rad[j], buffer);
+            self.precompensator_firing.add(buffer);
+        }
+    }
+
+    /// An arm step's saturation flags per joint.
+    fn pid_step(&mut self, saturated: [bool; 3]) {
+        self.t.saturated_steps += 1;
+        // Step k's torque makes plant sample k + 1, at (k + 1) dt.
+        let settled =
+            self.t.saturated_steps as f64 * self.arm_period_s >= self.loaded.scenario.metrics.settle_s;
+        for j in 0..3 {
+            self.t.saturated[j] += u64::from(saturated[j]);
+            self.t.saturated_after_settle[j] += u64::from(saturated[j] && settled);
+        }
+    }
+
+    /// A coordinator tick's platform goal.
+    fn platform_input(&mut self, goal_m: (f64, f64)) {
+        self.t.last_goal = Some(goal_m);
+    }
+
+    /// A coordinator tick's platform controller inputs (ρ, θ): its rule firings.
+    fn platform_output(&mut self, rho_m: f64, bearing_deg: f64) {
+        self.t.platform_outputs += 1;
+        let out = PlatformControlOutput {
+            rho_m,
+            bearing_deg,
+            ..Default::default()
+        };
+        let n = self.platform_firing.labels.len();
+        let buffer = &mut self.firing_buffer[..n];
+        self.platform_controller.firing(&out, buffer);
+        self.platform_firing.add(buffer);
+    }
+
+    fn metrics(self, path: &Path, integrity: &Integrity) -> Metrics {
+        let firings = (self.precompensator_firing, self.platform_firing);
+        self.t
+            .metrics(self.loaded, path, self.arm_period_s, integrity, firings)
+    }
+}
+
+/// A recording's messages into [`Sums`]: the blocks decoded, and the pairs that span
+/// messages (tool sample k + 1 with desired entry k, which the plant and reference blocks
+/// carry apart) matched through short queues, as the in-memory `zip` matches them.
+struct Pass<'a> {
+    sums: Sums<'a>,
+    /// Tool samples from 1 on, against desired entries from 0 on.
+    tracking: Pairs<[f64; 3], [f64; 3]>,
 }
 
 fn undecodable(path: &Path, topic: &str, e: prost::DecodeError) -> Error {
@@ -265,58 +375,42 @@ fn undecodable(path: &Path, topic: &str, e: prost::DecodeError) -> Error {
 impl Pass<'_> {
     fn message(&mut self, path: &Path, topic: &str, data: &[u8]) -> Result<()> {
         let bad = |e| undecodable(path, topic, e);
+        let sums = &mut self.sums;
         match topic {
             names::PLANT => self.plant(&wire::PlantState::decode(data).map_err(bad)?),
             names::REFERENCE => {
                 let m = wire::Reference::decode(data).map_err(bad)?;
-                self.tracking_pairs(Vec::new(), block::steps(&m.desired_tool_m).collect());
+                let desired: Vec<[f64; 3]> = block::steps(&m.desired_tool_m).collect();
+                sums.t.desired_entries += desired.len() as u64;
+                self.tracking
+                    .extend(Vec::new(), desired, |t, d| sums.tracked(t, d));
             }
             names::PRECOMPENSATOR_INPUT => {
                 let m = wire::PrecompensatorInput::decode(data).map_err(bad)?;
-                let desired: Vec<[f64; 3]> = block::steps(&m.desired_rad).collect();
-                self.t.joint_desired_steps += desired.len() as u64;
-                let (sum_sq, max) = (&mut self.t.joint_sum_sq, &mut self.t.joint_max);
-                self.joints
-                    .extend(desired, block::steps(&m.measured_rad), |d, q| {
-                        for j in 0..3 {
-                            let e = d[j] - q[j];
-                            sum_sq[j] += e * e;
-                            max[j] = max[j].max(e.abs());
-                        }
-                    });
+                for (d, q) in block::steps(&m.desired_rad).zip(block::steps(&m.measured_rad)) {
+                    sums.t.joint_desired_steps += 1;
+                    sums.joint_error(d, q);
+                }
             }
             names::PRECOMPENSATOR_OUTPUT => {
                 let m = wire::PrecompensatorOutput::decode(data).map_err(bad)?;
-                self.t.precompensator_steps += (m.error_rad.len() / 3) as u64;
-                self.firing_joint0.add(&m);
+                for (e, de) in block::steps(&m.error_rad).zip(block::steps(&m.delta_error_rad)) {
+                    sums.precompensator_step(e, de);
+                }
             }
             names::PID_OUTPUT => {
                 let m = wire::PidOutput::decode(data).map_err(bad)?;
-                let settle_s = self.loaded.scenario.metrics.settle_s;
                 for s in block::steps(&m.saturated) {
-                    self.t.saturated_steps += 1;
-                    // Step k's torque makes plant sample k + 1, at (k + 1) dt.
-                    let settled = self.t.saturated_steps as f64 * self.arm_period_s >= settle_s;
-                    for j in 0..3 {
-                        self.t.saturated[j] += u64::from(s[j]);
-                        self.t.saturated_after_settle[j] += u64::from(s[j] && settled);
-                    }
+                    sums.pid_step(s);
                 }
             }
             names::PLATFORM_INPUT => {
                 let m = wire::PlatformControlInput::decode(data).map_err(bad)?;
-                self.t.last_goal = Some((m.goal_x_m, m.goal_y_m));
+                sums.platform_input((m.goal_x_m, m.goal_y_m));
             }
             names::PLATFORM_OUTPUT => {
                 let o = wire::PlatformControlOutput::decode(data).map_err(bad)?;
-                self.t.platform_outputs += 1;
-                let out = PlatformControlOutput {
-                    rho_m: o.rho_m,
-                    bearing_deg: o.bearing_deg,
-                    ..Default::default()
-                };
-                self.platform_controller.firing(&out, &mut self.firing_buffer);
-                self.platform_firing.add(&self.firing_buffer);
+                sums.platform_output(o.rho_m, o.bearing_deg);
             }
             _ => {}
         }
@@ -326,54 +420,127 @@ impl Pass<'_> {
     fn plant(&mut self, m: &wire::PlantState) {
         let tools: Vec<[f64; 3]> = block::steps(&m.tool_m).collect();
         // Tool sample 0 (the initial state) has no desired entry.
-        let skip = usize::from(self.t.tool_samples == 0).min(tools.len());
-        self.t.tool_samples += tools.len() as u64;
-        self.tracking_pairs(tools[skip..].to_vec(), Vec::new());
+        let skip = usize::from(self.sums.t.tool_samples == 0).min(tools.len());
+        let sums = &mut self.sums;
+        sums.t.tool_samples += tools.len() as u64;
         for tau in block::steps(&m.applied_torque_nm) {
-            if self.t.torque_samples > 0 {
-                for j in 0..3 {
-                    self.t.effort[j] += tau[j] * tau[j] * self.arm_period_s;
-                }
-            }
-            self.t.torque_samples += 1;
+            sums.effort(tau);
         }
-        let params = &self.loaded.scenario.platform;
         for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
-            let [x, y] = super::series::b_of(params, [m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
-            if let Some([px, py]) = self.t.last_b {
-                self.t.path_length_m += crate::math::hypot(x - px, y - py);
-            }
-            self.t.last_b = Some([x, y]);
+            sums.platform_pose([m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
+        }
+        self.tracking
+            .extend(tools[skip..].to_vec(), Vec::new(), |t, d| sums.tracked(t, d));
+    }
+}
+
+/// One arm step's per-joint values, gathered as the joints step.
+#[derive(Default, Clone, Copy)]
+struct ArmStep {
+    desired_rad: [f64; 3],
+    measured_rad: [f64; 3],
+    error_rad: [f64; 3],
+    delta_error_rad: [f64; 3],
+    saturated: [bool; 3],
+}
+
+/// [`Sums`] fed by a running simulation: the metrics of a run without its recording, equal
+/// bit for bit to what [`metrics_of_bytes`] computes from the recording of the same run
+/// (`tests/analyze.rs`). `mm-sweep --no-record` runs this way and encodes nothing.
+pub struct MetricsObserver<'a> {
+    sums: Sums<'a>,
+    /// The arm step being assembled joint by joint.
+    step: ArmStep,
+    stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+}
+
+impl<'a> MetricsObserver<'a> {
+    /// An observer of a run of `loaded`; `stop` set ends the run at its next step.
+    pub fn new(
+        loaded: &'a LoadedScenario,
+        stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    ) -> Self {
+        MetricsObserver {
+            sums: Sums::new(loaded),
+            step: Default::default(),
+            stop,
         }
     }
 
-    fn tracking_pairs(&mut self, tools: Vec<[f64; 3]>, desired: Vec<[f64; 3]>) {
-        self.t.desired_entries += desired.len() as u64;
-        let settle_s = self.loaded.scenario.metrics.settle_s;
-        let move_end_s = self.move_end_s;
-        let (paired, last, whole, after, after_move_end, dt) = (
-            &mut self.t.paired,
-            &mut self.t.last_error,
-            &mut self.t.whole,
-            &mut self.t.after,
-            &mut self.t.after_move_end,
-            self.arm_period_s,
-        );
-        self.tracking.extend(tools, desired, |t, d| {
-            *paired += 1;
-            let e = [t[0] - d[0], t[1] - d[1], t[2] - d[2]];
-            *last = e;
-            whole.add(e);
-            // This pair is plant sample `paired` (the state after step paired − 1).
-            let t_s = *paired as f64 * dt;
-            if t_s >= settle_s {
-                after.add(e);
-            }
-            if t_s >= move_end_s {
-                after_move_end.add(e);
-            }
-        });
+    /// The metrics of what it saw, named `path` as a recording's would be.
+    pub fn metrics(self, path: &Path) -> Metrics {
+        self.sums.metrics(path, &Integrity::Whole)
     }
+}
+
+impl crate::sim::Observer for MetricsObserver<'_> {
+    fn platform_control(
+        &mut self,
+        _time_nanos: u64,
+        input: &crate::control::PlatformControlInput,
+        output: &PlatformControlOutput,
+    ) {
+        self.sums.platform_input((input.goal_x_m, input.goal_y_m));
+        self.sums.platform_output(output.rho_m, output.bearing_deg);
+    }
+
+    fn joint(&mut self, _time_nanos: u64, s: &crate::sim::JointStep) {
+        let (j, a) = (s.joint, &mut self.step);
+        a.desired_rad[j] = s.precompensator_input.desired_rad;
+        a.measured_rad[j] = s.precompensator_input.measured_rad;
+        a.error_rad[j] = s.precompensator_output.error_rad;
+        a.delta_error_rad[j] = s.precompensator_output.delta_error_rad;
+        a.saturated[j] = s.pid_output.saturated;
+        if j == 2 {
+            let a = self.step;
+            self.sums.t.joint_desired_steps += 1;
+            self.sums.joint_error(a.desired_rad, a.measured_rad);
+            // The firings came with each joint (`precompensator_firing`), in this order.
+            self.sums.t.precompensator_steps += 1;
+            self.sums.pid_step(a.saturated);
+        }
+    }
+
+    fn wants_precompensator_firing(&self) -> bool {
+        true
+    }
+
+    /// The precompensator's own evaluation's firings: the numbers a recording's analysis
+    /// recomputes from its (e, Δe), without evaluating the rule base a second time.
+    fn precompensator_firing(&mut self, _joint: usize, firing: &[f64]) {
+        self.sums.precompensator_firing.add(firing);
+    }
+
+    fn plant(&mut self, s: &crate::sim::PlantSample) {
+        let p = &s.platform;
+        self.sums.t.tool_samples += 1;
+        self.sums.effort(s.applied_torque_nm.into());
+        self.sums.platform_pose([p.x_o_m, p.y_o_m, p.heading_rad]);
+        // The initial state has no desired entry.
+        if self.sums.t.tool_samples > 1 {
+            self.sums.t.desired_entries += 1;
+            self.sums
+                .tracked(s.tool_world_m.into(), s.desired_tool_world_m.into());
+        }
+    }
+
+    fn should_stop(&self) -> bool {
+        self.stop
+            .as_ref()
+            .is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed))
+    }
+}
+
+/// The metrics of a run of `loaded` without recording it ([`MetricsObserver`]), and the run's
+/// summary; `path` names it as a recording's would be.
+pub fn metrics_of_run(
+    loaded: &LoadedScenario,
+    path: &Path,
+    stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+) -> (Metrics, crate::sim::RunSummary) {
+    let mut observer = MetricsObserver::new(loaded, stop);
+    let summary = crate::sim::run(loaded, &mut observer);
+    (observer.metrics(path), summary)
 }
 
 /// Runs one pass over the messages and judges the file as the walk and its summary show it.
@@ -396,51 +563,18 @@ fn stream<R: Read + Seek>(
     ends_with_magic: bool,
     loaded: &LoadedScenario,
 ) -> Result<(Metrics, Extent)> {
-    let s = &loaded.scenario;
-    let mut precompensator_firing = no_firings(&loaded.precompensator_rules.block);
-    let platform_rules = &loaded.platform_rules;
-    let platform_firing = no_firings(&platform_rules.block);
     let mut p = Pass {
-        loaded,
-        move_end_s: loaded.trajectory().end_s(),
-        arm_period_s: s.timing.arm_period_nanos as f64 * 1e-9,
-        t: Totals::default(),
+        sums: Sums::new(loaded),
         tracking: Pairs::default(),
-        joints: Pairs::default(),
-        firing_joint0: Firing::new(loaded, 0, &mut precompensator_firing),
-        firing_buffer: vec![0.0; platform_firing.labels.len()],
-        platform_firing,
-        platform_controller: PlatformController::new(
-            platform_rules.engine.clone(),
-            s.platform_controller.clone(),
-            s.platform.clone(),
-        ),
     };
     let integrity = pass(open, path, ends_with_magic, &mut |topic, data| {
         p.message(path, topic, data)
     })?;
-    let (totals, platform_firing, arm_period_s) = (p.t, p.platform_firing, p.arm_period_s);
-    for joint in 1..3 {
-        if totals.precompensator_steps == 0 {
-            break;
-        }
-        let mut f = Firing::new(loaded, joint, &mut precompensator_firing);
-        pass(open, path, ends_with_magic, &mut |topic, data| {
-            if topic == names::PRECOMPENSATOR_OUTPUT {
-                f.add(&wire::PrecompensatorOutput::decode(data).map_err(|e| undecodable(path, topic, e))?);
-            }
-            Ok(())
-        })?;
-    }
-    let firings = (precompensator_firing, platform_firing);
     let extent = Extent {
-        samples: totals.tool_samples,
-        desired_entries: totals.desired_entries,
+        samples: p.sums.t.tool_samples,
+        desired_entries: p.sums.t.desired_entries,
     };
-    Ok((
-        totals.metrics(loaded, path, arm_period_s, &integrity, firings),
-        extent,
-    ))
+    Ok((p.sums.metrics(path, &integrity), extent))
 }
 
 impl Totals {

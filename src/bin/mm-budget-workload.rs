@@ -58,6 +58,15 @@ fn main() {
         "run_20s" => measured(&mut || {
             black_box(mm::sim::run(&loaded, &mut NoObserver));
         }),
+        // The default 20 s scenario's metrics as it runs, nothing encoded (`mm-sweep
+        // --no-record`): held to at most 1.15× run_20s by tests/budgets.rs.
+        "metrics_20s" => measured(&mut || {
+            black_box(mm::analysis::stream::metrics_of_run(
+                &loaded,
+                Path::new("budget.mcap"),
+                None,
+            ));
+        }),
         // The default 20 s scenario recorded into memory (both threads count).
         "record_20s" => measured(&mut || {
             black_box(record(&loaded));
@@ -73,7 +82,7 @@ fn main() {
         }
         other => {
             eprintln!(
-                "unknown workload `{other}`: fuzzy_7x7_eval, control_step, run_20s, record_20s, verify_20s"
+                "unknown workload `{other}`: fuzzy_7x7_eval, control_step, run_20s, metrics_20s, record_20s, verify_20s"
             );
             std::process::exit(2);
         }

@@ -114,13 +114,33 @@ impl Precompensator {
 
     /// θd, θ → e, Δe → (normalised) 7×7 rules → m → θc.
     pub fn step(&mut self, input: &PrecompensatorInput) -> PrecompensatorOutput {
+        self.step_with_firing(input, None)
+    }
+
+    /// [`Precompensator::step`], also writing into `firing` (when given) the rule firing
+    /// strengths of its (e, Δe), the numbers [`Precompensator::firing`] gives, from the step's
+    /// own evaluation: an observer that counts firings needs no second one (a disabled
+    /// precompensator evaluates for them all the same, and still corrects nothing).
+    pub fn step_with_firing(
+        &mut self,
+        input: &PrecompensatorInput,
+        firing: Option<&mut [f64]>,
+    ) -> PrecompensatorOutput {
         let error_rad = input.desired_rad - input.measured_rad;
         let delta_error_rad = self.state.previous_error_rad.map_or(0.0, |p| error_rad - p);
         self.state.previous_error_rad = Some(error_rad);
+        let mut m = [0.0];
+        match firing {
+            Some(f) => {
+                self.engine
+                    .eval_with_firing(&self.normalised_inputs(error_rad, delta_error_rad), &mut m, f)
+            }
+            None if self.enabled => self
+                .engine
+                .eval(&self.normalised_inputs(error_rad, delta_error_rad), &mut m),
+            None => {}
+        }
         let correction_rad = if self.enabled {
-            let mut m = [0.0];
-            self.engine
-                .eval(&self.normalised_inputs(error_rad, delta_error_rad), &mut m);
             m[0] * self.output_scale_rad
         } else {
             0.0

@@ -177,6 +177,7 @@ impl ArmFitness {
                     [t.q_rad[n][j], t.qd_rad_per_s[n][j]],
                     [arm.q_rad[j], arm.qd_rad_per_s[j]],
                     self.dt_s,
+                    None,
                 );
                 torque[j] = step.pid_output.torque_nm;
                 saturated += u64::from(step.pid_output.saturated);
