@@ -32,6 +32,26 @@ pub struct BlockSpan {
     pub steps: u32,
 }
 
+impl BlockSpan {
+    /// The span of a block message from its first fields alone: a block writes its fields in
+    /// tag order, so reading stops at the first array. A twentieth of decoding the message as
+    /// a `BlockSpan` (which still walks every array to skip it): the verifier reads every
+    /// plant block this way (`verify_20s` in `benches/budgets.toml`).
+    pub fn read(mut data: &[u8]) -> Result<BlockSpan, prost::DecodeError> {
+        use prost::encoding::{decode_key, decode_varint, WireType};
+        let mut span = BlockSpan::default();
+        while !data.is_empty() {
+            match decode_key(&mut data)? {
+                (1, WireType::Varint) => span.first_step = decode_varint(&mut data)?,
+                // uint32 on the wire: the low 32 bits, as prost reads it.
+                (2, WireType::Varint) => span.steps = decode_varint(&mut data)? as u32,
+                _ => break,
+            }
+        }
+        Ok(span)
+    }
+}
+
 /// Position of joint `joint` at block step `k` in a per-joint array.
 pub const fn index(k: usize, joint: usize) -> usize {
     k * JOINTS + joint
@@ -68,6 +88,25 @@ pub fn steps<T: Copy>(values: &[T]) -> impl Iterator<Item = [T; JOINTS]> + '_ {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_span_read_from_the_first_fields_is_the_decoded_one() {
+        use prost::Message;
+        for (first_step, steps) in [(0, 0), (0, 1), (1, 20), (123_456_789_012, 4_000_000_000)] {
+            let m = crate::wire::PlantState {
+                first_step,
+                steps,
+                q_rad: vec![1.0; 3 * steps.min(5) as usize],
+                x_o_m: vec![2.0; steps.min(5) as usize],
+                ..Default::default()
+            };
+            let bytes = m.encode_to_vec();
+            let decoded = BlockSpan::decode(&bytes[..]).unwrap();
+            assert_eq!(BlockSpan::read(&bytes).unwrap(), decoded);
+            assert_eq!((decoded.first_step, decoded.steps), (first_step, steps));
+        }
+        assert!(BlockSpan::read(&[0x08, 0xff]).is_err(), "a varint cut short");
+    }
 
     #[test]
     fn index_is_step_major_and_inverts() {

@@ -292,7 +292,13 @@ impl<'a> Verifier<'a> {
         // block whose last sample is N shows steps 0..N ran. A coordinator tick says only
         // that its own step ran (an interrupted run may stop inside its period).
         if topic == names::PLANT {
-            let span: crate::format::block::BlockSpan = m.decode("wire::PlantState")?;
+            let span = crate::format::block::BlockSpan::read(data).map_err(|e| {
+                Error::invalid(
+                    self.path,
+                    topic,
+                    format!("cannot decode wire::PlantState at log_time {log_time}: {e}"),
+                )
+            })?;
             if span.steps > 0 {
                 self.reaches(span.first_step.saturating_add(u64::from(span.steps) - 1));
             }
