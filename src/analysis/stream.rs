@@ -64,7 +64,7 @@ pub struct Outputs<'a> {
 }
 
 /// The metrics of a file, and the figures and CSV `outputs` asks for, all streamed: the
-/// metrics' passes, then one more that feeds every sample to the CSV rows and to the figures'
+/// metrics' pass, then one more that feeds every sample to the CSV rows and to the figures'
 /// decimation ([`super::figures`]). Returns the metrics and the files written.
 pub fn analyze_file(path: &Path, outputs: &Outputs) -> Result<(Metrics, Vec<PathBuf>)> {
     // Refused by name before anything opens it (opening a FIFO would block).
