@@ -1,7 +1,8 @@
 //! The sweep's cost: the shipped robustness grid (`fixtures/sweeps/robustness.toml`, 192 runs
 //! since issue 28 added the fast move; 96 before),
 //! without recording, on 1 and 2 threads in the same process (the ratio is the parallel
-//! efficiency, issue 10's ≥ 85 %), and recorded to a scratch directory on 2 threads.
+//! efficiency, issue 10's ≥ 85 %), the same runs as bare simulations on 2 threads (the
+//! baseline of issue 22's ≤ 1.2×), and recorded to a scratch directory on 2 threads.
 //!
 //! `cargo bench --bench sweep`; each sample is a whole sweep (6–16 s), so the group takes 10
 //! samples and several minutes.
@@ -32,6 +33,17 @@ fn grid(c: &mut Criterion) {
             b.iter(|| black_box(sweep.run(&options).unwrap()))
         });
     }
+    // The baseline of issue 22's target: the same 192 scenarios (built before the clock
+    // starts) simulated bare, nothing observed, over 2 threads. `no_record_threads_2` over
+    // this is what a sweep costs beyond the simulations it runs (target ≤ 1.2).
+    let scenarios: Vec<_> = (0..sweep.len()).map(|i| sweep.scenario(i).unwrap()).collect();
+    group.bench_function("bare_threads_2", |b| {
+        b.iter(|| {
+            black_box(mm::parallel::map(&scenarios, 2, |loaded| {
+                mm::sim::run(loaded, &mut mm::sim::NoObserver).arm_steps
+            }))
+        })
+    });
     group.bench_function("recorded_threads_2", |b| {
         std::fs::create_dir_all(&scratch).unwrap();
         let options = SweepOptions {
