@@ -256,9 +256,10 @@ fn interrupted_and_terminated_runs_leave_files_that_verify_or_none() {
     }
     assert_eq!(cases, 50);
     println!("{outcomes:?}");
-    // The points are where the tools are at work, not before or after it.
+    // The points are where the tools are at work, not before or after it (here all 50 are;
+    // a faster machine finishes some sweeps first, hence the margin).
     for tool in ["mm-record", "mm-evolve", "mm-sweep"] {
         let clean = outcomes.get(&(tool, "stopped cleanly")).copied().unwrap_or(0);
-        assert!(clean >= 10, "{tool}: {outcomes:?}");
+        assert!(clean >= 5, "{tool}: {outcomes:?}");
     }
 }
