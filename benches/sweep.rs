@@ -49,9 +49,7 @@ fn grid(c: &mut Criterion) {
         let options = SweepOptions {
             out_dir: Some(scratch.clone()),
             threads: 2,
-            shard: None,
-            progress: false,
-            stop: None,
+            ..Default::default()
         };
         b.iter(|| black_box(sweep.run(&options).unwrap()))
     });

@@ -488,11 +488,8 @@ fn a_sweep_test_set_scores_what_the_sweep_measures() {
         .unwrap()
         .engine;
     let options = SweepOptions {
-        out_dir: None,
         threads: 2,
-        shard: None,
-        progress: false,
-        stop: None,
+        ..Default::default()
     };
     let measured = |file: &Path| -> Vec<f64> {
         Sweep::load(file, 100)

@@ -266,11 +266,8 @@ fn every_run_of_the_shipped_grids_is_within_its_limits() {
         assert_eq!(sweep.len(), runs, "{file}");
         let summary = sweep
             .run(&mm::sweep::SweepOptions {
-                out_dir: None,
                 threads: 2,
-                shard: None,
-                progress: false,
-                stop: None,
+                ..Default::default()
             })
             .unwrap();
         let bound = |key: &str| summary.limits[key].max.unwrap();
@@ -302,11 +299,8 @@ fn every_held_out_trajectory_keeps_tracking() {
     assert_eq!(sweep.len(), 80);
     let summary = sweep
         .run(&mm::sweep::SweepOptions {
-            out_dir: None,
             threads: 2,
-            shard: None,
-            progress: false,
-            stop: None,
+            ..Default::default()
         })
         .unwrap();
     for r in &summary.runs {

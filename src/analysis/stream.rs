@@ -302,6 +302,7 @@ impl<'a> Sums<'a> {
 
     /// An arm step's joint references θd and measured θ.
     fn joint_error(&mut self, desired_rad: [f64; 3], measured_rad: [f64; 3]) {
+        self.t.joint_desired_steps += 1;
         for j in 0..3 {
             let e = desired_rad[j] - measured_rad[j];
             self.t.joint_sum_sq[j] += e * e;
@@ -388,7 +389,6 @@ impl Pass<'_> {
             names::PRECOMPENSATOR_INPUT => {
                 let m = wire::PrecompensatorInput::decode(data).map_err(bad)?;
                 for (d, q) in block::steps(&m.desired_rad).zip(block::steps(&m.measured_rad)) {
-                    sums.t.joint_desired_steps += 1;
                     sums.joint_error(d, q);
                 }
             }
@@ -493,7 +493,6 @@ impl crate::sim::Observer for MetricsObserver<'_> {
         a.saturated[j] = s.pid_output.saturated;
         if j == 2 {
             let a = self.step;
-            self.sums.t.joint_desired_steps += 1;
             self.sums.joint_error(a.desired_rad, a.measured_rad);
             // The firings came with each joint (`precompensator_firing`), in this order.
             self.sums.t.precompensator_steps += 1;
