@@ -110,3 +110,10 @@ pub fn stop_on_signal() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     });
     stop
 }
+
+/// A variable of the process environment, for the library's functions that read the
+/// scheduler's (`shard::Shard::resolve`); one that is not Unicode reads as its lossy text, so
+/// that it is reported rather than ignored.
+pub fn environment(name: &str) -> Option<String> {
+    std::env::var_os(name).map(|v| v.to_string_lossy().into_owned())
+}

@@ -37,6 +37,7 @@ pub mod regress;
 pub mod replay;
 pub mod report;
 pub mod scenario;
+pub mod shard;
 pub mod sim;
 pub mod sweep;
 

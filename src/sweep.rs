@@ -18,11 +18,16 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::regress::Shard;
 use crate::scenario::{LoadedScenario, RuleOverrides, Scenario};
+use crate::shard::{missing, Provenance, Shard};
 
 /// Identifies the summary format, for `mm-sweep merge`.
-pub const SUMMARY_FORMAT: &str = "mm-sweep/1";
+///
+/// 2 (issue 22): `provenance` and, in a shard's summary, `shard`.
+pub const SUMMARY_FORMAT: &str = "mm-sweep/2";
+
+/// Identifies a run's summary entry (`run-NNNN.json`), what `--resume` reads.
+pub const RUN_ENTRY_FORMAT: &str = "mm-sweep-run/1";
 
 /// Largest grid run unless `--max-runs` says otherwise.
 pub const DEFAULT_MAX_RUNS: usize = 10_000;
@@ -101,6 +106,9 @@ pub struct Sweep {
     /// Limits by metric key.
     pub limits: BTreeMap<String, Limit>,
     text: String,
+    /// This build and the SHA-256 of the sweep file, the base scenario, every rule base and
+    /// sampled path the runs read.
+    pub provenance: Provenance,
 }
 
 /// Options of one sweep run.
@@ -108,6 +116,12 @@ pub struct Sweep {
 pub struct SweepOptions {
     /// Where each run's MCAP goes (`run-NNNN.mcap`); none written when `None`.
     pub out_dir: Option<PathBuf>,
+    /// Where each finished run's summary entry goes (`run-NNNN.json`, written after its
+    /// recording), so that an interrupted or failed shard can be resumed; none when `None`.
+    pub entries_dir: Option<PathBuf>,
+    /// Skip the runs whose entry in `entries_dir` (and recording, when recording) is whole
+    /// and of this sweep; run the rest. A directory with another sweep's entries is refused.
+    pub resume: bool,
     /// Worker threads (at least 1).
     pub threads: usize,
     /// Run only this slice of the grid.
@@ -168,6 +182,11 @@ pub struct Summary {
     pub format: String,
     /// The sweep file as given.
     pub sweep: PathBuf,
+    /// What made it and from what; `merge` joins only equal ones.
+    pub provenance: Provenance,
+    /// The shard it covers; absent for the whole grid (a merged summary included).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shard: Option<Shard>,
     /// Runs in the whole grid.
     pub grid_runs: usize,
     /// Axis names, in grid order.
@@ -180,6 +199,9 @@ pub struct Summary {
     pub aggregates: BTreeMap<String, BTreeMap<String, BTreeMap<String, Aggregate>>>,
     /// Every broken limit, by run then metric.
     pub violations: Vec<Violation>,
+    /// Runs `--resume` kept from an earlier run instead of running them (not in the file).
+    #[serde(skip)]
+    pub resumed: usize,
 }
 
 impl Summary {
@@ -205,11 +227,14 @@ impl Sweep {
             Some(d) if p.is_relative() => d.join(p),
             _ => p.to_path_buf(),
         };
+        let mut provenance = Provenance::of_this_build();
+        provenance.add("sweep", path, text.as_bytes());
         let (base, base_dir) = match &file.base {
             Some(b) => {
                 let b = resolve(b);
                 let base_text = crate::error::read_referenced(&b, path, "base", "scenario")
                     .map_err(|e| crate::scenario::at_line(e, path, &text))?;
+                provenance.add("base", &b, base_text.as_bytes());
                 (
                     crate::scenario::parse_scenario(&base_text, &b)?,
                     b.parent().map(Path::to_path_buf),
@@ -300,13 +325,14 @@ impl Sweep {
                 (k.clone(), limit)
             })
             .collect();
-        let sweep = Sweep {
+        let mut sweep = Sweep {
             path: path.to_path_buf(),
             base,
             base_dir,
             axes,
             limits,
             text,
+            provenance,
         };
         // Every key of every axis value, on the base, before anything runs: a bad key is named
         // with its line, a bad value with the run's axis values and the field.
@@ -319,7 +345,17 @@ impl Sweep {
             }
         }
         for index in 0..runs {
-            sweep.scenario(index)?;
+            let loaded = sweep.scenario(index)?;
+            for rules in [&loaded.precompensator_rules, &loaded.platform_rules] {
+                sweep
+                    .provenance
+                    .add("rules", &rules.origin, rules.text.as_bytes());
+            }
+            if let Some(samples) = &loaded.samples {
+                sweep
+                    .provenance
+                    .add("path", &samples.origin, samples.text.as_bytes());
+            }
         }
         sweep.check_limits()?;
         Ok(sweep)
@@ -411,19 +447,28 @@ impl Sweep {
         let indices: Vec<usize> = (0..self.len())
             .filter(|i| options.shard.is_none_or(|s| s.contains(*i)))
             .collect();
-        if let Some(dir) = &options.out_dir {
+        for dir in [&options.out_dir, &options.entries_dir].into_iter().flatten() {
             std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         }
+        let kept = match options.resume {
+            true => self.resumable(options, &indices)?,
+            false => BTreeMap::new(),
+        };
+        let to_run: Vec<usize> = indices
+            .iter()
+            .copied()
+            .filter(|i| !kept.contains_key(i))
+            .collect();
         let done = AtomicUsize::new(0);
         let stopped = || options.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed));
-        let runs = crate::parallel::map(&indices, options.threads, |&index| {
+        let runs = crate::parallel::map(&to_run, options.threads, |&index| {
             if stopped() {
                 return None;
             }
             let result = self.run_one(index, options)?;
             let finished = done.fetch_add(1, Ordering::Relaxed) + 1;
             if options.progress {
-                progress(finished, indices.len());
+                progress(kept.len() + finished, indices.len());
             }
             Some(result)
         });
@@ -434,25 +479,34 @@ impl Sweep {
         // `merge`): none is made.
         let written = runs.iter().flatten().filter(|r| r.file.is_some()).count();
         let Some(runs) = runs.into_iter().collect::<Option<Vec<_>>>() else {
-            let finished = done.load(Ordering::Relaxed);
+            let finished = kept.len() + done.load(Ordering::Relaxed);
             let files = match &options.out_dir {
                 Some(dir) => format!("; the {written} recordings in {} are whole", dir.display()),
                 None => String::new(),
             };
+            let resume = match &options.entries_dir {
+                Some(dir) => format!("; `--resume {}` runs the rest", dir.display()),
+                None => String::new(),
+            };
             return Err(Error::Interrupted {
                 kept: format!(
-                    "{finished} of {} runs finished, no summary was written{files}",
+                    "{finished} of {} runs finished, no summary was written{files}{resume}",
                     indices.len()
                 ),
             });
         };
-        Ok(summarise(
-            self.path.clone(),
-            self.len(),
-            self.axes.iter().map(|a| a.name.clone()).collect(),
-            self.limits.clone(),
-            runs,
-        ))
+        let head = Head {
+            sweep: self.path.clone(),
+            provenance: self.provenance.clone(),
+            shard: options.shard,
+            grid_runs: self.len(),
+            axes: self.axes.iter().map(|a| a.name.clone()).collect(),
+            limits: self.limits.clone(),
+        };
+        let resumed = kept.len();
+        let mut summary = summarise(head, kept.into_values().chain(runs).collect());
+        summary.resumed = resumed;
+        Ok(summary)
     }
 
     /// `None` when the sweep was stopped during the run (nothing is written for it).
@@ -464,6 +518,7 @@ impl Sweep {
             file: None,
             error: None,
         };
+        let mut recording_sha256 = None;
         let outcome = self.scenario(index).and_then(|loaded| {
             let (metrics, bytes) = metrics_of(
                 &loaded,
@@ -473,8 +528,9 @@ impl Sweep {
             )?;
             result.metrics = metrics;
             if let Some(dir) = &options.out_dir {
-                let target = dir.join(format!("run-{index:04}.mcap"));
+                let target = dir.join(run_file_name(index, "mcap"));
                 result.file = Some(crate::fsutil::write_output(&target, true, "--out", &bytes)?);
+                recording_sha256 = Some(crate::shard::sha256_hex(&bytes));
             }
             Ok(())
         });
@@ -483,8 +539,111 @@ impl Sweep {
             Err(e) => result.error = Some(e.to_string()),
             Ok(()) => {}
         }
+        // After the recording, so an entry always speaks for a whole file. A run whose entry
+        // cannot be written still counts in this summary; `--resume` runs it again.
+        if let Some(dir) = &options.entries_dir {
+            let entry = RunEntry {
+                format: RUN_ENTRY_FORMAT.into(),
+                provenance: self.provenance.clone(),
+                recording_sha256,
+                run: result.clone(),
+            };
+            if let Ok(json) = serde_json::to_string_pretty(&entry) {
+                let target = dir.join(run_file_name(index, "json"));
+                if let Err(e) = crate::fsutil::write_output(&target, true, "--out", (json + "\n").as_bytes())
+                {
+                    result.error.get_or_insert_with(|| e.to_string());
+                }
+            }
+        }
         Some(result)
     }
+
+    /// The runs of `indices` that `--resume` keeps: entries of this sweep whose recording,
+    /// when recording, is still the file the entry names (by SHA-256). Every entry in the
+    /// directory is checked, this shard's or not: one of another sweep means the directory
+    /// is the wrong one, and is refused.
+    fn resumable(&self, options: &SweepOptions, indices: &[usize]) -> Result<BTreeMap<usize, RunResult>> {
+        let mut kept = BTreeMap::new();
+        let Some(dir) = &options.entries_dir else {
+            return Ok(kept);
+        };
+        let mut names: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(|e| Error::io(dir, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| run_index_of(p, "json").is_some())
+            .collect();
+        names.sort();
+        for path in names {
+            let index = run_index_of(&path, "json").expect("filtered on the name");
+            // Entries are written whole (by rename); one that does not parse is not an entry
+            // of any sweep, and its run is simply run again.
+            let Ok(entry) = crate::error::read_json::<RunEntry>(&path) else {
+                continue;
+            };
+            if entry.format != RUN_ENTRY_FORMAT {
+                return Err(Error::invalid(
+                    &path,
+                    "format",
+                    format!("`{}`, expected `{RUN_ENTRY_FORMAT}`", entry.format),
+                ));
+            }
+            self.provenance.check_same(&self.path, &entry.provenance, &path).map_err(|e| {
+                Error::invalid(
+                    &path,
+                    "--resume",
+                    format!("{} holds the runs of another sweep or build ({e}); resume in its own directory or start afresh", dir.display()),
+                )
+            })?;
+            if entry.run.index != index || indices.binary_search(&index).is_err() {
+                continue;
+            }
+            let mut run = entry.run;
+            match &options.out_dir {
+                Some(out) => {
+                    let target = out.join(run_file_name(index, "mcap"));
+                    let whole = match (&entry.recording_sha256, std::fs::read(&target)) {
+                        (Some(sha), Ok(bytes)) => *sha == crate::shard::sha256_hex(&bytes),
+                        _ => run.error.is_some() && run.file.is_none(),
+                    };
+                    if !whole || (run.error.is_none() && run.file.as_deref() != Some(target.as_path())) {
+                        continue;
+                    }
+                }
+                // The metrics are the same without the recording; a fresh run would name none.
+                None => run.file = None,
+            }
+            kept.insert(index, run);
+        }
+        Ok(kept)
+    }
+}
+
+/// A run's summary entry, `run-NNNN.json`: what `--resume` reads back instead of running it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunEntry {
+    format: String,
+    provenance: Provenance,
+    /// Of the recording written with it, when one was.
+    recording_sha256: Option<String>,
+    run: RunResult,
+}
+
+/// `run-0042.mcap`, `run-0042.json`.
+fn run_file_name(index: usize, extension: &str) -> String {
+    format!("run-{index:04}.{extension}")
+}
+
+/// The index in a `run-NNNN.EXT` name.
+fn run_index_of(path: &Path, extension: &str) -> Option<usize> {
+    let name = path.file_name()?.to_str()?;
+    let digits = name
+        .strip_prefix("run-")?
+        .strip_suffix(&format!(".{extension}"))?;
+    digits
+        .bytes()
+        .all(|b| b.is_ascii_digit())
+        .then(|| digits.parse().ok())?
 }
 
 /// `scenario` with `key` (dotted) set to `value`; the message names the key.
@@ -608,13 +767,25 @@ fn median(sorted: &[f64]) -> f64 {
 }
 
 /// Aggregates and violations from runs sorted by index.
-pub fn summarise(
+/// A summary's fields besides its runs.
+struct Head {
     sweep: PathBuf,
+    provenance: Provenance,
+    shard: Option<Shard>,
     grid_runs: usize,
     axes: Vec<String>,
     limits: BTreeMap<String, Limit>,
-    mut runs: Vec<RunResult>,
-) -> Summary {
+}
+
+fn summarise(head: Head, mut runs: Vec<RunResult>) -> Summary {
+    let Head {
+        sweep,
+        provenance,
+        shard,
+        grid_runs,
+        axes,
+        limits,
+    } = head;
     runs.sort_by_key(|r| r.index);
     let reported: Vec<String> = REPORTED
         .iter()
@@ -684,16 +855,22 @@ pub fn summarise(
     Summary {
         format: SUMMARY_FORMAT.into(),
         sweep,
+        provenance,
+        shard,
         grid_runs,
         axes,
         limits,
         runs,
         aggregates,
         violations,
+        resumed: 0,
     }
 }
 
 /// Shard summaries joined into the whole: the same bytes as one unsharded run's summary.
+/// Refused: summaries of another sweep, build or inputs (the provenance field that differs is
+/// named with both values), a run in two summaries, and a grid not covered (the missing runs
+/// and shards are named).
 pub fn merge(parts: &[(PathBuf, Summary)]) -> Result<Summary> {
     let (first_path, first) = parts
         .first()
@@ -718,6 +895,7 @@ pub fn merge(parts: &[(PathBuf, Summary)]) -> Result<Summary> {
                 format!("is of another sweep than {}", first_path.display()),
             ));
         }
+        first.provenance.check_same(first_path, &s.provenance, path)?;
         for r in &s.runs {
             if runs.insert(r.index, r.clone()).is_some() {
                 return Err(Error::invalid(
@@ -729,24 +907,43 @@ pub fn merge(parts: &[(PathBuf, Summary)]) -> Result<Summary> {
         }
     }
     if runs.len() != first.grid_runs {
-        let missing = (0..first.grid_runs).find(|i| !runs.contains_key(i)).unwrap_or(0);
+        let absent_runs: Vec<usize> = (0..first.grid_runs).filter(|i| !runs.contains_key(i)).collect();
+        // The shards the given ones say the grid was split into, and which of them are absent.
+        let counts: std::collections::BTreeSet<usize> = parts
+            .iter()
+            .filter_map(|(_, s)| s.shard.map(|s| s.count))
+            .collect();
+        let shards = match counts.iter().next() {
+            Some(&count) if counts.len() == 1 => {
+                let present: std::collections::BTreeSet<usize> = parts
+                    .iter()
+                    .filter_map(|(_, s)| s.shard.map(|s| s.index))
+                    .collect();
+                let absent: Vec<usize> = (0..count).filter(|i| !present.contains(i)).collect();
+                format!("; of {count} shards, {}", missing("shard", &absent))
+            }
+            _ => String::new(),
+        };
         return Err(Error::invalid(
             first_path,
             "runs",
             format!(
-                "the summaries hold {} of {} runs (run {missing} is missing: a shard?)",
+                "the summaries hold {} of {} runs: {}{shards}",
                 runs.len(),
-                first.grid_runs
+                first.grid_runs,
+                missing("run", &absent_runs)
             ),
         ));
     }
-    Ok(summarise(
-        first.sweep.clone(),
-        first.grid_runs,
-        first.axes.clone(),
-        first.limits.clone(),
-        runs.into_values().collect(),
-    ))
+    let head = Head {
+        sweep: first.sweep.clone(),
+        provenance: first.provenance.clone(),
+        shard: None,
+        grid_runs: first.grid_runs,
+        axes: first.axes.clone(),
+        limits: first.limits.clone(),
+    };
+    Ok(summarise(head, runs.into_values().collect()))
 }
 
 /// `summary.csv`: a row per run, its axis values then the reported metrics.

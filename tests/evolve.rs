@@ -68,14 +68,21 @@ fn small_config(dir: &Path) -> PathBuf {
 fn one_and_two_threads_write_identical_rule_bases_and_recordings() {
     let dir = scratch("threads");
     small_config(&dir);
-    for algorithm in ["ga", "ep"] {
+    let sweep = small_sweep(&dir, "");
+    let sweep = sweep.to_str().unwrap();
+    // With a sweep in the test set each generation is candidates × runs in one map
+    // (`mm::evolve::evaluate`), so candidates' runs land on both threads.
+    for (algorithm, with_sweep) in [("ga", false), ("ep", false), ("ga", true), ("ep", true)] {
+        let name = if with_sweep {
+            format!("{algorithm}-sweep")
+        } else {
+            algorithm.to_string()
+        };
         let mut files = Vec::new();
         for threads in ["1", "2"] {
-            let (fcl, mcap) = (
-                format!("{algorithm}-{threads}.fcl"),
-                format!("{algorithm}-{threads}.mcap"),
-            );
-            let args = [
+            let (fcl, mcap) = (format!("{name}-{threads}.fcl"), format!("{name}-{threads}.mcap"));
+            let mut args = vec![
+                algorithm,
                 "--config",
                 "small.toml",
                 "--out",
@@ -85,7 +92,10 @@ fn one_and_two_threads_write_identical_rule_bases_and_recordings() {
                 "--threads",
                 threads,
             ];
-            let out = evolve(&[&[algorithm][..], &args].concat(), &dir);
+            if with_sweep {
+                args.extend(["--sweep", sweep]);
+            }
+            let out = evolve(&args, &dir);
             assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
             files.push((
                 std::fs::read(dir.join(fcl)).unwrap(),
@@ -94,11 +104,11 @@ fn one_and_two_threads_write_identical_rule_bases_and_recordings() {
         }
         assert!(
             files[0].0 == files[1].0,
-            "{algorithm}: FCL differs between 1 and 2 threads"
+            "{name}: FCL differs between 1 and 2 threads"
         );
         assert!(
             files[0].1 == files[1].1,
-            "{algorithm}: recording differs between 1 and 2 threads"
+            "{name}: recording differs between 1 and 2 threads"
         );
     }
     // A different seed is a different run.
@@ -130,6 +140,98 @@ fn parallel_map_keeps_item_order_whatever_the_thread_count() {
     for threads in [2, 3, 8] {
         assert_eq!(parallel::map(&items, threads, f), one);
     }
+}
+
+/// A generation's costs come from one map over candidates × runs (issue 22): they equal each
+/// candidate's cost computed alone, bit for bit, on any number of threads, for the GA's and
+/// the EP's fitness with a sweep in the test set; and a single candidate's runs are shared
+/// among the threads rather than given to one.
+#[test]
+fn a_generation_is_one_map_over_candidates_and_runs_whatever_the_thread_count() {
+    use mm::evolve::evaluate::{costs, PartedCost};
+    use mm::evolve::sweep::{RuleSlot, SweepFitnessConfig, SweepTestSet};
+    let dir = scratch("one-map");
+    let config = EvolveConfig::load(&small_config(&dir)).unwrap();
+    let sweep = |slot| {
+        let file = small_sweep(&dir, "");
+        let fitness = SweepFitnessConfig {
+            file,
+            metric: Default::default(),
+            aggregate: mm::evolve::sweep::SweepAggregate::Mean,
+            weight_per_mm: 1.0,
+        };
+        SweepTestSet::load(&fitness, Path::new(""), slot).unwrap()
+    };
+    let loaded = LoadedScenario::default_scenario().unwrap();
+
+    let ga = ga::GaProblem::new(&loaded, &config.ga.fitness, Path::new("small.toml")).unwrap();
+    let arm = ga.fitness.clone().with_sweep(sweep(RuleSlot::Precompensator));
+    assert_eq!(arm.part_count(), 1 + 4);
+    let k = ga.alleles().len() as u8;
+    let genes: Vec<ga::Genes> = (0..5u8)
+        .map(|c| (0..ga.length() as u8).map(|i| (i * 3 + c) % k).collect())
+        .chain([ga.base_genes()])
+        .collect();
+    let engines: Vec<_> = genes.iter().map(|g| ga.engine(g)).collect();
+    let alone: Vec<_> = engines.iter().map(|e| arm.cost(e)).collect();
+    assert!(alone.iter().all(|c| c.sweep_error_m.is_some_and(f64::is_finite)));
+    for threads in [1, 2, 3, 7] {
+        assert_eq!(costs(&arm, &engines, threads), alone, "GA, {threads} threads");
+    }
+
+    let ep = ep::EpProblem::new(&loaded, &config.ep.fitness).unwrap();
+    let platform = ep.fitness.clone().with_sweep(sweep(RuleSlot::Platform));
+    assert_eq!(platform.part_count(), 2 + 1 + 1 + 4);
+    let engines: Vec<_> = (0..4)
+        .map(|c| {
+            let consequents: Vec<f64> = ep
+                .base_consequents_deg()
+                .iter()
+                .enumerate()
+                .map(|(i, v)| (v + (c * 7 + i) as f64 % 11.0 - 5.0).clamp(-90.0, 90.0))
+                .collect();
+            ep.engine(&consequents)
+        })
+        .collect();
+    let alone: Vec<f64> = engines.iter().map(|e| platform.cost(e)).collect();
+    for threads in [1, 2, 3, 7] {
+        let mapped = costs(&platform, &engines, threads);
+        assert_eq!(
+            mapped.iter().map(|c| c.to_bits()).collect::<Vec<_>>(),
+            alone.iter().map(|c| c.to_bits()).collect::<Vec<_>>(),
+            "EP, {threads} threads"
+        );
+    }
+
+    // One candidate of eight slow runs on two threads: both threads take some of its runs.
+    struct Slow(std::sync::Mutex<Vec<std::thread::ThreadId>>);
+    impl PartedCost for Slow {
+        type Part = usize;
+        type Cost = Vec<usize>;
+        fn part_count(&self) -> usize {
+            8
+        }
+        fn part(&self, _: &mm::fuzzy::Engine, index: usize) -> usize {
+            std::thread::sleep(std::time::Duration::from_millis(30));
+            self.0.lock().unwrap().push(std::thread::current().id());
+            index
+        }
+        fn combine(&self, parts: Vec<usize>) -> Vec<usize> {
+            parts
+        }
+    }
+    let slow = Slow(Default::default());
+    let one = [loaded.precompensator_rules.engine.clone()];
+    assert_eq!(costs(&slow, &one, 2), vec![(0..8).collect::<Vec<_>>()]);
+    let mut ids = slow.0.into_inner().unwrap();
+    ids.sort_by_key(|id| format!("{id:?}"));
+    ids.dedup();
+    assert_eq!(
+        ids.len(),
+        2,
+        "one candidate's runs ran on {} thread(s)",
+        ids.len()
+    );
 }
 
 /// Decodes every generation message of an evolution recording.
@@ -590,4 +692,34 @@ fn mm_evolve_takes_a_sweep_as_its_test_set() {
         !dir.join("bad.fcl").exists(),
         "nothing written for a bad test set"
     );
+}
+
+/// The progress line's rates and time left, from its own numbers: 20 of 100 evaluations in
+/// 10 s is 2 per second, 2 × 197 runs per second, and 80 left at that pace is 40 s.
+#[test]
+fn the_progress_line_tells_the_rate_and_the_time_left() {
+    use mm::evolve::job::{duration_text, Progress};
+    let generation = mm::evolve::Generation {
+        generation: 3,
+        evaluations: 20,
+        best: 0.5,
+        mean: 0.75,
+        worst: 1.0,
+        diversity: 0.25,
+        best_consequents: Vec::new(),
+        best_sigmas: Vec::new(),
+    };
+    let progress = Progress {
+        generation: &generation,
+        planned_generations: 12,
+        planned_evaluations: 100,
+        runs_per_evaluation: 197,
+    };
+    assert_eq!(
+        progress.line(10.0),
+        "generation 3/12  best 0.500000  mean 0.750000  diversity 0.250  2.0 evaluations/s (394 runs/s)  ETA 40 s"
+    );
+    assert_eq!(duration_text(3.0 * 60.0 + 5.4), "3 min 05 s");
+    assert_eq!(duration_text(2.0 * 3600.0 + 7.0 * 60.0 + 29.0), "2 h 07 min");
+    assert_eq!(duration_text(-1.0), "0 s");
 }

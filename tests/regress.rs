@@ -242,7 +242,31 @@ fn shard_reports_written_by_the_command_merge_with_its_exit_status() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
-        err.contains("shard-0.json") && err.contains("do not cover"),
+        err.contains("shard-0.json")
+            && err.contains("do not cover")
+            && err.contains("of 2 shards, shard 1 is missing"),
+        "{err}"
+    );
+    // Each report carries the SHA-256 of every golden file of the suite: a golden file
+    // changed between the shards' runs makes reports that merge refuses, naming it.
+    let golden = root.join("golden/chapter-short.mcap");
+    let before = mm::shard::sha256_hex(&std::fs::read(&golden).unwrap());
+    let mut bytes = std::fs::read(&golden).unwrap();
+    bytes.push(0);
+    std::fs::write(&golden, &bytes).unwrap();
+    let out = regress_bin(
+        &["scenarios", "--shard", "1/2", "--report", "shard-1b.json"],
+        &root,
+    );
+    assert!(out.status.code().is_some());
+    let out = regress_bin(&["merge", &reports[0], "shard-1b.json"], &root);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("shard-1b.json")
+            && err.contains("provenance.inputs[golden golden/chapter-short.mcap]")
+            && err.contains(&before)
+            && err.contains(&mm::shard::sha256_hex(&bytes)),
         "{err}"
     );
 }

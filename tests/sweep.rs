@@ -128,7 +128,7 @@ fn one_thread_two_threads_and_merged_shards_give_the_same_bytes() {
     let o = run(&[os("merge"), os(&reports[0]), os(&reports[1])]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
-        String::from_utf8_lossy(&o.stderr).contains("is missing"),
+        String::from_utf8_lossy(&o.stderr).contains("runs 2, 5 are missing; of 3 shards, shard 2 is missing"),
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );

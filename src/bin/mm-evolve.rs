@@ -91,13 +91,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     };
     let show = !args.quiet && std::io::stderr().is_terminal();
     let started = Instant::now();
-    let report = job::run(&options, &mut |g| {
+    let report = job::run(&options, &mut |p| {
         if show {
-            let rate = g.evaluations as f64 / started.elapsed().as_secs_f64().max(1e-9);
-            eprint!(
-                "\r\x1b[2Kgeneration {:>4}  best {:.6}  mean {:.6}  diversity {:.3}  {:.0} evaluations/s",
-                g.generation, g.best, g.mean, g.diversity, rate
-            );
+            eprint!("\r\x1b[2K{}", p.line(started.elapsed().as_secs_f64()));
             let _ = std::io::stderr().flush();
         }
     })?;

@@ -24,9 +24,13 @@ struct Args {
     /// Rewrite the golden files that differ or are missing, after showing what changes.
     #[arg(long)]
     bless: bool,
-    /// Run slice I of N (0-based): the scenarios whose sorted position is I modulo N.
+    /// Run slice I of N (0-based): the scenarios whose sorted position is I modulo N. Without
+    /// it, a Slurm array task or a Kubernetes Indexed Job pod runs its own slice (as mm-sweep).
     #[arg(long, value_parser = Shard::parse)]
     shard: Option<Shard>,
+    /// The shard count under a Kubernetes Indexed Job (its `completions`).
+    #[arg(long, value_name = "N")]
+    shards: Option<usize>,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -75,7 +79,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
             regress::run(
                 &suite,
                 &RunOptions {
-                    shard: args.shard,
+                    shard: Shard::resolve(args.shard, args.shards, &mm::cli::environment)?,
                     bless: args.bless,
                 },
             )

@@ -18,18 +18,28 @@ struct Args {
     command: Option<Command>,
     /// The sweep file (TOML: base, [axes], [rulebases], [limits]).
     sweep: Option<PathBuf>,
-    /// Directory for run-NNNN.mcap, summary.json, summary.csv and the sweep_*.png figures.
+    /// Directory for run-NNNN.mcap, each run's entry run-NNNN.json, summary.json,
+    /// summary.csv and the sweep_*.png figures.
     #[arg(long, default_value = "sweep-out")]
     out: PathBuf,
+    /// Continue a sweep in DIR (its --out): the runs whose entry and recording are whole are
+    /// kept, the rest run. DIR must hold this sweep's runs only.
+    #[arg(long, value_name = "DIR", conflicts_with = "out")]
+    resume: Option<PathBuf>,
     /// Write no recordings (the summary still is).
     #[arg(long)]
     no_record: bool,
     /// Worker threads (the results do not depend on it); all cores by default.
     #[arg(long)]
     threads: Option<usize>,
-    /// Run slice I of N (0-based): the runs whose grid index is I modulo N.
+    /// Run slice I of N (0-based): the runs whose grid index is I modulo N. Without it, a
+    /// Slurm array task (SLURM_ARRAY_TASK_ID, _COUNT) or a Kubernetes Indexed Job pod
+    /// (JOB_COMPLETION_INDEX, with --shards or MM_SHARD_COUNT) runs its own slice.
     #[arg(long, value_parser = Shard::parse)]
     shard: Option<Shard>,
+    /// The shard count under a Kubernetes Indexed Job (its `completions`).
+    #[arg(long, value_name = "N")]
+    shards: Option<usize>,
     /// Also write the summary JSON here (for `mm-sweep merge`).
     #[arg(long)]
     report: Option<PathBuf>,
@@ -102,18 +112,31 @@ fn run(args: Args) -> anyhow::Result<u8> {
     let Some(path) = args.sweep else {
         anyhow::bail!("a sweep file is needed (mm-sweep SWEEP.toml; see --help)");
     };
+    let shard = Shard::resolve(args.shard, args.shards, &mm::cli::environment)?;
     let sweep = Sweep::load(&path, args.max_runs)?;
     let threads = args.threads.unwrap_or_else(mm::parallel::default_threads);
+    let out = args.resume.clone().unwrap_or(args.out);
     let summary = sweep.run(&SweepOptions {
-        out_dir: (!args.no_record).then(|| args.out.clone()),
+        out_dir: (!args.no_record).then(|| out.clone()),
+        entries_dir: Some(out.clone()),
+        resume: args.resume.is_some(),
         threads,
-        shard: args.shard,
+        shard,
         progress: !args.json && std::io::IsTerminal::is_terminal(&std::io::stderr()),
         // Ctrl-C or SIGTERM: the runs under way are dropped and no summary is written.
         stop: Some(mm::cli::stop_on_signal()),
     })?;
-    write_summary(&summary, &args.out, args.report.as_deref())?;
-    let figures = mm::analysis::plots::sweep_figures(&summary, &args.out)?;
+    if args.resume.is_some() && !args.json {
+        mm::outln!(
+            "resumed {}: {} of {} runs kept, {} run",
+            out.display(),
+            summary.resumed,
+            summary.runs.len(),
+            summary.runs.len() - summary.resumed
+        )?;
+    }
+    write_summary(&summary, &out, args.report.as_deref())?;
+    let figures = mm::analysis::plots::sweep_figures(&summary, &out)?;
     print(&summary, args.json)?;
     if !args.json {
         for f in &figures {

@@ -10,6 +10,7 @@
 use nalgebra::Vector3;
 
 use super::config::{ArmFitnessConfig, ArmTrajectory};
+use super::evaluate::PartedCost;
 use crate::control::Precompensator;
 use crate::error::{Error, Result};
 use crate::fuzzy::Engine;
@@ -127,29 +128,7 @@ impl ArmFitness {
     /// Φ_F of a precompensator rule base (the same for all three joints, scaled per joint by
     /// the scenario's precompensator settings).
     pub fn cost(&self, engine: &Engine) -> ArmCost {
-        let mut ise_ratio = Vec::with_capacity(self.trajectories.len());
-        let (mut saturated, mut steps) = (0u64, 0u64);
-        for k in 0..self.trajectories.len() {
-            let (ise, sat) = self.run(engine, k, true);
-            ise_ratio.push(ise / self.baseline_ise[k]);
-            saturated += sat;
-            steps += 3 * (self.trajectories[k].q_rad.len() as u64 - 1);
-        }
-        let saturated_fraction = saturated as f64 / steps.max(1) as f64;
-        let mean = ise_ratio.iter().sum::<f64>() / ise_ratio.len() as f64;
-        let sweep_error_m = self.sweep.as_ref().map(|s| s.aggregate_m(engine));
-        let sweep_cost = self
-            .sweep
-            .as_ref()
-            .zip(sweep_error_m)
-            .map_or(0.0, |(s, e)| s.cost_of(e));
-        let total = mean + self.saturation_penalty * saturated_fraction + sweep_cost;
-        ArmCost {
-            total: if total.is_finite() { total } else { DIVERGED_COST },
-            ise_ratio,
-            saturated_fraction,
-            sweep_error_m,
-        }
+        PartedCost::cost(self, engine)
     }
 
     /// One closed-loop run of trajectory `k`: its ISE [rad²·s] and saturated joint steps.
@@ -210,6 +189,76 @@ fn scenario_trajectory(loaded: &LoadedScenario, duration_s: f64, dt_s: f64) -> J
         })
         .collect();
     JointTrajectory { q_rad, qd_rad_per_s }
+}
+
+/// One run of Φ_F's test set: a test trajectory or a run of the sweep.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ArmPart {
+    /// ISE [rad²·s] and saturated joint steps of a test trajectory.
+    Trajectory {
+        /// ∫ Σⱼ e² dt.
+        ise: f64,
+        /// Joint steps at the torque limit.
+        saturated: u64,
+    },
+    /// A sweep run's error [m] (NaN: it diverged).
+    Sweep(f64),
+}
+
+/// The test trajectories first, then the sweep's runs in sweep order.
+impl PartedCost for ArmFitness {
+    type Part = ArmPart;
+    type Cost = ArmCost;
+
+    fn part_count(&self) -> usize {
+        self.trajectories.len() + self.sweep.as_ref().map_or(0, |s| s.len())
+    }
+
+    fn part(&self, engine: &Engine, index: usize) -> ArmPart {
+        match index.checked_sub(self.trajectories.len()) {
+            None => {
+                let (ise, saturated) = self.run(engine, index, true);
+                ArmPart::Trajectory { ise, saturated }
+            }
+            Some(run) => ArmPart::Sweep(
+                self.sweep
+                    .as_ref()
+                    .expect("parts past the trajectories are sweep runs")
+                    .run_error_m(engine, run),
+            ),
+        }
+    }
+
+    fn combine(&self, parts: Vec<ArmPart>) -> ArmCost {
+        let mut ise_ratio = Vec::with_capacity(self.trajectories.len());
+        let mut sweep_errors_m = Vec::new();
+        let (mut saturated, mut steps) = (0u64, 0u64);
+        for (k, part) in parts.into_iter().enumerate() {
+            match part {
+                ArmPart::Trajectory { ise, saturated: sat } => {
+                    ise_ratio.push(ise / self.baseline_ise[k]);
+                    saturated += sat;
+                    steps += 3 * (self.trajectories[k].q_rad.len() as u64 - 1);
+                }
+                ArmPart::Sweep(e) => sweep_errors_m.push(e),
+            }
+        }
+        let saturated_fraction = saturated as f64 / steps.max(1) as f64;
+        let mean = ise_ratio.iter().sum::<f64>() / ise_ratio.len() as f64;
+        let sweep_error_m = self.sweep.as_ref().map(|s| s.aggregate_of(&sweep_errors_m));
+        let sweep_cost = self
+            .sweep
+            .as_ref()
+            .zip(sweep_error_m)
+            .map_or(0.0, |(s, e)| s.cost_of(e));
+        let total = mean + self.saturation_penalty * saturated_fraction + sweep_cost;
+        ArmCost {
+            total: if total.is_finite() { total } else { DIVERGED_COST },
+            ise_ratio,
+            saturated_fraction,
+            sweep_error_m,
+        }
+    }
 }
 
 /// Minimum-jerk move: q = q0 + Δ·s(u), s = 10u³ − 15u⁴ + 6u⁵, u = t / T; then at rest.

@@ -15,7 +15,7 @@ use super::config::{EpConfig, PlatformFitnessConfig};
 use super::ga::check_evolvable;
 use super::platform::PlatformFitness;
 use super::random::Stream;
-use super::{parallel, ranking, spread, Generation};
+use super::{evaluate, ranking, spread, Generation};
 use crate::error::Result;
 use crate::fuzzy::{Defuzzification, Engine, FunctionBlock, Membership, Term};
 use crate::scenario::LoadedScenario;
@@ -122,7 +122,14 @@ pub fn run(
 ) -> EpOutcome {
     let l = problem.length();
     let (lo, hi) = CONSEQUENT_RANGE_DEG;
-    let evaluate = |pop: &[Individual]| parallel::map(pop, threads, |ind| problem.cost(&ind.consequents_deg));
+    // Candidates × test runs as one map (`evaluate`): the same costs as `problem.cost`.
+    let evaluate = |pop: &[Individual]| {
+        let engines: Vec<Engine> = pop
+            .iter()
+            .map(|ind| problem.engine(&ind.consequents_deg))
+            .collect();
+        evaluate::costs(&problem.fitness, &engines, threads)
+    };
     let mut population: Vec<Individual> = (0..config.mu)
         .map(|i| {
             let mut rng = Stream::new(seed, 0, i as u32);

@@ -6,7 +6,7 @@ use std::ops::ControlFlow;
 use super::arm::{ArmCost, ArmFitness};
 use super::config::{ArmFitnessConfig, Crossover, GaConfig, Selection};
 use super::random::Stream;
-use super::{parallel, ranking, spread, Generation};
+use super::{evaluate, ranking, spread, Generation};
 use crate::error::{Error, Result};
 use crate::fuzzy::{Engine, FunctionBlock};
 use crate::scenario::LoadedScenario;
@@ -134,7 +134,12 @@ pub fn run(
     let l = problem.length();
     let k = problem.alleles.len();
     let d = config.population;
-    let evaluate = |pop: &[Genes]| parallel::map(pop, threads, |g| problem.cost(g).total);
+    // Candidates × test runs as one map (`evaluate`): the same costs as `problem.cost`.
+    let evaluate = |pop: &[Genes]| {
+        let engines: Vec<Engine> = pop.iter().map(|g| problem.engine(g)).collect();
+        let costs = evaluate::costs(&problem.fitness, &engines, threads);
+        costs.into_iter().map(|c| c.total).collect::<Vec<f64>>()
+    };
 
     let mut population: Vec<Genes> = (0..d)
         .map(|i| {

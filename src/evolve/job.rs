@@ -5,6 +5,7 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use super::config::EvolveConfig;
+use super::evaluate::{self, PartedCost};
 use super::record::{EvolutionHeader, EvolutionRecorder};
 use super::sweep::{RuleSlot, SweepTestSet};
 use super::{ep, ga, Generation};
@@ -81,6 +82,52 @@ pub struct JobReport {
     pub base_origin: PathBuf,
 }
 
+/// Where a run is, for a progress line: the generation just completed and what the run will
+/// take in all.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress<'a> {
+    /// The generation just completed.
+    pub generation: &'a Generation,
+    /// The generations the config asked for.
+    pub planned_generations: u32,
+    /// Fitness evaluations the whole run takes (the base rule base's not counted).
+    pub planned_evaluations: u64,
+    /// Simulated runs per evaluation (test trajectories or runs, and the sweep's runs).
+    pub runs_per_evaluation: usize,
+}
+
+impl Progress<'_> {
+    /// The line a terminal shows: generation, best and mean cost, diversity, evaluations and
+    /// runs per second, and the time left at that pace. `elapsed_s` is the wall time since
+    /// evaluating began; it is never recorded (ARCHITECTURE.md "Determinism").
+    pub fn line(&self, elapsed_s: f64) -> String {
+        let g = self.generation;
+        let rate = g.evaluations as f64 / elapsed_s.max(1e-9);
+        let left = self.planned_evaluations.saturating_sub(g.evaluations) as f64 / rate.max(1e-9);
+        format!(
+            "generation {}/{}  best {:.6}  mean {:.6}  diversity {:.3}  {:.1} evaluations/s ({:.0} runs/s)  ETA {}",
+            g.generation,
+            self.planned_generations,
+            g.best,
+            g.mean,
+            g.diversity,
+            rate,
+            rate * self.runs_per_evaluation as f64,
+            duration_text(left)
+        )
+    }
+}
+
+/// "42 s", "3 min 05 s", "2 h 07 min".
+pub fn duration_text(seconds: f64) -> String {
+    let s = seconds.max(0.0).round() as u64;
+    match s {
+        0..=59 => format!("{s} s"),
+        60..=3599 => format!("{} min {:02} s", s / 60, s % 60),
+        _ => format!("{} h {:02} min", s / 3600, s % 3600 / 60),
+    }
+}
+
 /// Loads the config (defaults when none), and the scenario it names relative to it.
 pub fn load(config_path: Option<&Path>) -> Result<(EvolveConfig, LoadedScenario)> {
     let config = match config_path {
@@ -110,7 +157,7 @@ pub fn load(config_path: Option<&Path>) -> Result<(EvolveConfig, LoadedScenario)
 }
 
 /// Runs the job. `progress` sees every generation as it completes.
-pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Result<JobReport> {
+pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Progress)) -> Result<JobReport> {
     let (mut config, loaded) = load(options.config.as_deref())?;
     if let Some(seed) = options.seed {
         config.seed = seed;
@@ -203,6 +250,26 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         }
     }
     let epoch_nanos = loaded.scenario.timing.epoch_nanos;
+    let (planned_generations, planned_evaluations, runs_per_evaluation) = match &problem {
+        Problem::Ga(p) => {
+            let c = &config.ga;
+            let per_generation = (c.population - c.elite) as u64;
+            (
+                c.generations,
+                c.population as u64 + c.generations as u64 * per_generation,
+                p.fitness.part_count(),
+            )
+        }
+        Problem::Ep(p) => {
+            let c = &config.ep;
+            (
+                c.generations,
+                c.mu as u64 + c.generations as u64 * c.lambda as u64,
+                p.fitness.part_count(),
+            )
+        }
+    };
+    let planned_generations = planned_generations as u32;
     let mut write_error = None;
     let mut last_generation = 0;
     let mut on_generation = |g: &Generation| {
@@ -220,7 +287,12 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
                 write_error = Some(e);
             }
         }
-        progress(g);
+        progress(&Progress {
+            generation: g,
+            planned_generations,
+            planned_evaluations,
+            runs_per_evaluation,
+        });
         let stop = options.stop.as_ref();
         if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
             ControlFlow::Break(())
@@ -236,10 +308,6 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Generation)) -> Resul
         evaluations,
         describe,
     } = evolve(&problem, &config, &base.engine, threads, &mut on_generation);
-    let planned_generations = match options.algorithm {
-        Algorithm::Ga => config.ga.generations,
-        Algorithm::Ep => config.ep.generations,
-    } as u32;
     let describe = if last_generation < planned_generations {
         format!("{describe}; interrupted after generation {last_generation} (the best of it, as a run of {last_generation} generations gives)")
     } else {
@@ -304,7 +372,8 @@ fn evolve(
     // Each arm: the base's cost first, then the run, then how it was run.
     let (base_fitness, (block, best_fitness, evaluations), describe) = match problem {
         Problem::Ga(problem) => {
-            let base_fitness = problem.fitness.cost(base).total;
+            let base_fitness =
+                evaluate::costs(&problem.fitness, std::slice::from_ref(base), threads)[0].total;
             let o = ga::run(problem, &config.ga, config.seed, threads, on_generation);
             let c = &config.ga;
             let describe = format!(
@@ -314,7 +383,7 @@ fn evolve(
             (base_fitness, (o.block, o.best_cost, o.evaluations), describe)
         }
         Problem::Ep(problem) => {
-            let base_fitness = problem.fitness.cost(base);
+            let base_fitness = evaluate::costs(&problem.fitness, std::slice::from_ref(base), threads)[0];
             let o = ep::run(problem, &config.ep, config.seed, threads, on_generation);
             let c = &config.ep;
             let describe = format!(

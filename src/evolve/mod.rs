@@ -9,6 +9,7 @@
 pub mod arm;
 pub mod config;
 pub mod ep;
+pub mod evaluate;
 pub mod ga;
 pub mod job;
 /// Moved to the crate root (sweeps use it too); kept here for the existing paths.

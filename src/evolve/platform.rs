@@ -12,7 +12,8 @@
 //! itself, closed loop for `scenario_duration_s`; it costs `scenario_weight_per_mm` × its RMS
 //! end-effector error in millimetres. f is the mean over all runs.
 
-use super::config::PlatformFitnessConfig;
+use super::config::{PlatformFitnessConfig, Track};
+use super::evaluate::PartedCost;
 use crate::control::{PlatformControlInput, PlatformController};
 use crate::fuzzy::Engine;
 use crate::math::{hypot, rad_from_deg};
@@ -97,30 +98,7 @@ impl PlatformFitness {
 
     /// f of a steering rule base: the mean run cost.
     pub fn cost(&self, engine: &Engine) -> f64 {
-        let n = self.run_count();
-        let sweep = self.sweep.as_ref().map_or(0.0, |s| s.cost(engine));
-        if n == 0 {
-            return if sweep.is_finite() {
-                sweep
-            } else {
-                super::arm::DIVERGED_COST
-            };
-        }
-        let reaching: f64 = self.reaches(engine).iter().map(|r| r.cost).sum();
-        let tracking: f64 = self
-            .tracking(engine)
-            .iter()
-            .map(|t| self.config.track_weight * t)
-            .sum();
-        let scenario = self
-            .scenario_error_m(engine)
-            .map_or(0.0, |rms_m| self.config.scenario_weight_per_mm * rms_m * 1e3);
-        let f = (reaching + tracking + scenario) / n as f64 + sweep;
-        if f.is_finite() {
-            f
-        } else {
-            super::arm::DIVERGED_COST
-        }
+        PartedCost::cost(self, engine)
     }
 
     /// Every reaching run's outcome, in (start, goal) order.
@@ -152,49 +130,52 @@ impl PlatformFitness {
     /// Every tracking run's relative RMS lag, in config order.
     pub fn tracking(&self, engine: &Engine) -> Vec<f64> {
         let controller = self.controller(engine);
+        self.config
+            .tracks
+            .iter()
+            .map(|track| self.track_lag(&controller, track))
+            .collect()
+    }
+
+    /// A tracking run's RMS lag relative to the distance its goal moves in a period.
+    fn track_lag(&self, controller: &PlatformController, track: &Track) -> f64 {
         let s = &self.loaded.scenario;
         let t = &s.timing;
         let dt_s = t.arm_period_nanos as f64 * 1e-9;
         let period_s = t.coordinator_period_nanos as f64 * 1e-9;
         let ticks_per_control = t.coordinator_period_nanos / t.arm_period_nanos;
         let params = &s.platform;
-        self.config
-            .tracks
-            .iter()
-            .map(|track| {
-                let (dx, dy) = (track.to.x_m - track.from.x_m, track.to.y_m - track.from.y_m);
-                let length_m = hypot(dx, dy);
-                let duration_s = length_m / track.speed_mps;
-                let goal_at = |t_s: f64| {
-                    let u = (t_s / duration_s).min(1.0);
-                    [track.from.x_m + u * dx, track.from.y_m + u * dy]
-                };
-                let heading_rad = crate::math::atan2(dy, dx);
-                let mut state = params.state_with_control_point(track.from.x_m, track.from.y_m, heading_rad);
-                let controls = (duration_s / period_s).ceil() as u64;
-                let mut sum_sq_m2 = 0.0;
-                let mut given = goal_at(0.0);
-                for k in 0..controls {
-                    let (x, y) = params.control_point_m(&state);
-                    if k > 0 {
-                        sum_sq_m2 += (given[0] - x).powi(2) + (given[1] - y).powi(2);
-                    }
-                    given = goal_at((k + 1) as f64 * period_s);
-                    let out = controller.step(&PlatformControlInput {
-                        goal_x_m: given[0],
-                        goal_y_m: given[1],
-                        b_x_m: x,
-                        b_y_m: y,
-                        heading_rad: state.heading_rad,
-                    });
-                    for _ in 0..ticks_per_control {
-                        state = params.step(&state, &out.wheels, dt_s);
-                    }
-                }
-                let rms_m = crate::math::sqrt(sum_sq_m2 / (controls.max(2) - 1) as f64);
-                rms_m / (track.speed_mps * period_s)
-            })
-            .collect()
+        let (dx, dy) = (track.to.x_m - track.from.x_m, track.to.y_m - track.from.y_m);
+        let length_m = hypot(dx, dy);
+        let duration_s = length_m / track.speed_mps;
+        let goal_at = |t_s: f64| {
+            let u = (t_s / duration_s).min(1.0);
+            [track.from.x_m + u * dx, track.from.y_m + u * dy]
+        };
+        let heading_rad = crate::math::atan2(dy, dx);
+        let mut state = params.state_with_control_point(track.from.x_m, track.from.y_m, heading_rad);
+        let controls = (duration_s / period_s).ceil() as u64;
+        let mut sum_sq_m2 = 0.0;
+        let mut given = goal_at(0.0);
+        for k in 0..controls {
+            let (x, y) = params.control_point_m(&state);
+            if k > 0 {
+                sum_sq_m2 += (given[0] - x).powi(2) + (given[1] - y).powi(2);
+            }
+            given = goal_at((k + 1) as f64 * period_s);
+            let out = controller.step(&PlatformControlInput {
+                goal_x_m: given[0],
+                goal_y_m: given[1],
+                b_x_m: x,
+                b_y_m: y,
+                heading_rad: state.heading_rad,
+            });
+            for _ in 0..ticks_per_control {
+                state = params.step(&state, &out.wheels, dt_s);
+            }
+        }
+        let rms_m = crate::math::sqrt(sum_sq_m2 / (controls.max(2) - 1) as f64);
+        rms_m / (track.speed_mps * period_s)
     }
 
     fn reach(&self, controller: &PlatformController, params: &PlatformParams, run: &Run) -> Reach {
@@ -245,6 +226,84 @@ impl PlatformFitness {
             } else {
                 super::arm::DIVERGED_COST
             },
+        }
+    }
+}
+
+/// One run of f's test set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PlatformPart {
+    /// A reaching run.
+    Reach(Reach),
+    /// A tracking run's relative RMS lag.
+    Track(f64),
+    /// The scenario run's RMS end-effector error [m].
+    Scenario(f64),
+    /// A sweep run's error [m] (NaN: it diverged).
+    Sweep(f64),
+}
+
+/// Reaching runs, tracking runs, the scenario run, then the sweep's runs in sweep order.
+impl PartedCost for PlatformFitness {
+    type Part = PlatformPart;
+    type Cost = f64;
+
+    fn part_count(&self) -> usize {
+        self.run_count() + self.sweep.as_ref().map_or(0, |s| s.len())
+    }
+
+    fn part(&self, engine: &Engine, index: usize) -> PlatformPart {
+        let (reaching, tracks) = (self.runs.len(), self.config.tracks.len());
+        let scenario = usize::from(self.config.scenario_duration_s > 0.0);
+        if index < reaching {
+            let params = &self.loaded.scenario.platform;
+            PlatformPart::Reach(self.reach(&self.controller(engine), params, &self.runs[index]))
+        } else if index < reaching + tracks {
+            PlatformPart::Track(
+                self.track_lag(&self.controller(engine), &self.config.tracks[index - reaching]),
+            )
+        } else if index < reaching + tracks + scenario {
+            PlatformPart::Scenario(
+                self.scenario_error_m(engine)
+                    .expect("the test set has a scenario run"),
+            )
+        } else {
+            let sweep = self.sweep.as_ref().expect("parts past the runs are sweep runs");
+            PlatformPart::Sweep(sweep.run_error_m(engine, index - reaching - tracks - scenario))
+        }
+    }
+
+    fn combine(&self, parts: Vec<PlatformPart>) -> f64 {
+        let (mut reaches, mut lags, mut scenario, mut sweep_errors_m) =
+            (Vec::new(), Vec::new(), None, Vec::new());
+        for part in parts {
+            match part {
+                PlatformPart::Reach(r) => reaches.push(r.cost),
+                PlatformPart::Track(t) => lags.push(t),
+                PlatformPart::Scenario(e) => scenario = Some(e),
+                PlatformPart::Sweep(e) => sweep_errors_m.push(e),
+            }
+        }
+        let n = self.run_count();
+        let sweep = self
+            .sweep
+            .as_ref()
+            .map_or(0.0, |s| s.cost_of(s.aggregate_of(&sweep_errors_m)));
+        if n == 0 {
+            return if sweep.is_finite() {
+                sweep
+            } else {
+                super::arm::DIVERGED_COST
+            };
+        }
+        let reaching: f64 = reaches.iter().sum();
+        let tracking: f64 = lags.iter().map(|t| self.config.track_weight * t).sum();
+        let scenario = scenario.map_or(0.0, |rms_m| self.config.scenario_weight_per_mm * rms_m * 1e3);
+        let f = (reaching + tracking + scenario) / n as f64 + sweep;
+        if f.is_finite() {
+            f
+        } else {
+            super::arm::DIVERGED_COST
         }
     }
 }

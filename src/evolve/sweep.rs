@@ -128,33 +128,40 @@ impl SweepTestSet {
 
     /// Each run's error with `engine` in place, in run order [m]; NaN for a run that diverged.
     pub fn errors_m(&self, engine: &Engine) -> Vec<f64> {
-        self.runs
-            .iter()
-            .map(|run| {
-                let mut loaded = run.clone();
-                match self.slot {
-                    RuleSlot::Precompensator => loaded.precompensator_rules.engine = engine.clone(),
-                    RuleSlot::Platform => loaded.platform_rules.engine = engine.clone(),
-                }
-                let summary = crate::sim::run(&loaded, &mut crate::sim::NoObserver);
-                if summary.non_finite.is_some() {
-                    f64::NAN
-                } else {
-                    self.config.metric.of(&summary)
-                }
-            })
+        (0..self.runs.len())
+            .map(|i| self.run_error_m(engine, i))
             .collect()
+    }
+
+    /// Run `index`'s error with `engine` in place [m]; NaN when it diverged. One work item of
+    /// an evolution's generation ([`super::evaluate`]).
+    pub fn run_error_m(&self, engine: &Engine, index: usize) -> f64 {
+        let mut loaded = self.runs[index].clone();
+        match self.slot {
+            RuleSlot::Precompensator => loaded.precompensator_rules.engine = engine.clone(),
+            RuleSlot::Platform => loaded.platform_rules.engine = engine.clone(),
+        }
+        let summary = crate::sim::run(&loaded, &mut crate::sim::NoObserver);
+        if summary.non_finite.is_some() {
+            f64::NAN
+        } else {
+            self.config.metric.of(&summary)
+        }
     }
 
     /// The aggregate error [m]; NaN when any run diverged.
     pub fn aggregate_m(&self, engine: &Engine) -> f64 {
-        let errors = self.errors_m(engine);
-        if errors.iter().any(|e| !e.is_finite()) {
+        self.aggregate_of(&self.errors_m(engine))
+    }
+
+    /// The aggregate of the runs' errors, in run order [m]; NaN when any run diverged.
+    pub fn aggregate_of(&self, errors_m: &[f64]) -> f64 {
+        if errors_m.iter().any(|e| !e.is_finite()) {
             return f64::NAN;
         }
         match self.config.aggregate {
-            SweepAggregate::Worst => errors.iter().fold(0.0, |a: f64, &b| a.max(b)),
-            SweepAggregate::Mean => errors.iter().sum::<f64>() / errors.len().max(1) as f64,
+            SweepAggregate::Worst => errors_m.iter().fold(0.0, |a: f64, &b| a.max(b)),
+            SweepAggregate::Mean => errors_m.iter().sum::<f64>() / errors_m.len().max(1) as f64,
         }
     }
 

@@ -16,45 +16,14 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::scenario::{LoadedScenario, RuleOverrides};
+use crate::shard::Provenance;
 
 /// Identifies the report format in JSON.
-pub const REPORT_FORMAT: &str = "mm-regress/1";
+///
+/// 2 (issue 22): `provenance`.
+pub const REPORT_FORMAT: &str = "mm-regress/2";
 
-/// Which slice of the suite to run: scenarios whose sorted position ≡ index (mod count).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Shard {
-    /// This shard's 0-based index.
-    pub index: usize,
-    /// How many shards in all.
-    pub count: usize,
-}
-
-impl Shard {
-    /// Parses `I/N` with 0 ≤ I < N (0-based, as a Kubernetes Indexed Job's completion index
-    /// or a Slurm array `--array=0-(N-1)`).
-    pub fn parse(text: &str) -> std::result::Result<Shard, String> {
-        let (i, n) = text
-            .split_once('/')
-            .ok_or_else(|| format!("`{text}` is not I/N"))?;
-        let index: usize = i
-            .trim()
-            .parse()
-            .map_err(|_| format!("`{i}` is not a shard index"))?;
-        let count: usize = n
-            .trim()
-            .parse()
-            .map_err(|_| format!("`{n}` is not a shard count"))?;
-        if count == 0 || index >= count {
-            return Err(format!("shard {index}/{count}: need 0 ≤ I < N"));
-        }
-        Ok(Shard { index, count })
-    }
-
-    /// Whether the scenario at sorted position `position` is this shard's.
-    pub fn contains(&self, position: usize) -> bool {
-        position % self.count == self.index
-    }
-}
+pub use crate::shard::Shard;
 
 /// The scenarios of a suite and where their golden files live.
 #[derive(Debug, Clone)]
@@ -190,6 +159,10 @@ pub struct SuiteReport {
     pub format: String,
     /// Every scenario of the suite (all shards), sorted: what a merge must cover.
     pub suite: Vec<String>,
+    /// This build and the SHA-256 of every scenario file of the suite, the rule bases and
+    /// sampled paths they read, and (unless blessing, when they are outputs) their golden
+    /// files; `merge` joins only equal ones.
+    pub provenance: Provenance,
     /// The shards this report covers (empty: the whole suite at once).
     pub shards: Vec<Shard>,
     /// One entry per scenario run, sorted.
@@ -245,9 +218,34 @@ pub fn run(suite: &Suite, options: &RunOptions) -> SuiteReport {
     SuiteReport {
         format: REPORT_FORMAT.into(),
         suite: suite.scenarios.iter().map(|p| Suite::name_of(p)).collect(),
+        provenance: provenance(suite, options.bless),
         shards: options.shard.into_iter().collect(),
         cases,
     }
+}
+
+/// The whole suite's inputs, whichever shard runs: every shard's report must carry the same.
+/// A file that cannot be read is left out here; its case reports the error.
+fn provenance(suite: &Suite, bless: bool) -> Provenance {
+    let mut provenance = Provenance::of_this_build();
+    for path in &suite.scenarios {
+        if let Ok(bytes) = std::fs::read(path) {
+            provenance.add("scenario", path, &bytes);
+        }
+        if let Ok(loaded) = LoadedScenario::load(path, &RuleOverrides::default()) {
+            for rules in [&loaded.precompensator_rules, &loaded.platform_rules] {
+                provenance.add("rules", &rules.origin, rules.text.as_bytes());
+            }
+            if let Some(samples) = &loaded.samples {
+                provenance.add("path", &samples.origin, samples.text.as_bytes());
+            }
+        }
+        let golden = suite.golden_of(path);
+        if let (false, Ok(Some(bytes))) = (bless, read_golden(&golden)) {
+            provenance.add("golden", &golden, &bytes);
+        }
+    }
+    provenance
 }
 
 /// Records a scenario into memory, as `mm-record --scenario` would write it but with the
@@ -591,6 +589,7 @@ pub fn merge(reports: &[(PathBuf, SuiteReport)]) -> Result<SuiteReport> {
                 format!("is not the suite of {}", first_path.display()),
             ));
         }
+        first.provenance.check_same(first_path, &r.provenance, path)?;
         shards.extend(r.shards.iter().copied());
         for c in &r.cases {
             if cases.insert(c.scenario.clone(), c.clone()).is_some() {
@@ -609,19 +608,26 @@ pub fn merge(reports: &[(PathBuf, SuiteReport)]) -> Result<SuiteReport> {
         .map(String::as_str)
         .collect();
     if !missing.is_empty() {
+        let counts: std::collections::BTreeSet<usize> = shards.iter().map(|s| s.count).collect();
+        let absent = match counts.iter().next() {
+            Some(&count) if counts.len() == 1 => {
+                let present: Vec<usize> = shards.iter().map(|s| s.index).collect();
+                let absent: Vec<usize> = (0..count).filter(|i| !present.contains(i)).collect();
+                format!("of {count} shards, {}", crate::shard::missing("shard", &absent))
+            }
+            _ => "a shard missing?".to_string(),
+        };
         return Err(Error::invalid(
             first_path,
             "suite",
-            format!(
-                "the reports do not cover {} (a shard missing?)",
-                missing.join(", ")
-            ),
+            format!("the reports do not cover {} ({absent})", missing.join(", ")),
         ));
     }
     shards.sort_by_key(|s| (s.count, s.index));
     Ok(SuiteReport {
         format: REPORT_FORMAT.into(),
         suite: first.suite.clone(),
+        provenance: first.provenance.clone(),
         shards,
         cases: first.suite.iter().filter_map(|s| cases.remove(s)).collect(),
     })
