@@ -209,6 +209,7 @@ fn interrupted_and_terminated_runs_leave_files_that_verify_or_none() {
          [axes]\n\"arm.payload_kg\" = [0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5]\n\"initial.heading_rad\" = [0.0, 1.0]\n",
     )
     .unwrap();
+    let mut resumed_summary = None;
     for case in 0..14 {
         // The sweep takes ~3 s on two cores.
         let (delay, signal) = points.point(30, 2500);
@@ -226,7 +227,16 @@ fn interrupted_and_terminated_runs_leave_files_that_verify_or_none() {
             continue;
         }
         assert!(files_with(&out, ".partial-").is_empty(), "{what}");
-        let recordings = files_with(&out, "run-");
+        let recordings: Vec<PathBuf> = files_with(&out, "run-")
+            .into_iter()
+            .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+            .collect();
+        // Each finished run left its entry for `--resume` beside its recording.
+        let entries = files_with(&out, ".json")
+            .into_iter()
+            .filter(|p| p.to_string_lossy().contains("run-"))
+            .count();
+        assert_eq!(entries, recordings.len(), "{what}");
         match status.code() {
             // Interrupted: no summary of part of the grid; it says what was kept.
             Some(130) => {
@@ -252,8 +262,51 @@ fn interrupted_and_terminated_runs_leave_files_that_verify_or_none() {
             assert_eq!(report.verdict, Verdict::Verified, "{what}\n{report}");
             assert_eq!(report.verified_to_step, report.total_steps, "{what}\n{report}");
         }
+        // Once, an interrupted sweep resumed: it keeps what was finished, runs the rest, and
+        // its summary is the bytes of the sweep that finished before its signal.
+        if status.code() == Some(130) && resumed_summary.is_none() && !recordings.is_empty() {
+            let o = Command::new(env!("CARGO_BIN_EXE_mm-sweep"))
+                .args(["s.toml", "--threads", "2", "--resume"])
+                .arg(&out)
+                .current_dir(&dir)
+                .output()
+                .unwrap();
+            let said = String::from_utf8_lossy(&o.stdout);
+            assert_eq!(
+                o.status.code(),
+                Some(0),
+                "{what}: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            assert!(
+                said.contains(&format!("{} of 16 runs kept", recordings.len())),
+                "{what}: {said}"
+            );
+            resumed_summary = Some((
+                out.clone(),
+                std::fs::read_to_string(out.join("summary.json")).unwrap(),
+            ));
+        }
         cases += 1;
     }
+    // The summaries name their own directories' files; with those made alike, the resumed
+    // one is the unbroken sweep's.
+    let (resumed_dir, resumed_text) =
+        resumed_summary.expect("no interrupted sweep had a finished run to resume");
+    let whole = dir.join("whole");
+    let o = Command::new(env!("CARGO_BIN_EXE_mm-sweep"))
+        .args(["s.toml", "--threads", "2", "--out"])
+        .arg(&whole)
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let whole_text = std::fs::read_to_string(whole.join("summary.json")).unwrap();
+    assert_eq!(
+        resumed_text.replace(&resumed_dir.display().to_string(), "OUT"),
+        whole_text.replace(&whole.display().to_string(), "OUT"),
+        "the resumed sweep's summary differs from an unbroken one's"
+    );
     assert_eq!(cases, 50);
     println!("{outcomes:?}");
     // The points are where the tools are at work, not before or after it (here all 50 are;

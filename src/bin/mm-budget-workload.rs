@@ -80,9 +80,34 @@ fn main() {
                 assert!(!r.diverged());
             });
         }
+        // Not budgets: the whole-process pair of issue 22's sweep target, run natively and
+        // interleaved (README, "Sweeps"): the robustness grid with `--no-record` on 2 threads,
+        // and its scenarios simulated bare on 2 threads. Both load the sweep first.
+        "sweep_robustness_no_record" | "sweep_robustness_bare" => {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/sweeps/robustness.toml");
+            let sweep = mm::sweep::Sweep::load(&path, 10_000).expect("the robustness grid loads");
+            if name == "sweep_robustness_bare" {
+                let scenarios: Vec<_> = (0..sweep.len())
+                    .map(|i| sweep.scenario(i).expect("its scenarios load"))
+                    .collect();
+                measured(&mut || {
+                    black_box(mm::parallel::map(&scenarios, 2, |loaded| {
+                        mm::sim::run(loaded, &mut NoObserver).arm_steps
+                    }));
+                });
+            } else {
+                let options = mm::sweep::SweepOptions {
+                    threads: 2,
+                    ..Default::default()
+                };
+                measured(&mut || {
+                    black_box(sweep.run(&options).expect("the grid runs"));
+                });
+            }
+        }
         other => {
             eprintln!(
-                "unknown workload `{other}`: fuzzy_7x7_eval, control_step, run_20s, metrics_20s, record_20s, verify_20s"
+                "unknown workload `{other}`: fuzzy_7x7_eval, control_step, run_20s, metrics_20s, record_20s, verify_20s, sweep_robustness_no_record, sweep_robustness_bare"
             );
             std::process::exit(2);
         }
