@@ -518,7 +518,7 @@ impl Sweep {
             file: None,
             error: None,
         };
-        let mut recording_sha256 = None;
+        let mut recording = None;
         let outcome = self.scenario(index).and_then(|loaded| {
             let (metrics, bytes) = metrics_of(
                 &loaded,
@@ -530,7 +530,7 @@ impl Sweep {
             if let Some(dir) = &options.out_dir {
                 let target = dir.join(run_file_name(index, "mcap"));
                 result.file = Some(crate::fsutil::write_output(&target, true, "--out", &bytes)?);
-                recording_sha256 = Some(crate::shard::sha256_hex(&bytes));
+                recording = Some(Fingerprint::of(&bytes));
             }
             Ok(())
         });
@@ -545,7 +545,7 @@ impl Sweep {
             let entry = RunEntry {
                 format: RUN_ENTRY_FORMAT.into(),
                 provenance: self.provenance.clone(),
-                recording_sha256,
+                recording,
                 run: result.clone(),
             };
             if let Ok(json) = serde_json::to_string_pretty(&entry) {
@@ -560,7 +560,7 @@ impl Sweep {
     }
 
     /// The runs of `indices` that `--resume` keeps: entries of this sweep whose recording,
-    /// when recording, is still the file the entry names (by SHA-256). Every entry in the
+    /// when recording, is still the file the entry names (by its [`Fingerprint`]). Every entry in the
     /// directory is checked, this shard's or not: one of another sweep means the directory
     /// is the wrong one, and is refused.
     fn resumable(&self, options: &SweepOptions, indices: &[usize]) -> Result<BTreeMap<usize, RunResult>> {
@@ -602,9 +602,9 @@ impl Sweep {
             match &options.out_dir {
                 Some(out) => {
                     let target = out.join(run_file_name(index, "mcap"));
-                    let whole = match (&entry.recording_sha256, std::fs::read(&target)) {
-                        (Some(sha), Ok(bytes)) => *sha == crate::shard::sha256_hex(&bytes),
-                        _ => run.error.is_some() && run.file.is_none(),
+                    let whole = match &entry.recording {
+                        Some(fingerprint) => fingerprint.matches(&target),
+                        None => run.error.is_some() && run.file.is_none(),
                     };
                     if !whole || (run.error.is_none() && run.file.as_deref() != Some(target.as_path())) {
                         continue;
@@ -625,8 +625,47 @@ struct RunEntry {
     format: String,
     provenance: Provenance,
     /// Of the recording written with it, when one was.
-    recording_sha256: Option<String>,
+    recording: Option<Fingerprint>,
     run: RunResult,
+}
+
+/// What identifies a run's recording without reading it all: its length and the SHA-256 of
+/// its last 64 KiB, which hold the MCAP summary (every chunk's offset and size), the footer
+/// with the summary's CRC, and the closing magic. A truncated file, one cut short by a
+/// crash and one of another run differ in it. Hashing whole recordings made a recorded sweep
+/// 8 % slower (1.8 GB for the robustness grid); this reads 64 KiB per run, and only on resume.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+struct Fingerprint {
+    bytes: u64,
+    tail_sha256: String,
+}
+
+impl Fingerprint {
+    const TAIL: usize = 64 * 1024;
+
+    fn of(bytes: &[u8]) -> Self {
+        Fingerprint {
+            bytes: bytes.len() as u64,
+            tail_sha256: crate::shard::sha256_hex(&bytes[bytes.len().saturating_sub(Self::TAIL)..]),
+        }
+    }
+
+    /// Whether the file at `path` is the recording this fingerprint was taken of.
+    fn matches(&self, path: &Path) -> bool {
+        use std::io::{Read, Seek, SeekFrom};
+        let Ok(mut file) = std::fs::File::open(path) else {
+            return false;
+        };
+        if file.metadata().map(|m| m.len()).ok() != Some(self.bytes) {
+            return false;
+        }
+        let tail = (self.bytes as usize).min(Self::TAIL);
+        let mut buffer = vec![0; tail];
+        let read = file
+            .seek(SeekFrom::Start(self.bytes - tail as u64))
+            .and_then(|_| file.read_exact(&mut buffer));
+        read.is_ok() && crate::shard::sha256_hex(&buffer) == self.tail_sha256
+    }
 }
 
 /// `run-0042.mcap`, `run-0042.json`.
