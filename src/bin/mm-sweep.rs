@@ -104,7 +104,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
         let merged = sweep::merge(&parts)?;
         if let Some(dir) = &out {
             write_summary(&merged, dir, None)?;
-            mm::analysis::plots::sweep_figures(&merged, dir)?;
+            sweep::figures::draw(&merged, dir)?;
         }
         print(&merged, json)?;
         return Ok(merged.exit_code());
@@ -136,7 +136,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
         )?;
     }
     write_summary(&summary, &out, args.report.as_deref())?;
-    let figures = mm::analysis::plots::sweep_figures(&summary, &out)?;
+    let figures = sweep::figures::draw(&summary, &out)?;
     print(&summary, args.json)?;
     if !args.json {
         for f in &figures {

@@ -840,6 +840,14 @@ fn format_number(v: f64) -> String {
     }
 }
 
+/// A function block displays as its FCL. Here rather than in `model`, so that the model does not
+/// depend on the format that reads and writes it (issue 25).
+impl std::fmt::Display for FunctionBlock {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&write(self))
+    }
+}
+
 /// Writes a function block as IEC 61131-7 FCL. Numbers are written so that they read back to
 /// the same bits, so `parse(write(fb)) == fb`.
 pub fn write(fb: &FunctionBlock) -> String {

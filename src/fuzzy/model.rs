@@ -1,5 +1,3 @@
-use std::fmt;
-
 /// A membership function. `Points` is FCL's point form: straight lines between the points,
 /// constant beyond the first and last (IEC 61131-7 §5.3.2). `Singleton` is a crisp value (used
 /// by COGS outputs).
@@ -289,11 +287,5 @@ impl FunctionBlock {
     /// Rules in all blocks.
     pub fn rule_count(&self) -> usize {
         self.rule_blocks.iter().map(|b| b.rules.len()).sum()
-    }
-}
-
-impl fmt::Display for FunctionBlock {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&super::fcl::write(self))
     }
 }

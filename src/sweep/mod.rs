@@ -10,6 +10,8 @@
 //! Runs are independent, so they are handed to threads by index and their results stored by
 //! index: the summary and every file are the same bytes for any `--threads` and any sharding.
 
+pub mod figures;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
