@@ -35,13 +35,11 @@ pub trait PartedCost: Sync {
 /// Every candidate's cost, in candidate order: candidates × runs as one map on `threads`.
 pub fn costs<C: PartedCost>(cost: &C, engines: &[Engine], threads: usize) -> Vec<C::Cost> {
     let parts = cost.part_count();
-    let items: Vec<(usize, usize)> = (0..engines.len())
-        .flat_map(|candidate| (0..parts).map(move |run| (candidate, run)))
-        .collect();
-    let mut results = parallel::map(&items, threads, |&(candidate, run)| {
-        cost.part(&engines[candidate], run)
-    })
-    .into_iter();
+    // Item k is candidate k / parts, run k % parts: candidate-major, so results come back in
+    // the order `combine` takes them.
+    let items: Vec<usize> = (0..engines.len() * parts).collect();
+    let mut results =
+        parallel::map(&items, threads, |&k| cost.part(&engines[k / parts], k % parts)).into_iter();
     engines
         .iter()
         .map(|_| cost.combine(results.by_ref().take(parts).collect()))
