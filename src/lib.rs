@@ -1,22 +1,28 @@
 //! mm: the soft-computing mobile-manipulator controllers of Abdessemed & Benmahammed's chapter,
 //! simulated deterministically so that every run can be recorded and replayed bit for bit.
 //!
-//! The crate map follows the data path (ARCHITECTURE.md, "The data path"):
+//! The crate map follows the data path (ARCHITECTURE.md, "The data path"; its module table
+//! lists every module with its layer, and `tests/architecture.rs` keeps it true):
 //!
 //! ```text
 //! scenario → sim ─Observer→ record → MCAP file → read → replay / analysis / regress
-//!                                        ↑
-//!                 format (names, version, schemas, model ↔ wire, block layout)
+//!                                        ↑                         ↓
+//!                 format (names, version, schemas, model ↔ wire)  sweep → evolve
 //! ```
 //!
+//! * [`math`], [`error`], [`parallel`], [`wire`]: libm and IEEE-exact max/min, the one error
+//!   type, index-ordered threads, the generated protobuf types.
 //! * [`model`], [`fuzzy`], [`control`]: the plant and the chapter's controllers, pure steps.
 //! * [`scenario`], [`sim`]: what to run and the multi-rate loop that runs it, with
-//!   [`sim::Observer`] hooks for whoever watches.
+//!   [`sim::Observer`] hooks for whoever watches; [`report`] prints its summary.
 //! * [`format`]: the file contract shared by writers and readers.
-//! * [`record`]: the recorder (an observer) and the writer thread.
+//! * [`record`]: the recorder (an observer), the writer thread and the live view.
 //! * [`read`]: the streaming chunk walker and the embedded scenario, for every reader.
-//! * [`replay`], [`analysis`], [`regress`]: the tools that read files.
+//! * [`replay`], [`analysis`], [`regress`]: the tools that read files; [`shard`] splits a suite
+//!   or a sweep over machines.
+//! * [`sweep`]: a scenario over a grid of starts, payloads, friction and trajectories.
 //! * [`evolve`]: the GA and EP that find rule bases, and their recordings.
+//! * [`cli`], [`fsutil`]: what the binaries share, and output files renamed into place.
 
 #![warn(missing_docs)]
 

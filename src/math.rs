@@ -68,6 +68,71 @@ pub fn hypot(x: f64, y: f64) -> f64 {
     libm::hypot(x, y)
 }
 
+/// Base-10 logarithm, by libm (axis ticks and log-scaled figures: their pixels are outputs too).
+#[inline]
+pub fn log10(x: f64) -> f64 {
+    libm::log10(x)
+}
+
+/// The larger of two numbers, the same bits on every CPU. `f64::max` is IEEE's maxNum, which
+/// leaves the sign of two equal zeros to the hardware: `f64::min(-0.0, 0.0)` is +0 on x86-64 and
+/// −0 on aarch64 (measured, ARCHITECTURE.md "Determinism"), and a recorded zero's sign is a bit
+/// of the file. Here +0 is larger than −0 (IEEE 754-2019's maximumNumber), and a NaN loses to a
+/// number, as in `f64::max`.
+#[inline]
+pub fn max(a: f64, b: f64) -> f64 {
+    if a > b {
+        a
+    } else if b > a {
+        b
+    } else if a == b {
+        // Equal: the same bits, or +0 and −0, where the sign bits' AND is +0's.
+        f64::from_bits(a.to_bits() & b.to_bits())
+    } else if a.is_nan() {
+        b
+    } else {
+        a
+    }
+}
+
+/// The smaller of two numbers, the same bits on every CPU: −0 is smaller than +0, a NaN loses
+/// to a number (see [`max`]).
+#[inline]
+pub fn min(a: f64, b: f64) -> f64 {
+    if a < b {
+        a
+    } else if b < a {
+        b
+    } else if a == b {
+        // Equal: the same bits, or +0 and −0, where the sign bits' OR is −0's.
+        f64::from_bits(a.to_bits() | b.to_bits())
+    } else if a.is_nan() {
+        b
+    } else {
+        a
+    }
+}
+
+/// [`max`] and [`min`] in method position, where most bounds are written (`x.at_least(0.0)`);
+/// `f64::max`/`min` themselves are refused by `clippy.toml`.
+pub trait Bounded {
+    /// The larger of `self` and `floor`, by [`max`].
+    fn at_least(self, floor: f64) -> f64;
+    /// The smaller of `self` and `ceiling`, by [`min`].
+    fn at_most(self, ceiling: f64) -> f64;
+}
+
+impl Bounded for f64 {
+    #[inline]
+    fn at_least(self, floor: f64) -> f64 {
+        max(self, floor)
+    }
+    #[inline]
+    fn at_most(self, ceiling: f64) -> f64 {
+        min(self, ceiling)
+    }
+}
+
 /// Wraps an angle to (−π, π].
 #[inline]
 pub fn wrap_angle_rad(angle_rad: f64) -> f64 {
@@ -126,6 +191,42 @@ mod tests {
         }
         assert_eq!(wrap_angle_rad(PI), PI);
         assert_eq!(wrap_angle_rad(-PI), PI);
+    }
+
+    #[test]
+    fn max_and_min_order_signed_zeros_and_ignore_nan() {
+        let bits = |x: f64| x.to_bits();
+        for (a, b) in [(-0.0, 0.0), (0.0, -0.0)] {
+            assert_eq!(bits(max(a, b)), bits(0.0));
+            assert_eq!(bits(min(a, b)), bits(-0.0));
+        }
+        assert_eq!(max(1.0, f64::NAN), 1.0);
+        assert_eq!(max(f64::NAN, 1.0), 1.0);
+        assert_eq!(min(f64::NAN, -1.0), -1.0);
+        assert_eq!(min(-1.0, f64::NAN), -1.0);
+        assert!(max(f64::NAN, f64::NAN).is_nan());
+        // Everywhere else, exactly what std gives (its only freedom is the zeros' sign).
+        let values = [
+            f64::NEG_INFINITY,
+            -3.5,
+            -1e-300,
+            -0.0,
+            0.0,
+            5e-324,
+            2.0,
+            7.25,
+            f64::INFINITY,
+        ];
+        for &a in &values {
+            for &b in &values {
+                if a != 0.0 || b != 0.0 {
+                    #[allow(clippy::disallowed_methods)] // the reference this is checked against
+                    let (std_max, std_min) = (a.max(b), a.min(b));
+                    assert_eq!(bits(max(a, b)), bits(std_max), "max({a}, {b})");
+                    assert_eq!(bits(min(a, b)), bits(std_min), "min({a}, {b})");
+                }
+            }
+        }
     }
 
     #[test]

@@ -12,6 +12,7 @@
 //!
 //! Time is integer nanoseconds (ARCHITECTURE.md, "Determinism"); seconds are derived from it, never summed.
 
+use crate::math::Bounded;
 use nalgebra::Vector3;
 
 use crate::control::network::{CoordinatedReference, NetworkForm, NetworkPosture};
@@ -194,9 +195,9 @@ impl ErrorStats {
         self.samples += 1;
         for i in 0..3 {
             self.sum_sq_axis_m2[i] += error_m[i] * error_m[i];
-            self.max_axis_m[i] = self.max_axis_m[i].max(error_m[i].abs());
+            self.max_axis_m[i] = self.max_axis_m[i].at_least(error_m[i].abs());
         }
-        self.max_m = self.max_m.max(error_m.norm());
+        self.max_m = self.max_m.at_least(error_m.norm());
     }
 
     /// RMS error per world axis.
@@ -709,7 +710,8 @@ impl Simulation {
         };
         let output = self.controllers.network.step(&input);
         self.network_totals.iterations += output.iterations as u64;
-        self.network_totals.max_residual_m = self.network_totals.max_residual_m.max(output.final_error_m);
+        self.network_totals.max_residual_m =
+            self.network_totals.max_residual_m.at_least(output.final_error_m);
         observer.coordinator(t_nanos, &input, &output);
         // Back from the network's turn to the arm's own: θ1's reference must be the measured
         // θ1's neighbour, not a full turn away.
@@ -883,7 +885,7 @@ impl Simulation {
             let (out_m, in_m) = (l2 + l3 - d, d - (l2 - l3).abs());
             ReachMargin {
                 time_nanos,
-                margin_m: out_m.min(in_m),
+                margin_m: out_m.at_most(in_m),
                 shoulder_to_tool_m: d,
                 stretched: out_m <= in_m,
             }
@@ -946,8 +948,8 @@ impl Simulation {
                     summary.saturated_steps[i] += 1;
                     summary.saturated_steps_after_settle[i] += u64::from(settled);
                 }
-                summary.arm_q_min_rad[i] = summary.arm_q_min_rad[i].min(sample.arm.q_rad[i]);
-                summary.arm_q_max_rad[i] = summary.arm_q_max_rad[i].max(sample.arm.q_rad[i]);
+                summary.arm_q_min_rad[i] = summary.arm_q_min_rad[i].at_most(sample.arm.q_rad[i]);
+                summary.arm_q_max_rad[i] = summary.arm_q_max_rad[i].at_least(sample.arm.q_rad[i]);
             }
             let b = self.platform_params.control_point_m(&self.platform);
             let reach = margin(&sample.tool_world_m, b, sample.time_nanos);
@@ -993,9 +995,9 @@ fn turn_over_rad(trajectory: &Trajectory, t0_s: f64, t1_s: f64) -> f64 {
         (crate::math::atan2(dy, dx), weight)
     };
     let turn = |(from_rad, w0): (f64, f64), (to_rad, w1): (f64, f64)| {
-        crate::math::wrap_angle_rad(to_rad - from_rad) * w0.min(w1)
+        crate::math::wrap_angle_rad(to_rad - from_rad) * w0.at_most(w1)
     };
-    let moving_s = t1_s.min(end_s);
+    let moving_s = t1_s.at_most(end_s);
     let dt_s = (moving_s - t0_s) / N as f64;
     let mut previous = direction(t0_s);
     let mut turn_rad = 0.0;

@@ -1,7 +1,9 @@
+#![allow(clippy::disallowed_methods)] // independent derivations use std's libm on purpose: compared within tolerances, not bits
 //! mm-analyze and mm-fuzzy surface: metrics against the simulation's own summary and an
 //! independent count of rule firings, figures that contain their data, CSV that round-trips,
 //! a recording without a channel, and bad input.
 
+use mm::math::Bounded;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -38,7 +40,7 @@ fn analyze(args: &[&str]) -> Output {
 }
 
 fn close(a: f64, b: f64) -> bool {
-    (a - b).abs() <= 1e-12 * a.abs().max(b.abs()).max(1e-300)
+    (a - b).abs() <= 1e-12 * a.abs().at_least(b.abs()).at_least(1e-300)
 }
 
 #[test]

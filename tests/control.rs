@@ -1,3 +1,4 @@
+#![allow(clippy::disallowed_methods)] // independent derivations use std's libm on purpose: compared within tolerances, not bits
 #![allow(clippy::needless_range_loop)] // index loops read like the equations they check
 
 //! The controllers: every derivative the network uses against finite differences, its update
@@ -10,6 +11,7 @@ use mm::control::{
     PlatformControlInput, PlatformController, PlatformControllerConfig, PlatformMapping, Precompensator,
     PrecompensatorConfig, PrecompensatorInput,
 };
+use mm::math::Bounded;
 use mm::model::kinematics::world_from_tool_m;
 use mm::model::PlatformParams;
 use mm::scenario::LoadedScenario;
@@ -365,7 +367,7 @@ fn pid_on_a_pure_inertia_matches_the_closed_loop_step_response() {
         q += qd * dt;
         let bt = beta * k as f64 * dt;
         let analytic = (-bt).exp() * (1.0 + bt - bt * bt);
-        worst = worst.max(((1.0 - q) - analytic).abs());
+        worst = worst.at_least(((1.0 - q) - analytic).abs());
     }
     assert!(
         worst < 2e-3,
@@ -534,7 +536,7 @@ fn steer_b_puts_b_on_the_goal_in_one_reach_time() {
                 state = params.step(&state, &out.wheels, config.reach_time_s / n as f64);
             }
             let (bx, by) = params.control_point_m(&state);
-            let travelled_m = distance_m.min(config.max_speed_mps * config.reach_time_s);
+            let travelled_m = distance_m.at_most(config.max_speed_mps * config.reach_time_s);
             let want = [
                 1.0 + travelled_m * direction_rad.cos(),
                 2.0 + travelled_m * direction_rad.sin(),

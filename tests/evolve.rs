@@ -1,3 +1,4 @@
+#![allow(clippy::disallowed_methods)] // independent derivations use std's libm on purpose: compared within tolerances, not bits
 //! mm-evolve: the GA and the EP as libraries and as a command — reproducibility across thread
 //! counts, fitness values checked against independent derivations, the recording against the
 //! rule base it produced, the shipped evolved rule bases against the hand-designed ones, and

@@ -1,3 +1,4 @@
+#![allow(clippy::disallowed_methods)] // independent derivations use std's libm on purpose: compared within tolerances, not bits
 //! The fuzzy engine against a second, deliberately naive implementation (sampled centroid at
 //! high resolution), hand-computed values, and the FCL reader/writer.
 

@@ -13,6 +13,7 @@
 
 mod common;
 
+use mm::math::Bounded;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -57,7 +58,7 @@ fn compare_with_fuzzylite(name: &str, text: &str, points: &[[f64; 2]]) {
     let mut ours = [0.0];
     for (p, t) in points.iter().zip(&theirs) {
         engine.eval(p, &mut ours);
-        worst = worst.max((ours[0] - t).abs());
+        worst = worst.at_least((ours[0] - t).abs());
         assert!(
             (ours[0] - t).abs() < 1e-7,
             "{name} at {p:?}: ours {} vs fuzzylite {t}",
@@ -205,7 +206,7 @@ fn export_and_evaluate(fuzzylite: &Path, rules: &Path, dialect: &str, extra: &[&
             "{stem} ({dialect}) at {p:?}: mm {} vs fuzzylite {t}",
             ours[0]
         );
-        worst = worst.max(d);
+        worst = worst.at_least(d);
         if !distinct.iter().any(|v: &f64| (v - t).abs() < 1e-6) {
             distinct.push(*t);
         }

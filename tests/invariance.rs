@@ -4,6 +4,7 @@
 //! it does unmoved. The chapter's multiplicative form is shown failing the same test where its
 //! limitation says it must (B on a world axis).
 
+use mm::math::Bounded;
 use std::path::Path;
 
 use mm::control::NetworkForm;
@@ -55,27 +56,27 @@ impl Deviation {
         ];
         // Relative, against a floor: a joint that never moves has an effort of 1e-24 N²m²s,
         // rounding noise whose relative change means nothing.
-        let rel = |x: f64, y: f64| (x - y).abs() / x.abs().max(y.abs()).max(1e-6);
+        let rel = |x: f64, y: f64| (x - y).abs() / x.abs().at_least(y.abs()).at_least(1e-6);
         let mut relative = rel(a.network_iterations as f64, b.network_iterations as f64);
         for j in 0..3 {
             relative = relative
-                .max(rel(a.saturated_steps[j] as f64, b.saturated_steps[j] as f64))
-                .max(rel(
+                .at_least(rel(a.saturated_steps[j] as f64, b.saturated_steps[j] as f64))
+                .at_least(rel(
                     a.saturated_steps_after_settle[j] as f64,
                     b.saturated_steps_after_settle[j] as f64,
                 ))
-                .max(rel(a.control_effort_nm2s[j], b.control_effort_nm2s[j]));
+                .at_least(rel(a.control_effort_nm2s[j], b.control_effort_nm2s[j]));
         }
         Deviation {
-            error_m: errors.iter().map(|(x, y)| (x - y).abs()).fold(0.0, f64::max),
+            error_m: errors.iter().map(|(x, y)| (x - y).abs()).fold(0.0, mm::math::max),
             relative,
         }
     }
 
     fn max(self, o: Deviation) -> Deviation {
         Deviation {
-            error_m: self.error_m.max(o.error_m),
-            relative: self.relative.max(o.relative),
+            error_m: self.error_m.at_least(o.error_m),
+            relative: self.relative.at_least(o.relative),
         }
     }
 }

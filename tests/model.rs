@@ -1,3 +1,4 @@
+#![allow(clippy::disallowed_methods)] // independent derivations use std's libm on purpose: compared within tolerances, not bits
 //! The plant checked against independent derivations: kinetic energy of the link geometry,
 //! Lagrange's equations by finite differences, energy conservation, closed-form platform motion.
 

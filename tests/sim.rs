@@ -1,5 +1,7 @@
+#![allow(clippy::disallowed_methods)] // independent derivations use std's libm on purpose: compared within tolerances, not bits
 //! Whole runs: the chapter's targets, determinism, and the plant sample's self-consistency.
 
+use mm::math::Bounded;
 use std::path::Path;
 
 use mm::control::NetworkUpdate;
@@ -91,8 +93,8 @@ fn the_default_start_turns_the_platform_and_the_arm_compensates() {
     struct Heading(f64, f64);
     impl Observer for Heading {
         fn plant(&mut self, s: &PlantSample) {
-            self.0 = self.0.min(s.platform.heading_rad);
-            self.1 = self.1.max(s.platform.heading_rad);
+            self.0 = self.0.at_most(s.platform.heading_rad);
+            self.1 = self.1.at_least(s.platform.heading_rad);
         }
     }
     let s = Scenario::default();
@@ -203,7 +205,7 @@ struct DynamicsCheck {
 impl Observer for DynamicsCheck {
     fn plant(&mut self, s: &PlantSample) {
         let tau = self.dynamics.inverse_dynamics_nm(&s.arm, &s.qdd_rad_per_s2);
-        self.worst_nm = self.worst_nm.max((tau - s.applied_torque_nm).abs().max());
+        self.worst_nm = self.worst_nm.at_least((tau - s.applied_torque_nm).abs().max());
         self.first_torque_nm.get_or_insert(s.applied_torque_nm);
         let smoothing = self.dynamics.params.coulomb_smoothing_rad_per_s;
         let friction = nalgebra::Vector3::from_fn(|i, _| {
@@ -212,7 +214,7 @@ impl Observer for DynamicsCheck {
         });
         self.worst_friction_nm = self
             .worst_friction_nm
-            .max((friction - s.friction_torque_nm).abs().max());
+            .at_least((friction - s.friction_torque_nm).abs().max());
     }
 }
 

@@ -193,7 +193,7 @@ fn the_summary_holds_what_mm_analyze_reads_from_each_file_and_limits_fail_by_run
         .iter()
         .filter(|r| r["axes"]["arm.payload_kg"] == serde_json::json!(1.0))
         .map(|r| r["metrics"]["ee_error_whole_run.max_m"].as_f64().unwrap())
-        .fold(0.0, f64::max);
+        .fold(0.0, mm::math::max);
     assert_eq!(worst, largest);
 }
 

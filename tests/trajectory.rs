@@ -1,8 +1,10 @@
+#![allow(clippy::disallowed_methods)] // independent derivations use std's libm on purpose: compared within tolerances, not bits
 //! Trajectory kinds (issue 20): each kind's velocity and acceleration are the finite
 //! differences of its position, corners are arcs tangent to both segments, a sampled path
 //! passes through its rows and the shipped paths are their formulas, a sampled path travels
 //! inside its recording, and every bad `[task]` is one line naming the file, line and field.
 
+use mm::math::Bounded;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -39,8 +41,8 @@ fn check_derivatives(t: &Trajectory, times: &[f64], tolerance: f64) {
         let fd_v: [f64; 3] = std::array::from_fn(|i| (p1[i] - p0[i]) / (2.0 * h));
         let (v0, v1) = (t.motion(ts - h).velocity_mps, t.motion(ts + h).velocity_mps);
         let fd_a: [f64; 3] = std::array::from_fn(|i| (v1[i] - v0[i]) / (2.0 * h));
-        let scale_v = norm(m.velocity_mps).max(1e-3);
-        let scale_a = norm(m.acceleration_mps2).max(1e-2);
+        let scale_v = norm(m.velocity_mps).at_least(1e-3);
+        let scale_a = norm(m.acceleration_mps2).at_least(1e-2);
         assert!(
             norm(sub(fd_v, m.velocity_mps)) <= tolerance * scale_v,
             "velocity at {ts}: {fd_v:?} vs {:?}",
@@ -113,7 +115,7 @@ fn waypoint_corners_are_arcs_tangent_to_both_segments() {
     // The path passes the corner (4, 1) at r (√2 − 1) at its closest, on the inside.
     let closest = (0..n)
         .map(|k| norm(sub(t.position_m(end * k as f64 / n as f64), [4.0, 1.0, 0.3])))
-        .fold(f64::INFINITY, f64::min);
+        .fold(f64::INFINITY, mm::math::min);
     assert!((closest - r * (2f64.sqrt() - 1.0)).abs() < 1e-4, "{closest}");
     // Derivatives inside a segment and inside the first arc (it runs from 0.3 m to 0.614 m).
     check_derivatives(&t, &[0.5, 1.5, 1.9, 5.0, end - 0.5], 1e-6);
@@ -171,7 +173,7 @@ fn a_sampled_path_passes_through_its_rows_and_the_fixture_is_its_formula() {
             let ts = 0.005 * k as f64 + 0.0025;
             norm(sub(t.position_m(ts), figure_eight(ts)))
         })
-        .fold(0.0, f64::max);
+        .fold(0.0, mm::math::max);
     assert!(worst < 1e-6, "spline error {worst} m");
     check_derivatives(&t, &[0.51, 3.333, 10.02, 17.7], 1e-5);
     // A cubic through 4 points of a cubic is that cubic: the spline of x = t³ (natural ends

@@ -10,6 +10,7 @@
 //! * Figure 21's robot is drawn at the six samples `k (N − 1) / 5`, captured as they pass.
 
 use super::series::{Extent, Sample};
+use crate::math::Bounded;
 
 /// Bins across a time plot: two per pixel column of the 1000-pixel-wide figures.
 pub const TIME_BINS: u64 = 2000;
@@ -160,8 +161,8 @@ impl<const D: usize> Bounds<D> {
     pub fn add(&mut self, p: [f64; D]) {
         for ((lo, hi), v) in self.lo.iter_mut().zip(&mut self.hi).zip(p) {
             if v.is_finite() {
-                *lo = lo.min(v);
-                *hi = hi.max(v);
+                *lo = lo.at_most(v);
+                *hi = hi.at_least(v);
             }
         }
     }
@@ -284,9 +285,9 @@ mod tests {
     fn m4_keeps_every_point_of_a_short_series_and_the_extremes_of_a_long_one() {
         let mut short = TimeSeries::new(100);
         for n in 0..100 {
-            short.add(n, (n as f64).sin());
+            short.add(n, crate::math::sin(n as f64));
         }
-        let all: Vec<(f64, f64)> = (0..100).map(|n| (n as f64, (n as f64).sin())).collect();
+        let all: Vec<(f64, f64)> = (0..100).map(|n| (n as f64, crate::math::sin(n as f64))).collect();
         assert_eq!(short.points(|n| n as f64), all);
 
         // 1 000 000 samples into 2000 bins of 500: four points a bin, and within each bin's
@@ -306,8 +307,8 @@ mod tests {
                 .copied()
                 .filter(|p| p.0 >= a as f64 && p.0 < b as f64)
                 .collect();
-            let lo = (a..b).map(v).fold(f64::INFINITY, f64::min);
-            let hi = (a..b).map(v).fold(f64::NEG_INFINITY, f64::max);
+            let lo = (a..b).map(v).fold(f64::INFINITY, crate::math::min);
+            let hi = (a..b).map(v).fold(f64::NEG_INFINITY, crate::math::max);
             assert_eq!(kept.first().unwrap(), &(a as f64, v(a)));
             assert_eq!(kept.last().unwrap(), &((b - 1) as f64, v(b - 1)));
             assert!(kept.iter().any(|p| p.1 == lo) && kept.iter().any(|p| p.1 == hi));

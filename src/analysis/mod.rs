@@ -10,6 +10,7 @@ pub mod plots;
 pub mod series;
 pub mod stream;
 
+use crate::math::Bounded;
 use std::io::{Cursor, Read};
 use std::path::{Path, PathBuf};
 
@@ -273,9 +274,9 @@ fn error_metrics(errors: impl Iterator<Item = [f64; 3]>) -> ErrorMetrics {
         n += 1;
         for i in 0..3 {
             sum_sq[i] += e[i] * e[i];
-            max_axis[i] = max_axis[i].max(e[i].abs());
+            max_axis[i] = max_axis[i].at_least(e[i].abs());
         }
-        max = max.max(crate::math::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]));
+        max = max.at_least(crate::math::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]));
     }
     let d = n.max(1) as f64;
     ErrorMetrics {
@@ -464,7 +465,14 @@ fn end_effector_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
                 .map(|(_, e)| e),
         ));
         if let (Some(t), Some(d)) = (r.tool_m.get(r.desired_tool_m.len()), r.desired_tool_m.last()) {
-            m.ee_final_error_m = Some(crate::math::sqrt((0..3).map(|i| (t[i] - d[i]).powi(2)).sum()));
+            m.ee_final_error_m = Some(crate::math::sqrt(
+                (0..3)
+                    .map(|i| {
+                        let e = t[i] - d[i];
+                        e * e
+                    })
+                    .sum(),
+            ));
         }
     }
 }
@@ -480,7 +488,7 @@ fn joint_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
             for j in 0..3 {
                 let e = d[j] - q[j];
                 sum_sq[j] += e * e;
-                max[j] = max[j].max(e.abs());
+                max[j] = max[j].at_least(e.abs());
             }
         }
         let n = r.joint_desired_rad.len().max(1) as f64;

@@ -1,6 +1,7 @@
 //! `--plots DIR`: the chapter's Figures 12–21 from a recording, plus rule-firing heat maps, as
 //! PNG drawn in Rust (plotters with a bundled DejaVu Sans, so no system fonts are needed).
 
+use crate::math::Bounded;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
@@ -60,13 +61,13 @@ fn span(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-            (a.min(v), b.max(v))
+            (a.at_most(v), b.at_least(v))
         });
     if !lo.is_finite() {
         return -1.0..1.0;
     }
     let mid = 0.5 * (lo + hi);
-    let least = (1e-4 * mid.abs()).max(1e-6);
+    let least = (1e-4 * mid.abs()).at_least(1e-6);
     if hi - lo < least {
         return (mid - 0.5 * least)..(mid + 0.5 * least);
     }
@@ -78,8 +79,8 @@ fn span(values: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
 /// plotters may choose (a tenth of the width) needs to tell neighbours apart, and scientific
 /// notation where that would take more than six.
 fn tick_text(v: f64, width: f64) -> String {
-    let step = (width / 10.0).max(f64::MIN_POSITIVE);
-    let decimals = (-step.log10()).ceil().max(0.0) as i32;
+    let step = (width / 10.0).at_least(f64::MIN_POSITIVE);
+    let decimals = (-crate::math::log10(step)).ceil().at_least(0.0) as i32;
     // A tick within rounding of zero reads "0", not "-0.00".
     if v.abs() < 0.5 * step {
         return "0".into();
@@ -87,7 +88,7 @@ fn tick_text(v: f64, width: f64) -> String {
     if decimals <= 6 {
         format!("{v:.*}", decimals as usize)
     } else {
-        let magnitude = v.abs().max(step).log10().floor() as i32;
+        let magnitude = crate::math::log10(v.abs().at_least(step)).floor() as i32;
         format!("{v:.*e}", (decimals + magnitude).max(1) as usize)
     }
 }
@@ -126,7 +127,7 @@ pub(crate) fn line_chart(
             (xr.end - xr.start) / f64::from(w),
             (yr.end - yr.start) / f64::from(h),
         );
-        let s = sx.max(sy);
+        let s = sx.at_least(sy);
         let (cx, cy) = ((xr.start + xr.end) / 2.0, (yr.start + yr.end) / 2.0);
         xr = (cx - s * f64::from(w) / 2.0)..(cx + s * f64::from(w) / 2.0);
         yr = (cy - s * f64::from(h) / 2.0)..(cy + s * f64::from(h) / 2.0);
@@ -259,7 +260,7 @@ fn tracking_figures(f: &Figures, dir: &Path, out: &mut Vec<PathBuf>) -> Result<(
 /// The lowest and highest of two optional ranges.
 fn union(a: Option<(f64, f64)>, b: Option<(f64, f64)>) -> (f64, f64) {
     match (a, b) {
-        (Some(a), Some(b)) => (a.0.min(b.0), a.1.max(b.1)),
+        (Some(a), Some(b)) => (a.0.at_most(b.0), a.1.at_least(b.1)),
         (Some(r), None) | (None, Some(r)) => r,
         (None, None) => (f64::NAN, f64::NAN),
     }
@@ -453,7 +454,7 @@ fn axis_titles_3d(
             // Out along the edge's normal on the labels' side, so a slanted edge's title clears
             // the labels of its neighbouring ticks too.
             let (ax, ay) = (f64::from(along.0), f64::from(along.1));
-            let norm = ax.hypot(ay).max(1.0);
+            let norm = crate::math::hypot(ax, ay).at_least(1.0);
             let (mut nx, mut ny) = (-ay / norm, ax / norm);
             if nx * f64::from(dir.0) + ny * f64::from(dir.1) < 0.0 {
                 (nx, ny) = (-nx, -ny);
@@ -479,8 +480,8 @@ fn xyz_paths(root: &DrawingArea<BitMapBackend, Shift>, f: &Figures, path: &[Samp
     if robot {
         // plotters draws every axis the same length: give height a range a third of the
         // ground's, so the arm is not stretched tenfold against the floor.
-        let ground = (xr.end - xr.start).max(yr.end - yr.start);
-        zr = 0.0..zr.end.max(ground / 3.0);
+        let ground = (xr.end - xr.start).at_least(yr.end - yr.start);
+        zr = 0.0..zr.end.at_least(ground / 3.0);
     }
     let title = if robot {
         "Figure 21: 3D perspective of the mobile manipulator"
@@ -626,7 +627,7 @@ fn heat_map(root: &DrawingArea<BitMapBackend, Shift>, title: &str, f: &RuleFirin
         let level = if f.fired[k] == 0 {
             0.0
         } else {
-            (1.0 + f.fired[k] as f64).ln() / (1.0 + most).ln()
+            crate::math::ln(1.0 + f.fired[k] as f64) / crate::math::ln(1.0 + most)
         };
         let shade = |c: u8| (255.0 - level * (255.0 - f64::from(c))) as u8;
         let color = RGBColor(shade(20), shade(60), shade(160));
@@ -709,7 +710,7 @@ pub fn control_surface(rules: &crate::scenario::RuleBase, path: &Path, resolutio
         } else {
             0.0
         };
-        (k.round().max(0.0) as usize).min(n - 1)
+        (k.round().at_least(0.0) as usize).min(n - 1)
     };
     let eval = |a: f64, b: f64| values[index(r0, a) * n + index(r1, b)];
     let yr = span(values.iter().copied());

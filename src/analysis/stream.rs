@@ -12,6 +12,7 @@
 // The per-joint index loops mirror the in-memory code these sums must equal bit for bit.
 #![allow(clippy::needless_range_loop)]
 
+use crate::math::Bounded;
 use std::collections::VecDeque;
 use std::io::{Read, Seek};
 use std::path::{Path, PathBuf};
@@ -170,11 +171,11 @@ impl ErrorSums {
         self.n += 1;
         for i in 0..3 {
             self.sum_sq[i] += e[i] * e[i];
-            self.max_axis[i] = self.max_axis[i].max(e[i].abs());
+            self.max_axis[i] = self.max_axis[i].at_least(e[i].abs());
         }
         self.max = self
             .max
-            .max(crate::math::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]));
+            .at_least(crate::math::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]));
     }
 
     fn metrics(&self) -> ErrorMetrics {
@@ -306,7 +307,7 @@ impl<'a> Sums<'a> {
         for j in 0..3 {
             let e = desired_rad[j] - measured_rad[j];
             self.t.joint_sum_sq[j] += e * e;
-            self.t.joint_max[j] = self.t.joint_max[j].max(e.abs());
+            self.t.joint_max[j] = self.t.joint_max[j].at_least(e.abs());
         }
     }
 
@@ -603,7 +604,7 @@ impl Totals {
             // The tool sample after the last desired entry exists exactly when every entry paired.
             if self.paired == self.desired_entries {
                 let e = self.last_error;
-                m.ee_final_error_m = Some(crate::math::sqrt((0..3).map(|i| e[i].powi(2)).sum()));
+                m.ee_final_error_m = Some(crate::math::sqrt((0..3).map(|i| e[i] * e[i]).sum()));
             }
         }
         if need.need(

@@ -106,7 +106,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         report.algorithm.name(),
         report.generations,
         report.evaluations,
-        report.evaluations as f64 / seconds.max(1e-9),
+        report.evaluations as f64 / mm::math::max(seconds, 1e-9),
         report.seed
     )?;
     mm::outln!(

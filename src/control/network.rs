@@ -26,6 +26,7 @@
 //! weights, so the platform does the travelling and the arm keeps its reach and turns back,
 //! slowly, to its preferred yaw (ARCHITECTURE.md, "The neural-like network").
 
+use crate::math::Bounded;
 use serde::{Deserialize, Serialize};
 
 use nalgebra::{SMatrix, SVector};
@@ -372,7 +373,7 @@ impl NetworkPosture {
         (config.posture_time_s > 0.0).then(|| NetworkPosture {
             reach_m: config.preferred_reach_m.unwrap_or(start_reach_m),
             arm_yaw_rad: config.preferred_arm_yaw_rad.unwrap_or(start_arm_yaw_rad),
-            step_fraction: (period_s / config.posture_time_s).min(1.0),
+            step_fraction: (period_s / config.posture_time_s).at_most(1.0),
         })
     }
 
@@ -576,9 +577,9 @@ impl Network {
                 e = candidate_e;
                 e_sq = candidate_e_sq;
                 accepted += 1;
-                rate = (rate * cfg.rate_increase).min(cfg.rate_max);
+                rate = (rate * cfg.rate_increase).at_most(cfg.rate_max);
             } else {
-                rate = (rate * cfg.rate_decrease).max(cfg.rate_min);
+                rate = (rate * cfg.rate_decrease).at_least(cfg.rate_min);
             }
         }
         self.state.learning_rate = rate;

@@ -15,6 +15,7 @@
 //! the platform already faces along the task (issue 10's table), and is kept to compare with.
 //! Either way the wheel speeds follow from eq. (8)–(9).
 
+use crate::math::Bounded;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -182,7 +183,7 @@ impl PlatformController {
     fn steer_b(&self, rho_m: f64, steering_rad: f64, reverse: bool) -> (f64, f64) {
         let t_s = self.config.reach_time_s;
         let d_m = self.params.control_point_offset_m;
-        let speed_b_mps = (rho_m / t_s).min(self.config.max_speed_mps);
+        let speed_b_mps = (rho_m / t_s).at_most(self.config.max_speed_mps);
         // The direction of B's velocity from the platform's forward axis.
         let direction_rad = if reverse {
             steering_rad + std::f64::consts::PI

@@ -7,6 +7,7 @@
 //! makes Φ_F readable: below 1 the precompensator helps, above 1 it hurts. Torque saturation
 //! adds `saturation_penalty` × the fraction of joint steps at the torque limit.
 
+use crate::math::Bounded;
 use nalgebra::Vector3;
 
 use super::config::{ArmFitnessConfig, ArmTrajectory};
@@ -162,7 +163,12 @@ impl ArmFitness {
                 saturated += u64::from(step.pid_output.saturated);
             }
             arm = self.dynamics.rk4_step(&arm, &torque, self.dt_s);
-            let e_sq: f64 = (0..3).map(|j| (t.q_rad[n + 1][j] - arm.q_rad[j]).powi(2)).sum();
+            let e_sq: f64 = (0..3)
+                .map(|j| {
+                    let e = t.q_rad[n + 1][j] - arm.q_rad[j];
+                    e * e
+                })
+                .sum();
             if !e_sq.is_finite() {
                 return (f64::INFINITY, saturated);
             }
@@ -272,7 +278,7 @@ fn move_trajectory(
     let ticks = ((move_s + hold_s) / dt_s).round() as usize;
     let (mut q_rad, mut qd_rad_per_s) = (Vec::with_capacity(ticks + 1), Vec::with_capacity(ticks + 1));
     for n in 0..=ticks {
-        let u = (n as f64 * dt_s / move_s).min(1.0);
+        let u = (n as f64 * dt_s / move_s).at_most(1.0);
         let s = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
         let ds = 30.0 * u * u * (1.0 - u) * (1.0 - u) / move_s;
         q_rad.push(std::array::from_fn(|j| start_rad[j] + offset_rad[j] * s));

@@ -9,6 +9,7 @@
 //! Each rule's consequent becomes a singleton term of its own, so the output is the
 //! firing-weighted mean of the rules' consequents (COGS).
 
+use crate::math::Bounded;
 use std::ops::ControlFlow;
 
 use super::config::{EpConfig, PlatformFitnessConfig};
@@ -168,7 +169,9 @@ pub fn run(
                 let sigmas_deg: Vec<f64> = parent
                     .sigmas_deg
                     .iter()
-                    .map(|s| (s * crate::math::exp(common + tau * rng.normal())).max(config.min_sigma_deg))
+                    .map(|s| {
+                        (s * crate::math::exp(common + tau * rng.normal())).at_least(config.min_sigma_deg)
+                    })
                     .collect();
                 let consequents_deg = parent
                     .consequents_deg
@@ -213,7 +216,10 @@ fn summarise(generation: u32, evaluations: u64, population: &[Individual], costs
         let mean_j = population.iter().map(|p| p.consequents_deg[j]).sum::<f64>() / n;
         let var_j = population
             .iter()
-            .map(|p| (p.consequents_deg[j] - mean_j).powi(2))
+            .map(|p| {
+                let d = p.consequents_deg[j] - mean_j;
+                d * d
+            })
             .sum::<f64>()
             / n;
         std_sum += crate::math::sqrt(var_j);

@@ -1,6 +1,7 @@
 //! The GA of §4.1.2: chromosomes of l consequents drawn from S_m (the output terms of the base
 //! rule base), selection, crossover, per-gene mutation and elitism, eq. (28)–(30).
 
+use crate::math::Bounded;
 use std::ops::ControlFlow;
 
 use super::arm::{ArmCost, ArmFitness};
@@ -228,7 +229,7 @@ fn select(rng: &mut Stream, config: &GaConfig, costs: &[f64]) -> usize {
             best
         }
         Selection::Roulette => {
-            let weight = |c: f64| 1.0 / (1.0 + c.max(0.0));
+            let weight = |c: f64| 1.0 / (1.0 + c.at_least(0.0));
             let total: f64 = costs.iter().map(|&c| weight(c)).sum();
             let mut r = rng.unit() * total;
             for (i, &c) in costs.iter().enumerate() {

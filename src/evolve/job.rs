@@ -1,5 +1,6 @@
 //! One `mm-evolve` run: config and scenario in, evolved FCL (and optionally a recording) out.
 
+use crate::math::Bounded;
 use std::io::Write;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -102,8 +103,8 @@ impl Progress<'_> {
     /// evaluating began; it is never recorded (ARCHITECTURE.md "Determinism").
     pub fn line(&self, elapsed_s: f64) -> String {
         let g = self.generation;
-        let rate = g.evaluations as f64 / elapsed_s.max(1e-9);
-        let left = self.planned_evaluations.saturating_sub(g.evaluations) as f64 / rate.max(1e-9);
+        let rate = g.evaluations as f64 / elapsed_s.at_least(1e-9);
+        let left = self.planned_evaluations.saturating_sub(g.evaluations) as f64 / rate.at_least(1e-9);
         format!(
             "generation {}/{}  best {:.6}  mean {:.6}  diversity {:.3}  {:.1} evaluations/s ({:.0} runs/s)  ETA {}",
             g.generation,
@@ -120,7 +121,7 @@ impl Progress<'_> {
 
 /// "42 s", "3 min 05 s", "2 h 07 min".
 pub fn duration_text(seconds: f64) -> String {
-    let s = seconds.max(0.0).round() as u64;
+    let s = seconds.at_least(0.0).round() as u64;
     match s {
         0..=59 => format!("{s} s"),
         60..=3599 => format!("{} min {:02} s", s / 60, s % 60),

@@ -53,7 +53,7 @@ pub(crate) fn ranking(costs: &[f64]) -> Vec<usize> {
 
 /// (best, mean, worst) of the costs, summed in index order.
 pub(crate) fn spread(costs: &[f64]) -> (f64, f64, f64) {
-    let best = costs.iter().copied().fold(f64::INFINITY, f64::min);
-    let worst = costs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let best = costs.iter().copied().fold(f64::INFINITY, crate::math::min);
+    let worst = costs.iter().copied().fold(f64::NEG_INFINITY, crate::math::max);
     (best, costs.iter().sum::<f64>() / costs.len() as f64, worst)
 }

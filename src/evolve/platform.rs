@@ -16,6 +16,7 @@ use super::config::{PlatformFitnessConfig, Track};
 use super::evaluate::PartedCost;
 use crate::control::{PlatformControlInput, PlatformController};
 use crate::fuzzy::Engine;
+use crate::math::Bounded;
 use crate::math::{hypot, rad_from_deg};
 use crate::model::PlatformParams;
 use crate::scenario::LoadedScenario;
@@ -149,7 +150,7 @@ impl PlatformFitness {
         let length_m = hypot(dx, dy);
         let duration_s = length_m / track.speed_mps;
         let goal_at = |t_s: f64| {
-            let u = (t_s / duration_s).min(1.0);
+            let u = (t_s / duration_s).at_most(1.0);
             [track.from.x_m + u * dx, track.from.y_m + u * dy]
         };
         let heading_rad = crate::math::atan2(dy, dx);
@@ -160,7 +161,7 @@ impl PlatformFitness {
         for k in 0..controls {
             let (x, y) = params.control_point_m(&state);
             if k > 0 {
-                sum_sq_m2 += (given[0] - x).powi(2) + (given[1] - y).powi(2);
+                sum_sq_m2 += (given[0] - x) * (given[0] - x) + (given[1] - y) * (given[1] - y);
             }
             given = goal_at((k + 1) as f64 * period_s);
             let out = controller.step(&PlatformControlInput {
@@ -213,7 +214,7 @@ impl PlatformFitness {
         let final_distance_m = distance(b);
         let ideal_s = run.straight_m / self.loaded.scenario.platform_controller.max_speed_mps;
         let cost = match reached_s {
-            Some(t_s) => t_s / ideal_s + c.path_weight * (path_length_m / run.straight_m - 1.0).max(0.0),
+            Some(t_s) => t_s / ideal_s + c.path_weight * (path_length_m / run.straight_m - 1.0).at_least(0.0),
             None => c.failure_penalty + final_distance_m / run.straight_m,
         };
         Reach {

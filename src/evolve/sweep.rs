@@ -8,6 +8,7 @@
 //! metrics are the simulation's own error statistics, which equal `mm-analyze`'s on the
 //! recording (`tests/analyze.rs`; `tests/evolve.rs` holds this cost against `mm-sweep`).
 
+use crate::math::Bounded;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -160,7 +161,7 @@ impl SweepTestSet {
             return f64::NAN;
         }
         match self.config.aggregate {
-            SweepAggregate::Worst => errors_m.iter().fold(0.0, |a: f64, &b| a.max(b)),
+            SweepAggregate::Worst => errors_m.iter().fold(0.0, |a: f64, &b| a.at_least(b)),
             SweepAggregate::Mean => errors_m.iter().sum::<f64>() / errors_m.len().max(1) as f64,
         }
     }

@@ -8,6 +8,7 @@ pub enum Membership {
     /// A singleton at x (for COGS outputs).
     Singleton(f64),
 }
+use crate::math::Bounded;
 
 impl Membership {
     /// Degree of membership of `x`.
@@ -30,7 +31,10 @@ impl Membership {
         match self {
             Membership::Singleton(v) => *v,
             Membership::Points(points) => {
-                let top = points.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+                let top = points
+                    .iter()
+                    .map(|p| p.1)
+                    .fold(f64::NEG_INFINITY, crate::math::max);
                 let first = points.iter().find(|p| p.1 == top).map_or(0.0, |p| p.0);
                 let last = points.iter().rev().find(|p| p.1 == top).map_or(0.0, |p| p.0);
                 0.5 * (first + last)
@@ -88,7 +92,7 @@ pub fn universe(terms: &[Term], range: Option<(f64, f64)>) -> (f64, f64) {
             Membership::Singleton(v) => vec![*v],
         });
         xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
-            (lo.min(x), hi.max(x))
+            (lo.at_most(x), hi.at_least(x))
         })
     })
 }

@@ -6,6 +6,7 @@
 //! mounted, lies d ahead of O on the symmetry axis, eq. (10)–(11). The platform is kinematic, as
 //! in the chapter: commanded wheel speeds (within their limit) are the wheel speeds.
 
+use crate::math::Bounded;
 use serde::{Deserialize, Serialize};
 
 use crate::math::{cos, sin, sin_cos};
@@ -103,7 +104,7 @@ impl PlatformParams {
         let r = self.wheel_radius_m;
         let right = (speed_mps + self.half_track_m * yaw_rate_rad_per_s) / r;
         let left = (speed_mps - self.half_track_m * yaw_rate_rad_per_s) / r;
-        let largest = right.abs().max(left.abs());
+        let largest = right.abs().at_least(left.abs());
         let scale = if largest > self.wheel_speed_limit_rad_per_s {
             self.wheel_speed_limit_rad_per_s / largest
         } else {

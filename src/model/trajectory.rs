@@ -8,6 +8,7 @@
 //! simulation evaluates it twice per arm step, so the evaluation allocates nothing and a
 //! sampled path finds its interval by bisection.
 
+use crate::math::Bounded;
 use std::sync::Arc;
 
 use nalgebra::Vector3;
@@ -225,7 +226,7 @@ impl Waypoints {
                 corners.push(None);
                 continue;
             }
-            let shorter = lengths[k - 1].min(lengths[k]);
+            let shorter = lengths[k - 1].at_most(lengths[k]);
             if corner_radius_m > shorter / 2.0 {
                 return Err(CornerError {
                     waypoint: k,
@@ -344,7 +345,7 @@ impl Waypoints {
         if t_s >= self.end_s() {
             return self.end_m;
         }
-        self.at(self.speed_mps * t_s.max(0.0)).0.into()
+        self.at(self.speed_mps * t_s.at_least(0.0)).0.into()
     }
 
     fn motion(&self, t_s: f64) -> Motion {
@@ -610,7 +611,7 @@ impl Trajectory {
             }
         };
         z.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
-            (lo.min(x), hi.max(x))
+            (lo.at_most(x), hi.at_least(x))
         })
     }
 }

@@ -7,6 +7,7 @@
 //! already writing, and the pacer only decides *when* the next step runs, never what it
 //! computes (ARCHITECTURE.md, "Live view"). The wall clock is read here and nowhere else.
 
+use crate::math::Bounded;
 use std::net::{IpAddr, SocketAddr};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -247,7 +248,7 @@ impl Pacer {
         let late = Instant::now().saturating_duration_since(due).as_secs_f64();
         self.report.ticks += 1;
         self.lateness_sum_s += late;
-        self.report.max_lateness_s = self.report.max_lateness_s.max(late);
+        self.report.max_lateness_s = self.report.max_lateness_s.at_least(late);
     }
 
     /// The lateness so far.

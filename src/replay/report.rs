@@ -1,5 +1,6 @@
 //! What a replay found, as data (serialised for `--json`) and as text ([`std::fmt::Display`]).
 
+use crate::math::Bounded;
 use std::collections::BTreeMap;
 use std::fmt;
 use std::path::PathBuf;
@@ -47,7 +48,7 @@ impl DifferenceStats {
     pub fn add(&mut self, d: f64) {
         self.sum_sq += d * d;
         self.count += 1;
-        self.max_abs = self.max_abs.max(d.abs());
+        self.max_abs = self.max_abs.at_least(d.abs());
         self.rms = (self.sum_sq / self.count as f64).sqrt();
     }
 }

@@ -3,6 +3,7 @@
 //! controller is stepped on the recorded input and every output field is compared with the
 //! recorded one by its bits.
 
+use crate::math::Bounded;
 use std::collections::BTreeMap;
 use std::fmt;
 use std::path::Path;
@@ -85,7 +86,7 @@ impl Checker {
             last_step: step,
         });
         e.count += 1;
-        e.max_abs_difference = e.max_abs_difference.max((recorded - recomputed).abs());
+        e.max_abs_difference = e.max_abs_difference.at_least((recorded - recomputed).abs());
         e.last_step = step;
         if report.first_mismatch.is_none() {
             report.first_mismatch = Some(Mismatch {

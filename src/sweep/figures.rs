@@ -2,6 +2,7 @@
 //! figures as an unsharded run (ARCHITECTURE.md, "Sweeps"). They use the recording figures'
 //! drawing pieces (`analysis::plots`); the sweep depends on the analysis, never the reverse.
 
+use crate::math::Bounded;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -98,7 +99,7 @@ pub fn draw(summary: &super::Summary, dir: &Path) -> Result<Vec<PathBuf>> {
             let i = xs.iter().position(|q| *q == x).expect("a value of the axis");
             let j = ys.iter().position(|q| *q == y).expect("a value of the axis");
             let c = &mut cell[i * ys.len() + j];
-            *c = c.max(mm(*v));
+            *c = c.at_least(mm(*v));
         }
         let file = dir.join(format!(
             "sweep_heat_{}_{}.png",
@@ -109,7 +110,7 @@ pub fn draw(summary: &super::Summary, dir: &Path) -> Result<Vec<PathBuf>> {
         written.push(png(&file, SIZE, |root| {
             let finite = cell.iter().copied().filter(|v| v.is_finite());
             let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| {
-                (l.min(v), h.max(v))
+                (l.at_most(v), h.at_least(v))
             });
             let mut chart = ChartBuilder::on(root)
                 .caption(&title, (FONT, 20))
@@ -130,7 +131,10 @@ pub fn draw(summary: &super::Summary, dir: &Path) -> Result<Vec<PathBuf>> {
                 .label_style((FONT, 12))
                 .draw()?;
             // Colour by log error: the grid spans orders of magnitude.
-            let (l0, l1) = (lo.max(1e-6).log10(), hi.max(1e-6).log10());
+            let (l0, l1) = (
+                crate::math::log10(lo.at_least(1e-6)),
+                crate::math::log10(hi.at_least(1e-6)),
+            );
             for i in 0..xs.len() {
                 for j in 0..ys.len() {
                     let v = cell[i * ys.len() + j];
@@ -138,7 +142,7 @@ pub fn draw(summary: &super::Summary, dir: &Path) -> Result<Vec<PathBuf>> {
                         continue;
                     }
                     let u = if l1 > l0 {
-                        ((v.max(1e-6).log10() - l0) / (l1 - l0)).clamp(0.0, 1.0)
+                        ((crate::math::log10(v.at_least(1e-6)) - l0) / (l1 - l0)).clamp(0.0, 1.0)
                     } else {
                         0.0
                     };
