@@ -77,6 +77,44 @@ pub fn parse_args<A: clap::Parser>(tool: &str) -> std::result::Result<A, ExitCod
     })
 }
 
+/// A binary's whole `main`: parses the command line ([`parse_args`]), runs `run`, and maps
+/// its outcome to the exit code in this one place ([`failure`] for an error). Every binary
+/// is `fn main() -> ExitCode { mm::cli::main("mm-x", run) }`.
+pub fn main<A, T, E>(tool: &str, run: impl FnOnce(A) -> std::result::Result<T, E>) -> ExitCode
+where
+    A: clap::Parser,
+    T: Into<ExitCode>,
+    E: AsError,
+{
+    let args = match parse_args::<A>(tool) {
+        Ok(args) => args,
+        Err(code) => return code,
+    };
+    match run(args) {
+        Ok(code) => code.into(),
+        Err(e) => failure(tool, e.as_error()),
+    }
+}
+
+/// An error a binary's `run` returns: the library's own, or the binaries' `anyhow` one (which
+/// dereferences to the error it carries, so [`failure`] still finds an [`Error`] in it).
+pub trait AsError {
+    /// The error to report.
+    fn as_error(&self) -> &(dyn std::error::Error + 'static);
+}
+
+impl AsError for Error {
+    fn as_error(&self) -> &(dyn std::error::Error + 'static) {
+        self
+    }
+}
+
+impl<T: std::ops::Deref<Target = dyn std::error::Error + Send + Sync + 'static>> AsError for T {
+    fn as_error(&self) -> &(dyn std::error::Error + 'static) {
+        &**self
+    }
+}
+
 /// The exit code of a failed run: 0 (and nothing said) when standard output was closed by
 /// its reader, otherwise the error on one line of standard error as `tool: error` and 2
 /// ([`EXIT_INTERRUPTED`] for [`Error::Interrupted`]).

@@ -613,46 +613,12 @@ impl SampledPath {
                     format!("{} fields; the header has {}", cells.len(), names.len()),
                 ));
             }
-            let mut v = [0.0f64; 4];
-            for k in 0..4 {
-                let column = cells[..index[k]]
-                    .iter()
-                    .map(|c| c.chars().count() + 1)
-                    .sum::<usize>()
-                    + 1;
-                let cell = cells[index[k]].trim();
-                let x: f64 = cell.parse().map_err(|_| {
-                    at(
-                        line,
-                        column,
-                        format!("{}: {cell:?} is not a number", SAMPLES_COLUMNS[k]),
-                    )
-                })?;
-                if !x.is_finite() {
-                    return Err(at(
-                        line,
-                        column,
-                        format!("{}: must be finite, got {x}", SAMPLES_COLUMNS[k]),
-                    ));
-                }
-                if x.abs() > if k == 0 { 1e9 } else { WORLD_M } {
-                    return Err(at(
-                        line,
-                        column,
-                        format!("{}: {x} is out of range", SAMPLES_COLUMNS[k]),
-                    ));
-                }
-                v[k] = x;
-            }
+            let v = sample_row(&cells, &index, line, &at)?;
             if let Some(&previous) = times_s.last() {
                 if v[0] <= previous {
                     return Err(at(
                         line,
-                        cells[..index[0]]
-                            .iter()
-                            .map(|c| c.chars().count() + 1)
-                            .sum::<usize>()
-                            + 1,
+                        column_of(&cells, index[0]),
                         format!("t_s: {} does not increase on the row before ({previous})", v[0]),
                     ));
                 }
@@ -676,6 +642,49 @@ impl SampledPath {
         let spline = crate::model::trajectory::Samples::new(&times_s, &points_m);
         Ok(SampledPath { origin, text, spline })
     }
+}
+
+/// The 1-based character column where field `k` of a CSV row starts.
+fn column_of(cells: &[&str], k: usize) -> usize {
+    cells[..k].iter().map(|c| c.chars().count() + 1).sum::<usize>() + 1
+}
+
+/// One sampled-path row's `t_s, x_m, y_m, z_m` (in [`SAMPLES_COLUMNS`] order, read from the
+/// header's positions `index`): numbers, finite, in range; errors name the line and column.
+fn sample_row(
+    cells: &[&str],
+    index: &[usize; 4],
+    line: usize,
+    at: &dyn Fn(usize, usize, String) -> Error,
+) -> Result<[f64; 4]> {
+    let mut v = [0.0f64; 4];
+    for k in 0..4 {
+        let column = column_of(cells, index[k]);
+        let cell = cells[index[k]].trim();
+        let x: f64 = cell.parse().map_err(|_| {
+            at(
+                line,
+                column,
+                format!("{}: {cell:?} is not a number", SAMPLES_COLUMNS[k]),
+            )
+        })?;
+        if !x.is_finite() {
+            return Err(at(
+                line,
+                column,
+                format!("{}: must be finite, got {x}", SAMPLES_COLUMNS[k]),
+            ));
+        }
+        if x.abs() > if k == 0 { 1e9 } else { WORLD_M } {
+            return Err(at(
+                line,
+                column,
+                format!("{}: {x} is out of range", SAMPLES_COLUMNS[k]),
+            ));
+        }
+        v[k] = x;
+    }
+    Ok(v)
 }
 
 /// Which rule bases to use instead of the scenario's (command-line overrides).
@@ -1166,82 +1175,91 @@ fn validate_task(c: &Checker, s: &Scenario) -> Result<()> {
             c.within_each("task.goal_m", &t.goal_m(), -WORLD_M, WORLD_M)?;
             c.within("task.move_duration_s", t.move_duration_s(), 0.0, 1e7)?;
         }
-        TaskKind::Circle => {
-            required("center_m", t.center_m.is_some())?;
-            required("radius_m", t.radius_m.is_some())?;
-            required("period_s", t.period_s.is_some())?;
-            c.within_each(
-                "task.center_m",
-                &t.center_m.unwrap_or_default(),
-                -WORLD_M,
-                WORLD_M,
-            )?;
-            let radius_m = t.radius_m.unwrap_or_default();
-            c.positive("task.radius_m", radius_m)?;
-            c.within("task.radius_m", radius_m, TINY, WORLD_M)?;
-            let period_s = c.finite("task.period_s", t.period_s.unwrap_or_default())?;
-            if period_s.abs() < 1e-3 || period_s.abs() > 1e7 {
-                return Err(c.err(
-                    "task.period_s",
-                    format!("must be 0.001 to 10⁷ s either way (negative turns clockwise), got {period_s}"),
-                ));
-            }
-            let turns = t.turns.unwrap_or(1.0);
-            c.positive("task.turns", turns)?;
-            if turns * period_s.abs() > 1e7 {
-                return Err(c.err("task.turns", format!("{turns} turns last more than 10⁷ s")));
-            }
-            c.within(
-                "task.start_angle_rad",
-                t.start_angle_rad.unwrap_or(0.0),
-                -100.0,
-                100.0,
-            )?;
-        }
-        TaskKind::Waypoints => {
-            required("points_m", t.points_m.is_some())?;
-            required("speed_mps", t.speed_mps.is_some())?;
-            let points = t.points_m.as_deref().unwrap_or_default();
-            if points.len() < 2 {
-                return Err(c.err(
-                    "task.points_m",
-                    format!("has {} point(s); a path needs at least 2", points.len()),
-                ));
-            }
-            for (k, p) in points.iter().enumerate() {
-                c.within_each(&format!("task.points_m[{k}]"), p, -WORLD_M, WORLD_M)?;
-                if k > 0 && points[k - 1] == *p {
-                    return Err(c.err(
-                        &format!("task.points_m[{k}]"),
-                        format!("{p:?} equals the point before it (two equal consecutive waypoints)"),
-                    ));
-                }
-            }
-            let speed_mps = t.speed_mps.unwrap_or_default();
-            c.positive("task.speed_mps", speed_mps)?;
-            c.within("task.speed_mps", speed_mps, TINY, 1e3)?;
-            c.within(
-                "task.corner_radius_m",
-                t.corner_radius_m.unwrap_or(0.0),
-                0.0,
-                WORLD_M,
-            )?;
-            let length_m: f64 = points
-                .windows(2)
-                .map(|w| crate::model::trajectory::norm_m(std::array::from_fn(|i| w[1][i] - w[0][i])))
-                .sum();
-            if length_m / speed_mps > 1e7 {
-                return Err(c.err(
-                    "task.speed_mps",
-                    "the path lasts more than 10⁷ s at this speed".into(),
-                ));
-            }
-        }
+        TaskKind::Circle => validate_circle(c, t, &required)?,
+        TaskKind::Waypoints => validate_waypoints(c, t, &required)?,
         TaskKind::Samples => required("file", t.file.is_some())?,
     }
     c.within("initial.reach_m", s.initial.reach_m, TINY, 100.0)?;
     c.within("initial.arm_yaw_rad", s.initial.arm_yaw_rad, -100.0, 100.0)?;
     c.within("initial.heading_rad", s.initial.heading_rad, -100.0, 100.0)?;
+    Ok(())
+}
+
+/// A circle's centre, radius, period, turns and start angle.
+fn validate_circle(c: &Checker, t: &Task, required: &dyn Fn(&str, bool) -> Result<()>) -> Result<()> {
+    required("center_m", t.center_m.is_some())?;
+    required("radius_m", t.radius_m.is_some())?;
+    required("period_s", t.period_s.is_some())?;
+    c.within_each(
+        "task.center_m",
+        &t.center_m.unwrap_or_default(),
+        -WORLD_M,
+        WORLD_M,
+    )?;
+    let radius_m = t.radius_m.unwrap_or_default();
+    c.positive("task.radius_m", radius_m)?;
+    c.within("task.radius_m", radius_m, TINY, WORLD_M)?;
+    let period_s = c.finite("task.period_s", t.period_s.unwrap_or_default())?;
+    if period_s.abs() < 1e-3 || period_s.abs() > 1e7 {
+        return Err(c.err(
+            "task.period_s",
+            format!("must be 0.001 to 10⁷ s either way (negative turns clockwise), got {period_s}"),
+        ));
+    }
+    let turns = t.turns.unwrap_or(1.0);
+    c.positive("task.turns", turns)?;
+    if turns * period_s.abs() > 1e7 {
+        return Err(c.err("task.turns", format!("{turns} turns last more than 10⁷ s")));
+    }
+    c.within(
+        "task.start_angle_rad",
+        t.start_angle_rad.unwrap_or(0.0),
+        -100.0,
+        100.0,
+    )?;
+    Ok(())
+}
+
+/// A waypoint path's points (at least two, no two equal in a row), speed, corner radius and
+/// duration.
+fn validate_waypoints(c: &Checker, t: &Task, required: &dyn Fn(&str, bool) -> Result<()>) -> Result<()> {
+    required("points_m", t.points_m.is_some())?;
+    required("speed_mps", t.speed_mps.is_some())?;
+    let points = t.points_m.as_deref().unwrap_or_default();
+    if points.len() < 2 {
+        return Err(c.err(
+            "task.points_m",
+            format!("has {} point(s); a path needs at least 2", points.len()),
+        ));
+    }
+    for (k, p) in points.iter().enumerate() {
+        c.within_each(&format!("task.points_m[{k}]"), p, -WORLD_M, WORLD_M)?;
+        if k > 0 && points[k - 1] == *p {
+            return Err(c.err(
+                &format!("task.points_m[{k}]"),
+                format!("{p:?} equals the point before it (two equal consecutive waypoints)"),
+            ));
+        }
+    }
+    let speed_mps = t.speed_mps.unwrap_or_default();
+    c.positive("task.speed_mps", speed_mps)?;
+    c.within("task.speed_mps", speed_mps, TINY, 1e3)?;
+    c.within(
+        "task.corner_radius_m",
+        t.corner_radius_m.unwrap_or(0.0),
+        0.0,
+        WORLD_M,
+    )?;
+    let length_m: f64 = points
+        .windows(2)
+        .map(|w| crate::model::trajectory::norm_m(std::array::from_fn(|i| w[1][i] - w[0][i])))
+        .sum();
+    if length_m / speed_mps > 1e7 {
+        return Err(c.err(
+            "task.speed_mps",
+            "the path lasts more than 10⁷ s at this speed".into(),
+        ));
+    }
     Ok(())
 }
 

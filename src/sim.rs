@@ -865,6 +865,63 @@ impl Simulation {
         self.tick += 1;
     }
 
+    /// How far the tool is from the edge of the arm's reach (outer or inner sphere around the
+    /// shoulder). The shoulder sits l1 above B: d = |tool − (B, l1)|, from what each step has
+    /// anyway.
+    fn reach_margin(&self, tool_m: &Vector3<f64>, (b_x, b_y): (f64, f64), time_nanos: u64) -> ReachMargin {
+        let [l1, l2, l3] = self.scenario.arm.link_lengths_m;
+        let (dx, dy, dz) = (tool_m[0] - b_x, tool_m[1] - b_y, tool_m[2] - l1);
+        let d = crate::math::sqrt(dx * dx + dy * dy + dz * dz);
+        let (out_m, in_m) = (l2 + l3 - d, d - (l2 - l3).abs());
+        ReachMargin {
+            time_nanos,
+            margin_m: out_m.at_most(in_m),
+            shoulder_to_tool_m: d,
+            stretched: out_m <= in_m,
+        }
+    }
+
+    /// One step's sample into the summary: tracking error (whole run and after settling, and
+    /// where track was lost), control effort, saturation and the joint range.
+    fn add_to_summary(
+        &self,
+        summary: &mut RunSummary,
+        sample: &PlantSample,
+        dt_s: f64,
+        observer: &mut dyn Observer,
+    ) {
+        let error = sample.tool_world_m - sample.desired_tool_world_m;
+        summary.whole_run.add(&error);
+        let settled = Self::seconds(sample.time_nanos) >= summary.settle_s;
+        if settled {
+            summary.after_settle.add(&error);
+            // Only the network's modes track X_E(t); arm-only and platform-only runs hold
+            // a posture or drive to a point by design.
+            let limit_m = self.scenario.metrics.max_error_after_settle_m;
+            let tracks = self.scenario.coordination.mode.has_network();
+            if tracks && summary.lost_track.is_none() && error.norm() > limit_m {
+                let lost = LostTrack {
+                    step: self.tick,
+                    time_nanos: sample.time_nanos,
+                    error_m: error.norm(),
+                    limit_m,
+                };
+                observer.lost_track(&lost);
+                summary.lost_track = Some(lost);
+            }
+        }
+        for i in 0..3 {
+            let tau = sample.applied_torque_nm[i];
+            summary.control_effort_nm2s[i] += tau * tau * dt_s;
+            if tau.abs() >= self.scenario.pid.torque_limit_nm[i] {
+                summary.saturated_steps[i] += 1;
+                summary.saturated_steps_after_settle[i] += u64::from(settled);
+            }
+            summary.arm_q_min_rad[i] = summary.arm_q_min_rad[i].at_most(sample.arm.q_rad[i]);
+            summary.arm_q_max_rad[i] = summary.arm_q_max_rad[i].at_least(sample.arm.q_rad[i]);
+        }
+    }
+
     /// Runs the scenario to its end.
     pub fn run(&mut self, observer: &mut dyn Observer) -> RunSummary {
         let total = self.total_ticks();
@@ -877,20 +934,7 @@ impl Simulation {
             ..RunSummary::default()
         };
         observer.plant(&self.sample());
-        let [l1, l2, l3] = self.scenario.arm.link_lengths_m;
-        // The shoulder sits l1 above B: d = |tool − (B, l1)|, from what each step has anyway.
-        let margin = |tool_m: &Vector3<f64>, (b_x, b_y): (f64, f64), time_nanos: u64| {
-            let (dx, dy, dz) = (tool_m[0] - b_x, tool_m[1] - b_y, tool_m[2] - l1);
-            let d = crate::math::sqrt(dx * dx + dy * dy + dz * dz);
-            let (out_m, in_m) = (l2 + l3 - d, d - (l2 - l3).abs());
-            ReachMargin {
-                time_nanos,
-                margin_m: out_m.at_most(in_m),
-                shoulder_to_tool_m: d,
-                stretched: out_m <= in_m,
-            }
-        };
-        summary.closest_reach = margin(
+        summary.closest_reach = self.reach_margin(
             &self.tool_world_m(),
             self.platform_params.control_point_m(&self.platform),
             0,
@@ -920,39 +964,9 @@ impl Simulation {
                 });
                 break;
             }
-            let error = sample.tool_world_m - sample.desired_tool_world_m;
-            summary.whole_run.add(&error);
-
-            let settled = Self::seconds(sample.time_nanos) >= settle_s;
-            if settled {
-                summary.after_settle.add(&error);
-                // Only the network's modes track X_E(t); arm-only and platform-only runs hold
-                // a posture or drive to a point by design.
-                let limit_m = self.scenario.metrics.max_error_after_settle_m;
-                let tracks = self.scenario.coordination.mode.has_network();
-                if tracks && summary.lost_track.is_none() && error.norm() > limit_m {
-                    let lost = LostTrack {
-                        step: self.tick,
-                        time_nanos: sample.time_nanos,
-                        error_m: error.norm(),
-                        limit_m,
-                    };
-                    observer.lost_track(&lost);
-                    summary.lost_track = Some(lost);
-                }
-            }
-            for i in 0..3 {
-                let tau = sample.applied_torque_nm[i];
-                summary.control_effort_nm2s[i] += tau * tau * dt_s;
-                if tau.abs() >= self.scenario.pid.torque_limit_nm[i] {
-                    summary.saturated_steps[i] += 1;
-                    summary.saturated_steps_after_settle[i] += u64::from(settled);
-                }
-                summary.arm_q_min_rad[i] = summary.arm_q_min_rad[i].at_most(sample.arm.q_rad[i]);
-                summary.arm_q_max_rad[i] = summary.arm_q_max_rad[i].at_least(sample.arm.q_rad[i]);
-            }
+            self.add_to_summary(&mut summary, &sample, dt_s, observer);
             let b = self.platform_params.control_point_m(&self.platform);
-            let reach = margin(&sample.tool_world_m, b, sample.time_nanos);
+            let reach = self.reach_margin(&sample.tool_world_m, b, sample.time_nanos);
             if reach.margin_m < summary.closest_reach.margin_m {
                 summary.closest_reach = reach;
             }

@@ -694,32 +694,7 @@ impl std::fmt::Display for Metrics {
             ("platform", &m.platform_rule_firing),
         ] {
             if let Some(rf) = rule_firing {
-                let mut order: Vec<usize> = (0..rf.labels.len()).collect();
-                order.sort_by(|&a, &b| rf.fired[b].cmp(&rf.fired[a]).then(a.cmp(&b)));
-                let active = rf.fired.iter().filter(|&&c| c > 0).count();
-                let top: Vec<String> = order
-                    .iter()
-                    .take(5)
-                    .filter(|&&k| rf.fired[k] > 0)
-                    .map(|&k| {
-                        format!(
-                            "{} ({} IS {}, {} IS {}) {}",
-                            rf.labels[k],
-                            rf.input_names.0,
-                            rf.terms[k].0,
-                            rf.input_names.1,
-                            rf.terms[k].1,
-                            rf.fired[k]
-                        )
-                    })
-                    .collect();
-                writeln!(
-                    f,
-                    "{name} rules: {active} of {} fired over {} evaluations; most often: {}",
-                    rf.labels.len(),
-                    rf.evaluations,
-                    top.join("; ")
-                )?;
+                write_rule_firing(f, name, rf)?;
             }
         }
         for miss in &m.missing {
@@ -727,4 +702,29 @@ impl std::fmt::Display for Metrics {
         }
         Ok(())
     }
+}
+
+/// "NAME rules: A of N fired over E evaluations; most often: …" with the five busiest rules.
+fn write_rule_firing(f: &mut std::fmt::Formatter<'_>, name: &str, rf: &RuleFiring) -> std::fmt::Result {
+    let mut order: Vec<usize> = (0..rf.labels.len()).collect();
+    order.sort_by(|&a, &b| rf.fired[b].cmp(&rf.fired[a]).then(a.cmp(&b)));
+    let active = rf.fired.iter().filter(|&&c| c > 0).count();
+    let top: Vec<String> = order
+        .iter()
+        .take(5)
+        .filter(|&&k| rf.fired[k] > 0)
+        .map(|&k| {
+            format!(
+                "{} ({} IS {}, {} IS {}) {}",
+                rf.labels[k], rf.input_names.0, rf.terms[k].0, rf.input_names.1, rf.terms[k].1, rf.fired[k]
+            )
+        })
+        .collect();
+    writeln!(
+        f,
+        "{name} rules: {active} of {} fired over {} evaluations; most often: {}",
+        rf.labels.len(),
+        rf.evaluations,
+        top.join("; ")
+    )
 }

@@ -130,12 +130,5 @@ fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    let args = match mm::cli::parse_args::<Args>("mm-evolve") {
-        Ok(args) => args,
-        Err(code) => return code,
-    };
-    match run(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => mm::cli::failure("mm-evolve", &*e),
-    }
+    mm::cli::main("mm-evolve", |args| run(args).map(|()| ExitCode::SUCCESS))
 }

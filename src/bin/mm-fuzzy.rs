@@ -107,12 +107,5 @@ fn run(args: Args) -> mm::Result<()> {
 }
 
 fn main() -> ExitCode {
-    let args = match mm::cli::parse_args::<Args>("mm-fuzzy") {
-        Ok(args) => args,
-        Err(code) => return code,
-    };
-    match run(args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => mm::cli::failure("mm-fuzzy", &e),
-    }
+    mm::cli::main("mm-fuzzy", |args| run(args).map(|()| ExitCode::SUCCESS))
 }

@@ -130,12 +130,5 @@ fn run(args: Args) -> mm::Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    let args = match mm::cli::parse_args::<Args>("mm-record") {
-        Ok(args) => args,
-        Err(code) => return code,
-    };
-    match run(args) {
-        Ok(code) => code,
-        Err(e) => mm::cli::failure("mm-record", &e),
-    }
+    mm::cli::main("mm-record", run)
 }

@@ -94,12 +94,5 @@ fn run(args: Args) -> anyhow::Result<u8> {
 }
 
 fn main() -> ExitCode {
-    let args = match mm::cli::parse_args::<Args>("mm-regress") {
-        Ok(args) => args,
-        Err(code) => return code,
-    };
-    match run(args) {
-        Ok(code) => ExitCode::from(code),
-        Err(e) => mm::cli::failure("mm-regress", &*e),
-    }
+    mm::cli::main("mm-regress", run)
 }

@@ -65,12 +65,7 @@ fn print(args: &Args, report: &ReplayReport) -> mm::Result<ExitCode> {
 }
 
 fn main() -> ExitCode {
-    let args = match mm::cli::parse_args::<Args>("mm-replay") {
-        Ok(args) => args,
-        Err(code) => return code,
-    };
-    match run(&args).and_then(|report| print(&args, &report)) {
-        Ok(code) => code,
-        Err(e) => mm::cli::failure("mm-replay", &e),
-    }
+    mm::cli::main("mm-replay", |args: Args| {
+        run(&args).and_then(|report| print(&args, &report))
+    })
 }

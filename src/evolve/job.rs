@@ -163,57 +163,10 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Progress)) -> Result<
     if let Some(seed) = options.seed {
         config.seed = seed;
     }
-    let config_origin = options
-        .config
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("<default>"));
-    // A sweep in the config is relative to it; one on the command line to the working
-    // directory, which the joined path keeps.
-    let config_dir = options
-        .config
-        .as_deref()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .unwrap_or_default();
     if let Some(file) = &options.sweep {
-        let fitness_sweep = match options.algorithm {
-            Algorithm::Ga => &mut config.ga.fitness.sweep,
-            Algorithm::Ep => &mut config.ep.fitness.sweep,
-        };
-        let cwd = std::env::current_dir().map_err(|e| Error::io(file, e))?;
-        let file = cwd.join(file);
-        match fitness_sweep {
-            Some(s) => s.file = file,
-            None => {
-                *fitness_sweep = Some(super::sweep::SweepFitnessConfig {
-                    file,
-                    metric: Default::default(),
-                    aggregate: Default::default(),
-                    weight_per_mm: 1.0,
-                })
-            }
-        }
+        sweep_from_command_line(&mut config, options.algorithm, file)?;
     }
-    // The problem is built (and the test set checked) before any output is opened, so a
-    // config the fitness cannot use leaves no empty files behind.
-    let (problem, base) = match options.algorithm {
-        Algorithm::Ga => {
-            let mut problem = ga::GaProblem::new(&loaded, &config.ga.fitness, &config_origin)?;
-            if let Some(s) = &config.ga.fitness.sweep {
-                let set = SweepTestSet::load(s, &config_dir, RuleSlot::Precompensator)?;
-                problem.fitness = problem.fitness.with_sweep(set);
-            }
-            (Problem::Ga(Box::new(problem)), &loaded.precompensator_rules)
-        }
-        Algorithm::Ep => {
-            let mut problem = ep::EpProblem::new(&loaded, &config.ep.fitness)?;
-            if let Some(s) = &config.ep.fitness.sweep {
-                let set = SweepTestSet::load(s, &config_dir, RuleSlot::Platform)?;
-                problem.fitness = problem.fitness.with_sweep(set);
-            }
-            (Problem::Ep(Box::new(problem)), &loaded.platform_rules)
-        }
-    };
+    let (problem, base) = build_problem(options, &config, &loaded)?;
     // Outputs are opened before the run, so a bad path fails now rather than after it.
     if let Some(record) = &options.record {
         if same_file(record, &options.out) {
@@ -226,23 +179,7 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Progress)) -> Result<
     }
     let out_file = Output::new(&options.out, options.force, "--out")?;
     let mut out = out_file.create()?;
-    let config_toml = config.to_toml();
-    let scenario_toml = crate::scenario::to_toml(&loaded.scenario);
-    let mut recorder = match &options.record {
-        Some(path) => Some(EvolutionRecorder::create(
-            path,
-            options.force,
-            &EvolutionHeader {
-                algorithm: options.algorithm.name(),
-                seed: config.seed,
-                config_toml: &config_toml,
-                scenario_toml: &scenario_toml,
-                base_rules_fcl: &base.text,
-                epoch_nanos: loaded.scenario.timing.epoch_nanos,
-            },
-        )?),
-        None => None,
-    };
+    let mut recorder = open_recorder(options, &config, &loaded, base)?;
     if let Some(live) = &options.live {
         live.advertise(&[super::record::live_channel()])
             .map_err(|e| Error::invalid(&options.out, "--live", e))?;
@@ -251,26 +188,7 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Progress)) -> Result<
         }
     }
     let epoch_nanos = loaded.scenario.timing.epoch_nanos;
-    let (planned_generations, planned_evaluations, runs_per_evaluation) = match &problem {
-        Problem::Ga(p) => {
-            let c = &config.ga;
-            let per_generation = (c.population - c.elite) as u64;
-            (
-                c.generations,
-                c.population as u64 + c.generations as u64 * per_generation,
-                p.fitness.part_count(),
-            )
-        }
-        Problem::Ep(p) => {
-            let c = &config.ep;
-            (
-                c.generations,
-                c.mu as u64 + c.generations as u64 * c.lambda as u64,
-                p.fitness.part_count(),
-            )
-        }
-    };
-    let planned_generations = planned_generations as u32;
+    let plan = Plan::of(&problem, &config);
     let mut write_error = None;
     let mut last_generation = 0;
     let mut on_generation = |g: &Generation| {
@@ -290,9 +208,9 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Progress)) -> Result<
         }
         progress(&Progress {
             generation: g,
-            planned_generations,
-            planned_evaluations,
-            runs_per_evaluation,
+            planned_generations: plan.generations,
+            planned_evaluations: plan.evaluations,
+            runs_per_evaluation: plan.runs_per_evaluation,
         });
         let stop = options.stop.as_ref();
         if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
@@ -302,25 +220,14 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Progress)) -> Result<
         }
     };
     let threads = options.threads.max(1);
-    let Evolved {
-        block,
-        base_fitness,
-        best_fitness,
-        evaluations,
-        describe,
-    } = evolve(&problem, &config, &base.engine, threads, &mut on_generation);
-    let describe = if last_generation < planned_generations {
-        format!("{describe}; interrupted after generation {last_generation} (the best of it, as a run of {last_generation} generations gives)")
-    } else {
-        describe
-    };
-    let text = format!(
-        "(* Evolved by {} {}: {describe}; seed {}.\n   Fitness (a cost, lower is better) {best_fitness:.6}; the base rule base {} has {base_fitness:.6}.\n   Antecedents and terms are the base's. *)\n{}",
-        crate::format::program_version(),
-        options.algorithm.name(),
-        config.seed,
-        base.origin.display(),
-        crate::fuzzy::fcl::write(&block),
+    let evolved = evolve(&problem, &config, &base.engine, threads, &mut on_generation);
+    let text = rule_base_text(
+        options.algorithm,
+        &config,
+        base,
+        &evolved,
+        last_generation,
+        plan.generations,
     );
     out.write_all(text.as_bytes())
         .and_then(|()| out.flush())
@@ -338,16 +245,165 @@ pub fn run(options: &JobOptions, progress: &mut dyn FnMut(&Progress)) -> Result<
         algorithm: options.algorithm,
         seed: config.seed,
         generations: last_generation,
-        planned_generations,
-        evaluations,
-        base_fitness,
-        best_fitness,
+        planned_generations: plan.generations,
+        evaluations: evolved.evaluations,
+        base_fitness: evolved.base_fitness,
+        best_fitness: evolved.best_fitness,
         base_origin: base.origin.clone(),
     })
 }
 
-/// The problem, built (and its test set checked) before any output is opened, so a config
-/// the fitness cannot use leaves no empty files behind.
+/// `--sweep FILE` replaces (or adds) the evolved rule base's fitness sweep. The path is
+/// relative to the working directory, which the joined path keeps (a sweep in the config is
+/// relative to the config).
+fn sweep_from_command_line(config: &mut EvolveConfig, algorithm: Algorithm, file: &Path) -> Result<()> {
+    let fitness_sweep = match algorithm {
+        Algorithm::Ga => &mut config.ga.fitness.sweep,
+        Algorithm::Ep => &mut config.ep.fitness.sweep,
+    };
+    let cwd = std::env::current_dir().map_err(|e| Error::io(file, e))?;
+    let file = cwd.join(file);
+    match fitness_sweep {
+        Some(s) => s.file = file,
+        None => {
+            *fitness_sweep = Some(super::sweep::SweepFitnessConfig {
+                file,
+                metric: Default::default(),
+                aggregate: Default::default(),
+                weight_per_mm: 1.0,
+            })
+        }
+    }
+    Ok(())
+}
+
+/// The problem and the rule base it starts from. Built (and the test set checked) before any
+/// output is opened, so a config the fitness cannot use leaves no empty files behind.
+fn build_problem<'a>(
+    options: &JobOptions,
+    config: &EvolveConfig,
+    loaded: &'a LoadedScenario,
+) -> Result<(Problem, &'a crate::scenario::RuleBase)> {
+    let config_origin = options
+        .config
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("<default>"));
+    let config_dir = options
+        .config
+        .as_deref()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    Ok(match options.algorithm {
+        Algorithm::Ga => {
+            let mut problem = ga::GaProblem::new(loaded, &config.ga.fitness, &config_origin)?;
+            if let Some(s) = &config.ga.fitness.sweep {
+                let set = SweepTestSet::load(s, &config_dir, RuleSlot::Precompensator)?;
+                problem.fitness = problem.fitness.with_sweep(set);
+            }
+            (Problem::Ga(Box::new(problem)), &loaded.precompensator_rules)
+        }
+        Algorithm::Ep => {
+            let mut problem = ep::EpProblem::new(loaded, &config.ep.fitness)?;
+            if let Some(s) = &config.ep.fitness.sweep {
+                let set = SweepTestSet::load(s, &config_dir, RuleSlot::Platform)?;
+                problem.fitness = problem.fitness.with_sweep(set);
+            }
+            (Problem::Ep(Box::new(problem)), &loaded.platform_rules)
+        }
+    })
+}
+
+/// The evolution's recording, when `--record` asked for one.
+fn open_recorder(
+    options: &JobOptions,
+    config: &EvolveConfig,
+    loaded: &LoadedScenario,
+    base: &crate::scenario::RuleBase,
+) -> Result<Option<EvolutionRecorder<std::io::BufWriter<std::fs::File>>>> {
+    let Some(path) = &options.record else {
+        return Ok(None);
+    };
+    let config_toml = config.to_toml();
+    let scenario_toml = crate::scenario::to_toml(&loaded.scenario);
+    EvolutionRecorder::create(
+        path,
+        options.force,
+        &EvolutionHeader {
+            algorithm: options.algorithm.name(),
+            seed: config.seed,
+            config_toml: &config_toml,
+            scenario_toml: &scenario_toml,
+            base_rules_fcl: &base.text,
+            epoch_nanos: loaded.scenario.timing.epoch_nanos,
+        },
+    )
+    .map(Some)
+}
+
+/// What the config asks of a run, for the progress line.
+struct Plan {
+    generations: u32,
+    /// Fitness evaluations in all (the base rule base's not counted).
+    evaluations: u64,
+    runs_per_evaluation: usize,
+}
+
+impl Plan {
+    fn of(problem: &Problem, config: &EvolveConfig) -> Plan {
+        match problem {
+            Problem::Ga(p) => {
+                let c = &config.ga;
+                let per_generation = (c.population - c.elite) as u64;
+                Plan {
+                    generations: c.generations as u32,
+                    evaluations: c.population as u64 + c.generations as u64 * per_generation,
+                    runs_per_evaluation: p.fitness.part_count(),
+                }
+            }
+            Problem::Ep(p) => {
+                let c = &config.ep;
+                Plan {
+                    generations: c.generations as u32,
+                    evaluations: c.mu as u64 + c.generations as u64 * c.lambda as u64,
+                    runs_per_evaluation: p.fitness.part_count(),
+                }
+            }
+        }
+    }
+}
+
+/// The FCL file: a comment saying how the rule base was evolved and what it scores, then the
+/// block.
+fn rule_base_text(
+    algorithm: Algorithm,
+    config: &EvolveConfig,
+    base: &crate::scenario::RuleBase,
+    evolved: &Evolved,
+    last_generation: u32,
+    planned_generations: u32,
+) -> String {
+    let describe = if last_generation < planned_generations {
+        format!(
+            "{}; interrupted after generation {last_generation} (the best of it, as a run of {last_generation} generations gives)",
+            evolved.describe
+        )
+    } else {
+        evolved.describe.clone()
+    };
+    format!(
+        "(* Evolved by {} {}: {describe}; seed {}.\n   Fitness (a cost, lower is better) {:.6}; the base rule base {} has {:.6}.\n   Antecedents and terms are the base's. *)\n{}",
+        crate::format::program_version(),
+        algorithm.name(),
+        config.seed,
+        evolved.best_fitness,
+        base.origin.display(),
+        evolved.base_fitness,
+        crate::fuzzy::fcl::write(&evolved.block),
+    )
+}
+
+/// The GA's or the EP's problem.
 enum Problem {
     Ga(Box<ga::GaProblem>),
     Ep(Box<ep::EpProblem>),

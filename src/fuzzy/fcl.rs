@@ -113,59 +113,70 @@ fn lex(text: &str, path: &Path) -> Result<Vec<Token>> {
                 && bytes.get(i + 1).is_some_and(|b| b.is_ascii_digit() || *b == b'.')
                 && !text[i..].starts_with(".."))
         {
-            i += 1;
-            while i < bytes.len() {
-                let b = bytes[i];
-                let exponent_sign = (b == b'-' || b == b'+') && matches!(bytes[i - 1], b'e' | b'E');
-                let decimal_point = b == b'.' && !text[i..].starts_with("..");
-                if b.is_ascii_digit() || b == b'e' || b == b'E' || exponent_sign || decimal_point {
-                    i += 1;
-                } else {
-                    break;
-                }
-            }
-            let s = &text[start..i];
-            // Every number of a rule base (ranges, points, singletons however written,
-            // shape parameters, defaults, weights) is bounded here, where it is read, so no
-            // evaluation on finite inputs can overflow to ∞ or NaN (COG's moments stay below
-            // 1e27) and no surface or export meets a span it cannot step through.
-            match s.parse::<f64>() {
-                Ok(v) if v.is_finite() && v.abs() <= MAX_MAGNITUDE => Tok::Number(v),
-                Ok(v) if v.is_finite() => {
-                    return Err(err(
-                        start,
-                        format!(
-                            "{v:e} is out of range: numbers in a rule base must be finite and at most {MAX_MAGNITUDE:e} in magnitude"
-                        ),
-                    ))
-                }
-                _ => return Err(err(start, format!("`{s}` is not a number"))),
-            }
+            let (tok, end) = lex_number(text, start, &err)?;
+            i = end;
+            tok
         } else {
-            let punct: &'static str = if text[i..].starts_with(":=") {
-                ":="
-            } else if text[i..].starts_with("..") {
-                ".."
-            } else {
-                match c {
-                    b':' => ":",
-                    b';' => ";",
-                    b'(' => "(",
-                    b')' => ")",
-                    b',' => ",",
-                    b'|' => "|",
-                    _ => {
-                        let ch = text[i..].chars().next().unwrap_or('?');
-                        return Err(err(i, format!("unexpected character `{ch}`")));
-                    }
-                }
-            };
+            let punct = lex_punct(text, i, &err)?;
             i += punct.len();
             Tok::Punct(punct)
         };
         tokens.push(Token { tok, line, column });
     }
     Ok(tokens)
+}
+
+/// A number starting at `start` (sign, digits, point, exponent; `..` ends it), and where it
+/// ends. Every number of a rule base (ranges, points, singletons however written, shape
+/// parameters, defaults, weights) is bounded here, where it is read, so no evaluation on
+/// finite inputs can overflow to ∞ or NaN (COG's moments stay below 1e27) and no surface or
+/// export meets a span it cannot step through.
+fn lex_number(text: &str, start: usize, err: &dyn Fn(usize, String) -> Error) -> Result<(Tok, usize)> {
+    let bytes = text.as_bytes();
+    let mut i = start + 1;
+    while i < bytes.len() {
+        let b = bytes[i];
+        let exponent_sign = (b == b'-' || b == b'+') && matches!(bytes[i - 1], b'e' | b'E');
+        let decimal_point = b == b'.' && !text[i..].starts_with("..");
+        if b.is_ascii_digit() || b == b'e' || b == b'E' || exponent_sign || decimal_point {
+            i += 1;
+        } else {
+            break;
+        }
+    }
+    let s = &text[start..i];
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v.abs() <= MAX_MAGNITUDE => Ok((Tok::Number(v), i)),
+        Ok(v) if v.is_finite() => Err(err(
+            start,
+            format!(
+                "{v:e} is out of range: numbers in a rule base must be finite and at most {MAX_MAGNITUDE:e} in magnitude"
+            ),
+        )),
+        _ => Err(err(start, format!("`{s}` is not a number"))),
+    }
+}
+
+/// The punctuation at `i`: `:=` and `..` before their one-character prefixes.
+fn lex_punct(text: &str, i: usize, err: &dyn Fn(usize, String) -> Error) -> Result<&'static str> {
+    if text[i..].starts_with(":=") {
+        return Ok(":=");
+    }
+    if text[i..].starts_with("..") {
+        return Ok("..");
+    }
+    Ok(match text.as_bytes()[i] {
+        b':' => ":",
+        b';' => ";",
+        b'(' => "(",
+        b')' => ")",
+        b',' => ",",
+        b'|' => "|",
+        _ => {
+            let ch = text[i..].chars().next().unwrap_or('?');
+            return Err(err(i, format!("unexpected character `{ch}`")));
+        }
+    })
 }
 
 struct Parser<'a> {

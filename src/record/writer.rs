@@ -207,15 +207,25 @@ pub(super) fn open_writer<W: Write + Seek>(
     out: W,
     options: mcap::WriteOptions,
 ) -> Result<(mcap::Writer<W>, Channels), RecordError> {
-    let s = &loaded.scenario;
     let mut writer = options.create(out)?;
     // The header records first, while no chunk is open: metadata and attachments close the
     // open chunk, and a chunk of schemas and channels alone would give viewers a time range
     // from 0 (ARCHITECTURE.md, "The file"). The schemas and channels then open the first
     // chunk, with the first messages.
+    write_inputs(&mut writer, loaded)?;
+    let channels = register_channels(&mut writer)?;
+    Ok((writer, channels))
+}
+
+/// Self-contained: the scenario with every default written out, both rule bases, and the
+/// program, as metadata (for tools) and attachments (for people, in Foxglove).
+fn write_inputs<W: Write + Seek>(
+    writer: &mut mcap::Writer<W>,
+    loaded: &LoadedScenario,
+) -> Result<(), RecordError> {
+    use names::*;
+    let s = &loaded.scenario;
     let epoch = s.timing.epoch_nanos;
-    // Self-contained: the scenario with every default written out, both rule bases, and
-    // the program, as metadata (for tools) and attachments (for people, in Foxglove).
     let scenario_toml = crate::scenario::to_toml(s);
     let meta = |pairs: &[(&str, &str)]| {
         pairs
@@ -285,10 +295,14 @@ pub(super) fn open_writer<W: Write + Seek>(
             data: std::borrow::Cow::Borrowed(data),
         })?;
     }
+    Ok(())
+}
 
+/// Every schema and channel a run writes, in the order readers have always seen them.
+fn register_channels<W: Write + Seek>(writer: &mut mcap::Writer<W>) -> Result<Channels, RecordError> {
     use names::*;
     let mut r = Registry {
-        writer: &mut writer,
+        writer,
         infos: Vec::new(),
     };
     let ch = Channels {
@@ -313,5 +327,5 @@ pub(super) fn open_writer<W: Write + Seek>(
         log: r.foxglove::<fg::Log>(LOG)?,
         infos: r.infos,
     };
-    Ok((writer, ch))
+    Ok(ch)
 }

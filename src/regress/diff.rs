@@ -61,8 +61,6 @@ impl Schemas {
         self.messages.insert(name, m);
     }
 
-    /// The first field (in field-number order) whose values differ; `None` if the messages
-    /// decode to the same values. Bytes that do not parse are compared as bytes.
     /// The first field (in field-number order) whose values differ between two encodings of
     /// `message` (fully qualified), inside the field path `prefix`; `None` if they decode to
     /// the same values. Bytes that do not parse are compared as bytes.
@@ -116,65 +114,96 @@ impl Schemas {
                     fresh: format!("{vb:?}"),
                 });
             };
-            let repeated = field.label() == Label::Repeated;
-            if field.r#type() == Type::Message {
-                let type_name = field.type_name().to_string();
-                let n = va.len().max(vb.len());
-                for i in 0..n {
-                    let item = if repeated {
-                        format!("{path}[{i}]")
-                    } else {
-                        path.clone()
-                    };
-                    match (va.get(i), vb.get(i)) {
-                        (Some(Value::Bytes(x)), Some(Value::Bytes(y))) => {
-                            if let Some(mut d) = self.first_difference(&type_name, x, y, &item) {
-                                if top && repeated {
-                                    d.top_index = Some(i);
-                                }
-                                return Some(d);
-                            }
-                        }
-                        (x, y) => {
-                            return Some(FieldDifference {
-                                field: item,
-                                top_index: (top && repeated).then_some(i),
-                                golden: x.map_or("(absent)".into(), |_| "(present)".into()),
-                                fresh: y.map_or("(absent)".into(), |_| "(present)".into()),
-                            })
-                        }
-                    }
-                }
-                continue;
-            }
-            let (xa, xb) = (scalars(field.r#type(), va), scalars(field.r#type(), vb));
-            let n = xa.len().max(xb.len());
-            for i in 0..n {
-                if xa.get(i) != xb.get(i) {
-                    let show = |x: Option<&Scalar>| x.map_or("(absent)".into(), |s| s.to_string());
-                    let mut fresh = show(xb.get(i));
-                    if let (Some(Scalar::Double(g)), Some(Scalar::Double(f))) = (xa.get(i), xb.get(i)) {
-                        fresh = format!("{fresh} ({} ULP)", crate::math::ulps(*g, *f));
-                    }
-                    return Some(FieldDifference {
-                        field: if repeated { format!("{path}[{i}]") } else { path },
-                        top_index: (top && repeated).then_some(i),
-                        golden: show(xa.get(i)),
-                        fresh,
-                    });
-                }
-            }
-            if xa.len() != xb.len() {
-                return Some(FieldDifference {
-                    field: path,
-                    top_index: None,
-                    golden: format!("{} values", xa.len()),
-                    fresh: format!("{} values", xb.len()),
-                });
+            let difference = if field.r#type() == Type::Message {
+                self.message_difference(field, &path, va, vb, top)
+            } else {
+                scalar_difference(field, path, va, vb, top)
+            };
+            if difference.is_some() {
+                return difference;
             }
         }
         None
     }
+
+    /// The first difference inside a message-typed field (each element of a repeated one),
+    /// `None` when every element decodes the same.
+    fn message_difference(
+        &self,
+        field: &prost_types::FieldDescriptorProto,
+        path: &str,
+        va: &[Value],
+        vb: &[Value],
+        top: bool,
+    ) -> Option<FieldDifference> {
+        let repeated = field.label() == Label::Repeated;
+        let type_name = field.type_name().to_string();
+        let n = va.len().max(vb.len());
+        for i in 0..n {
+            let item = if repeated {
+                format!("{path}[{i}]")
+            } else {
+                path.to_string()
+            };
+            match (va.get(i), vb.get(i)) {
+                (Some(Value::Bytes(x)), Some(Value::Bytes(y))) => {
+                    if let Some(mut d) = self.first_difference(&type_name, x, y, &item) {
+                        if top && repeated {
+                            d.top_index = Some(i);
+                        }
+                        return Some(d);
+                    }
+                }
+                (x, y) => {
+                    return Some(FieldDifference {
+                        field: item,
+                        top_index: (top && repeated).then_some(i),
+                        golden: x.map_or("(absent)".into(), |_| "(present)".into()),
+                        fresh: y.map_or("(absent)".into(), |_| "(present)".into()),
+                    })
+                }
+            }
+        }
+        None
+    }
+}
+
+/// The first differing value of a scalar field (a repeated one element by element, then its
+/// length), `None` when they are equal.
+fn scalar_difference(
+    field: &prost_types::FieldDescriptorProto,
+    path: String,
+    va: &[Value],
+    vb: &[Value],
+    top: bool,
+) -> Option<FieldDifference> {
+    let repeated = field.label() == Label::Repeated;
+    let (xa, xb) = (scalars(field.r#type(), va), scalars(field.r#type(), vb));
+    let n = xa.len().max(xb.len());
+    for i in 0..n {
+        if xa.get(i) != xb.get(i) {
+            let show = |x: Option<&Scalar>| x.map_or("(absent)".into(), |s| s.to_string());
+            let mut fresh = show(xb.get(i));
+            if let (Some(Scalar::Double(g)), Some(Scalar::Double(f))) = (xa.get(i), xb.get(i)) {
+                fresh = format!("{fresh} ({} ULP)", crate::math::ulps(*g, *f));
+            }
+            return Some(FieldDifference {
+                field: if repeated { format!("{path}[{i}]") } else { path },
+                top_index: (top && repeated).then_some(i),
+                golden: show(xa.get(i)),
+                fresh,
+            });
+        }
+    }
+    if xa.len() != xb.len() {
+        return Some(FieldDifference {
+            field: path,
+            top_index: None,
+            golden: format!("{} values", xa.len()),
+            fresh: format!("{} values", xb.len()),
+        });
+    }
+    None
 }
 
 /// A decoded scalar, for display and comparison.

@@ -752,9 +752,37 @@ impl<'a> Verifier<'a> {
             }
         }
         self.check_complete()?;
-        // Every controller the mode runs must have been checked for every step of the run
-        // from the start step to where the file's run ends (the scenario's end, or the step
-        // an interrupted run stopped at); how far all of them got is what a cut file verified.
+        let (verified_to, total) = self.coverage(tail_cut, &mut problems);
+        let start = self.start_step;
+        let mut report = self.checker.report;
+        report.verdict = if report.first_mismatch.is_some() && problems.is_empty() {
+            Verdict::Diverged
+        } else if !problems.is_empty() {
+            Verdict::Damaged
+        } else if tail_cut {
+            Verdict::CutShort
+        } else if start > 0 {
+            Verdict::WindowVerified
+        } else {
+            Verdict::Verified
+        };
+        report.problems = problems;
+        report.verified_to_step = verified_to.min(total);
+        report.total_steps = self.total_steps;
+        report.verified_steps = self
+            .verified
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        Ok(report)
+    }
+
+    /// Every controller the mode runs must have been checked for every step of the run from
+    /// the start step to where the file's run ends (the scenario's end, or the step an
+    /// interrupted run stopped at); how far all of them got is what a cut file verified.
+    /// Returns that step and the run's last, and adds a problem per controller that stopped
+    /// early in a file that is not cut short.
+    fn coverage(&self, tail_cut: bool, problems: &mut Vec<String>) -> (u64, u64) {
         let mode = self.loaded.scenario.coordination.mode;
         let (start, per_tick) = (self.start_step, self.steps_per_tick);
         let total = self.end_step.max(start);
@@ -786,27 +814,7 @@ impl<'a> Verifier<'a> {
                 ));
             }
         }
-        let mut report = self.checker.report;
-        report.verdict = if report.first_mismatch.is_some() && problems.is_empty() {
-            Verdict::Diverged
-        } else if !problems.is_empty() {
-            Verdict::Damaged
-        } else if tail_cut {
-            Verdict::CutShort
-        } else if start > 0 {
-            Verdict::WindowVerified
-        } else {
-            Verdict::Verified
-        };
-        report.problems = problems;
-        report.verified_to_step = verified_to.min(total);
-        report.total_steps = self.total_steps;
-        report.verified_steps = self
-            .verified
-            .into_iter()
-            .map(|(k, v)| (k.to_string(), v))
-            .collect();
-        Ok(report)
+        (verified_to, total)
     }
 
     fn check_complete(&self) -> Result<()> {

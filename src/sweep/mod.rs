@@ -218,6 +218,79 @@ fn line_of(text: &str, needle: &str) -> usize {
     text.lines().position(|l| l.contains(needle)).map_or(1, |k| k + 1)
 }
 
+/// The `[axes]` table: a list of values per key, or a list of tables that set several keys
+/// together (zipped).
+fn value_axes(
+    table: &toml::Table,
+    text: &str,
+    invalid: &dyn Fn(usize, String) -> Error,
+) -> Result<Vec<Axis>> {
+    let mut axes = Vec::new();
+    for (name, values) in table {
+        let line = line_of(text, name);
+        let toml::Value::Array(values) = values else {
+            return Err(invalid(line, format!("axis `{name}`: expected a list of values")));
+        };
+        if values.is_empty() {
+            return Err(invalid(line, format!("axis `{name}` has no values")));
+        }
+        let zipped = values.iter().all(|v| v.is_table());
+        let mut out = Vec::new();
+        for v in values {
+            let keys = if zipped {
+                let t = v.as_table().expect("checked");
+                t.iter().map(|(k, v)| (k.clone(), v.clone())).collect()
+            } else {
+                vec![(name.clone(), v.clone())]
+            };
+            out.push(AxisValue {
+                label: serde_json::to_value(v).unwrap_or(serde_json::Value::Null),
+                keys,
+                rules: None,
+            });
+        }
+        axes.push(Axis {
+            name: name.clone(),
+            values: out,
+        });
+    }
+    Ok(axes)
+}
+
+/// The `[rulebases]` table as one more axis, named `rulebases`; none when it is empty.
+fn rulebase_axis(sets: &BTreeMap<String, RuleSetToml>, resolve: &dyn Fn(&Path) -> PathBuf) -> Option<Axis> {
+    if sets.is_empty() {
+        return None;
+    }
+    let values = sets
+        .iter()
+        .map(|(name, set)| AxisValue {
+            label: serde_json::Value::String(name.clone()),
+            keys: Vec::new(),
+            rules: Some(RuleOverrides {
+                precompensator: set.arm.as_deref().map(resolve),
+                platform: set.platform.as_deref().map(resolve),
+            }),
+        })
+        .collect();
+    Some(Axis {
+        name: "rulebases".into(),
+        values,
+    })
+}
+
+impl From<&LimitToml> for Limit {
+    fn from(l: &LimitToml) -> Limit {
+        match *l {
+            LimitToml::Max(max) => Limit {
+                min: None,
+                max: Some(max),
+            },
+            LimitToml::Range { min, max } => Limit { min, max },
+        }
+    }
+}
+
 impl Sweep {
     /// Reads and checks a sweep file: keys that exist, values that validate for every run,
     /// limits on metrics that exist, a grid no larger than `max_runs`.
@@ -255,52 +328,9 @@ impl Sweep {
             base = apply(&base, [(key.as_str(), value)])
                 .map_err(|m| invalid(line_of(&text, key), format!("[set]: {m}")))?;
         }
-        let mut axes = Vec::new();
-        for (name, values) in &file.axes {
-            let line = line_of(&text, name);
-            let toml::Value::Array(values) = values else {
-                return Err(invalid(line, format!("axis `{name}`: expected a list of values")));
-            };
-            if values.is_empty() {
-                return Err(invalid(line, format!("axis `{name}` has no values")));
-            }
-            let zipped = values.iter().all(|v| v.is_table());
-            let mut out = Vec::new();
-            for v in values {
-                let keys = if zipped {
-                    let t = v.as_table().expect("checked");
-                    t.iter().map(|(k, v)| (k.clone(), v.clone())).collect()
-                } else {
-                    vec![(name.clone(), v.clone())]
-                };
-                out.push(AxisValue {
-                    label: serde_json::to_value(v).unwrap_or(serde_json::Value::Null),
-                    keys,
-                    rules: None,
-                });
-            }
-            axes.push(Axis {
-                name: name.clone(),
-                values: out,
-            });
-        }
-        if !file.rulebases.is_empty() {
-            let values = file
-                .rulebases
-                .iter()
-                .map(|(name, set)| AxisValue {
-                    label: serde_json::Value::String(name.clone()),
-                    keys: Vec::new(),
-                    rules: Some(RuleOverrides {
-                        precompensator: set.arm.as_deref().map(resolve),
-                        platform: set.platform.as_deref().map(resolve),
-                    }),
-                })
-                .collect();
-            axes.push(Axis {
-                name: "rulebases".into(),
-                values,
-            });
+        let mut axes = value_axes(&file.axes, &text, &invalid)?;
+        if let Some(axis) = rulebase_axis(&file.rulebases, &resolve) {
+            axes.push(axis);
         }
         let runs = axes
             .iter()
@@ -316,16 +346,7 @@ impl Sweep {
         let limits = file
             .limits
             .iter()
-            .map(|(k, l)| {
-                let limit = match *l {
-                    LimitToml::Max(max) => Limit {
-                        min: None,
-                        max: Some(max),
-                    },
-                    LimitToml::Range { min, max } => Limit { min, max },
-                };
-                (k.clone(), limit)
-            })
+            .map(|(k, l)| (k.clone(), Limit::from(l)))
             .collect();
         let mut sweep = Sweep {
             path: path.to_path_buf(),
@@ -346,21 +367,25 @@ impl Sweep {
                 }
             }
         }
+        sweep.add_run_inputs_to_provenance(runs)?;
+        sweep.check_limits()?;
+        Ok(sweep)
+    }
+
+    /// Every run's rule bases and sampled path go into the provenance, so that shards merge
+    /// only when they ran on the same inputs.
+    fn add_run_inputs_to_provenance(&mut self, runs: usize) -> Result<()> {
         for index in 0..runs {
-            let loaded = sweep.scenario(index)?;
+            let loaded = self.scenario(index)?;
             for rules in [&loaded.precompensator_rules, &loaded.platform_rules] {
-                sweep
-                    .provenance
-                    .add("rules", &rules.origin, rules.text.as_bytes());
+                self.provenance.add("rules", &rules.origin, rules.text.as_bytes());
             }
             if let Some(samples) = &loaded.samples {
-                sweep
-                    .provenance
+                self.provenance
                     .add("path", &samples.origin, samples.text.as_bytes());
             }
         }
-        sweep.check_limits()?;
-        Ok(sweep)
+        Ok(())
     }
 
     /// Runs in the grid.
