@@ -19,7 +19,7 @@ use serde::Serialize;
 
 use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
 use crate::error::{Error, Result};
-use crate::format::{block, names};
+use crate::format::{block, convert, names};
 use crate::scenario::LoadedScenario;
 use crate::wire;
 
@@ -114,16 +114,14 @@ impl Recording {
                 match topic {
                     names::PLANT => {
                         let m = wire::PlantState::decode(data).map_err(|e| bad(topic, e))?;
-                        r.tool_m.extend(block::steps(&m.tool_m));
+                        r.tool_m.extend(convert::plant_tools_m(&m));
                         r.q_rad.extend(block::steps(&m.q_rad));
-                        r.applied_torque_nm.extend(block::steps(&m.applied_torque_nm));
-                        for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
-                            r.platform.push([m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
-                        }
+                        r.applied_torque_nm.extend(convert::plant_torques_nm(&m));
+                        r.platform.extend(convert::plant_platform_poses(&m));
                     }
                     names::REFERENCE => {
                         let m = wire::Reference::decode(data).map_err(|e| bad(topic, e))?;
-                        r.desired_tool_m.extend(block::steps(&m.desired_tool_m));
+                        r.desired_tool_m.extend(convert::reference_desired_m(&m));
                     }
                     names::PRECOMPENSATOR_INPUT => {
                         let m = wire::PrecompensatorInput::decode(data).map_err(|e| bad(topic, e))?;

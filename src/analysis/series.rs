@@ -12,7 +12,7 @@ use prost::Message;
 
 use super::Recording;
 use crate::error::{Error, Result};
-use crate::format::{block, names};
+use crate::format::{block, convert, names};
 use crate::model::{PlatformParams, PlatformState};
 use crate::read::Walk;
 use crate::wire;
@@ -103,11 +103,11 @@ struct Joiner<'a> {
 
 impl Joiner<'_> {
     fn plant(&mut self, m: &wire::PlantState) {
-        let platforms = m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len());
-        for (k, tool) in block::steps(&m.tool_m).enumerate() {
+        let mut poses = convert::plant_platform_poses(m);
+        for (k, tool) in convert::plant_tools_m(m).enumerate() {
             let n = self.next_n;
             self.next_n += 1;
-            let platform = (k < platforms).then(|| [m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
+            let platform = poses.next();
             self.plant.push_back(Sample {
                 n,
                 time_s: n as f64 * self.arm_period_s,
@@ -164,7 +164,7 @@ pub fn stream_samples<R: Read>(
             names::PLANT => j.plant(&wire::PlantState::decode(data).map_err(|e| bad(topic, e))?),
             names::REFERENCE => {
                 let m = wire::Reference::decode(data).map_err(|e| bad(topic, e))?;
-                j.desired.extend(block::steps(&m.desired_tool_m));
+                j.desired.extend(convert::reference_desired_m(&m));
             }
             _ => return Ok(Walk::Continue(())),
         }

@@ -25,8 +25,8 @@ use super::series::{stream_samples, Extent};
 use super::{no_firings, ErrorMetrics, Metrics, Needs, RuleFiring};
 use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
 use crate::error::{Error, Result};
-use crate::format::block;
 use crate::format::names;
+use crate::format::{block, convert};
 use crate::read::{Integrity, Walk};
 use crate::scenario::LoadedScenario;
 use crate::wire;
@@ -382,7 +382,7 @@ impl Pass<'_> {
             names::PLANT => self.plant(&wire::PlantState::decode(data).map_err(bad)?),
             names::REFERENCE => {
                 let m = wire::Reference::decode(data).map_err(bad)?;
-                let desired: Vec<[f64; 3]> = block::steps(&m.desired_tool_m).collect();
+                let desired: Vec<[f64; 3]> = convert::reference_desired_m(&m).collect();
                 sums.t.desired_entries += desired.len() as u64;
                 self.tracking
                     .extend(Vec::new(), desired, |t, d| sums.tracked(t, d));
@@ -419,16 +419,16 @@ impl Pass<'_> {
     }
 
     fn plant(&mut self, m: &wire::PlantState) {
-        let tools: Vec<[f64; 3]> = block::steps(&m.tool_m).collect();
+        let tools: Vec<[f64; 3]> = convert::plant_tools_m(m).collect();
         // Tool sample 0 (the initial state) has no desired entry.
         let skip = usize::from(self.sums.t.tool_samples == 0).min(tools.len());
         let sums = &mut self.sums;
         sums.t.tool_samples += tools.len() as u64;
-        for tau in block::steps(&m.applied_torque_nm) {
+        for tau in convert::plant_torques_nm(m) {
             sums.effort(tau);
         }
-        for k in 0..m.x_o_m.len().min(m.y_o_m.len()).min(m.heading_rad.len()) {
-            sums.platform_pose([m.x_o_m[k], m.y_o_m[k], m.heading_rad[k]]);
+        for pose in convert::plant_platform_poses(m) {
+            sums.platform_pose(pose);
         }
         self.tracking
             .extend(tools[skip..].to_vec(), Vec::new(), |t, d| sums.tracked(t, d));

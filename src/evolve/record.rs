@@ -13,7 +13,7 @@ use prost::Message;
 use super::Generation;
 use crate::error::{Error, Result};
 pub use crate::format::names::{ATTACH_CONFIG, ATTACH_RESULT, GENERATION, META_EVOLUTION};
-use crate::format::{names, pinned_write_options, program_version, EVOLUTION_DESCRIPTOR_SET};
+use crate::format::{pinned_write_options, EVOLUTION_DESCRIPTOR_SET};
 use crate::fsutil::Output;
 use crate::record::RecordError;
 use crate::wire;
@@ -102,28 +102,14 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
         let fail = |e: RecordError| e.at(path);
         let mut writer = pinned_write_options(1).create(out).map_err(|e| fail(e.into()))?;
         let open = |writer: &mut mcap::Writer<W>| -> std::result::Result<u16, RecordError> {
-            let metadata = [
-                ("algorithm", header.algorithm.to_string()),
-                ("seed", header.seed.to_string()),
-                ("config", header.config_toml.to_string()),
-                ("scenario", header.scenario_toml.to_string()),
-                ("base_rules", header.base_rules_fcl.to_string()),
-            ];
-            writer.write_metadata(&mcap::records::Metadata {
-                name: META_EVOLUTION.into(),
-                metadata: metadata.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
-            })?;
-            writer.write_metadata(&mcap::records::Metadata {
-                name: names::META_BUILD.into(),
-                metadata: [("program".to_string(), program_version())].into_iter().collect(),
-            })?;
-            writer.attach(&mcap::Attachment {
-                log_time: header.epoch_nanos,
-                create_time: header.epoch_nanos,
-                name: ATTACH_CONFIG.into(),
-                media_type: "application/toml".into(),
-                data: std::borrow::Cow::Borrowed(header.config_toml.as_bytes()),
-            })?;
+            crate::format::header::Header::of_evolution(
+                header.algorithm,
+                header.seed,
+                header.config_toml,
+                header.scenario_toml,
+                header.base_rules_fcl,
+            )
+            .write(writer, header.epoch_nanos)?;
             // The schema and channel last: they open the first chunk, which the first
             // generation then fills (a chunk without messages would start the viewer's time
             // range at 0).

@@ -23,6 +23,39 @@ fn array<const N: usize>(v: &[f64]) -> Result<[f64; N], Malformed> {
     v.try_into().map_err(|_| Malformed)
 }
 
+// ---- the run header (`/run`, once) ----
+
+/// `/run`: what the run is, written before its first step. `steps_per_message` is the arm
+/// blocks' length.
+pub fn run_header_to_wire(s: &crate::scenario::Scenario, steps_per_message: u32) -> wire::RunHeader {
+    wire::RunHeader {
+        format_version: super::FORMAT_VERSION,
+        program_version: super::program_version(),
+        scenario_name: s.name.clone(),
+        arm_period_nanos: s.timing.arm_period_nanos,
+        coordinator_period_nanos: s.timing.coordinator_period_nanos,
+        epoch_nanos: s.timing.epoch_nanos,
+        arm_steps: crate::sim::total_ticks(&s.timing),
+        arm_steps_per_message: steps_per_message,
+        coordination_mode: s.coordination.mode.name().into(),
+        joints: JOINTS as u32,
+    }
+}
+
+/// The reader's half of [`run_header_to_wire`]: a header of a newer schema revision than this
+/// program's is refused (the message says why); the rest a reader takes from the embedded
+/// scenario, which the header repeats for people and other tools.
+pub fn run_header_from_wire(w: &wire::RunHeader) -> Result<u32, String> {
+    if w.format_version > super::FORMAT_VERSION {
+        return Err(format!(
+            "schema version {} is newer than this program's {}",
+            w.format_version,
+            super::FORMAT_VERSION
+        ));
+    }
+    Ok(w.format_version)
+}
+
 // ---- the network (coordinator rate) ----
 
 /// `/coordinator/nln/input` at arm step `step`.
@@ -287,6 +320,39 @@ pub fn push_plant(b: &mut wire::PlantState, s: &PlantSample) {
     b.tool_m.extend_from_slice(s.tool_world_m.as_slice());
 }
 
+/// What the metrics read of a plant block, in order: each sample's tool position (world
+/// frame) and applied torques, and the platform poses [x_O, y_O, φ] as far as all three of
+/// their arrays reach (a block cut short keeps what it has).
+pub fn plant_tools_m(b: &wire::PlantState) -> impl Iterator<Item = [f64; 3]> + '_ {
+    block::steps(&b.tool_m)
+}
+
+/// See [`plant_tools_m`].
+pub fn plant_torques_nm(b: &wire::PlantState) -> impl Iterator<Item = [f64; JOINTS]> + '_ {
+    block::steps(&b.applied_torque_nm)
+}
+
+/// See [`plant_tools_m`].
+pub fn plant_platform_poses(b: &wire::PlantState) -> impl Iterator<Item = [f64; 3]> + '_ {
+    b.x_o_m
+        .iter()
+        .zip(&b.y_o_m)
+        .zip(&b.heading_rad)
+        .map(|((x, y), heading)| [*x, *y, *heading])
+}
+
+/// Appends a sample's desired tool position to the open `/reference` block (samples from 1
+/// on: sample 0, the initial state, has none).
+pub fn push_reference(b: &mut wire::Reference, s: &PlantSample) {
+    b.desired_tool_m
+        .extend_from_slice(s.desired_tool_world_m.as_slice());
+}
+
+/// The inverse of [`push_reference`]: the block's desired tool positions, in order.
+pub fn reference_desired_m(b: &wire::Reference) -> impl Iterator<Item = [f64; 3]> + '_ {
+    block::steps(&b.desired_tool_m)
+}
+
 /// The inverse of [`push_plant`]: the sample at block step `k`.
 pub fn plant_at(b: &wire::PlantState, k: usize) -> Result<PlantRow, ShortBlock> {
     Ok(PlantRow {
@@ -387,6 +453,34 @@ pub fn snapshot_from_wire(w: &wire::Snapshot) -> Result<Snapshot, Malformed> {
         last_reference,
         last_applied_torque_nm: vec3(&w.last_applied_torque_nm)?,
     })
+}
+
+#[cfg(test)]
+mod run_header_tests {
+    use super::*;
+
+    #[test]
+    fn a_run_header_round_trips_and_a_newer_revision_is_refused() {
+        let s = crate::scenario::Scenario::default();
+        let w = run_header_to_wire(&s, 50);
+        assert_eq!(run_header_from_wire(&w), Ok(super::super::FORMAT_VERSION));
+        assert_eq!(w.arm_steps, crate::sim::total_ticks(&s.timing));
+        assert_eq!(
+            w.arm_steps * w.arm_period_nanos,
+            s.timing.duration_s as u64 * 1_000_000_000,
+            "the header's steps cover the scenario's duration"
+        );
+        assert_eq!(
+            (w.epoch_nanos, w.joints, w.arm_steps_per_message),
+            (s.timing.epoch_nanos, 3, 50)
+        );
+        let newer = wire::RunHeader {
+            format_version: w.format_version + 1,
+            ..w
+        };
+        let e = run_header_from_wire(&newer).unwrap_err();
+        assert!(e.contains("is newer than this program's"), "{e}");
+    }
 }
 
 #[cfg(test)]
@@ -531,7 +625,7 @@ mod tests {
                         left_rad_per_s: x + 0.61,
                     },
                     tool_world_m: Vector3::new(x + 0.7, x + 0.71, x + 0.72),
-                    desired_tool_world_m: Vector3::zeros(),
+                    desired_tool_world_m: Vector3::new(x + 0.8, x + 0.81, x + 0.82),
                 }
             })
             .collect();
@@ -541,6 +635,24 @@ mod tests {
         for (k, s) in samples.iter().enumerate() {
             assert_eq!(plant_at(&b, k), Ok(PlantRow::from(s)));
         }
+        let mut r = wire::Reference::default();
+        for s in &samples {
+            push_reference(&mut r, s);
+        }
+        // The streaming readers' views agree with the sample-at-a-time one.
+        let rows: Vec<PlantRow> = samples.iter().map(PlantRow::from).collect();
+        let tools: Vec<[f64; 3]> = plant_tools_m(&b).collect();
+        let torques: Vec<[f64; 3]> = plant_torques_nm(&b).collect();
+        let poses: Vec<[f64; 3]> = plant_platform_poses(&b).collect();
+        let desired: Vec<[f64; 3]> = reference_desired_m(&r).collect();
+        for (k, (row, s)) in rows.iter().zip(&samples).enumerate() {
+            assert_eq!(tools[k], row.tool_world_m);
+            assert_eq!(torques[k], row.applied_torque_nm);
+            let p = row.platform;
+            assert_eq!(poses[k], [p.x_o_m, p.y_o_m, p.heading_rad]);
+            assert_eq!(desired[k], <[f64; 3]>::from(s.desired_tool_world_m));
+        }
+        assert_eq!((tools.len(), poses.len(), desired.len()), (3, 3, 3));
         assert_eq!(plant_at(&b, 3), Err(ShortBlock));
         b.heading_rad.pop();
         assert_eq!(plant_at(&b, 2), Err(ShortBlock));

@@ -13,8 +13,9 @@ use std::path::{Path, PathBuf};
 pub use integrity::{scan_assessed, Integrity};
 pub use walker::{records, scan, scan_tallied, ChunkDamage, Damage, DataEnd, OnMessage, Tally, Walk};
 
-use crate::error::{Error, Result};
-use crate::format::{names, FORMAT_VERSION};
+use crate::error::Result;
+use crate::format::header::RUN_METADATA_RECORDS;
+use crate::format::names;
 use crate::scenario::{LoadedScenario, RuleBase};
 
 /// Opens a recording for streaming with a large buffer. Only a regular file: the tools read
@@ -62,51 +63,24 @@ pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenari
                 }
                 // Format 3 writes its three metadata records before the first chunk, format 2
                 // right after a first chunk of schemas and channels; the messages follow.
-                mcap::records::Record::Chunk { .. } if metadata.len() >= 3 => Walk::Break(()),
+                mcap::records::Record::Chunk { .. } if metadata.len() >= RUN_METADATA_RECORDS => {
+                    Walk::Break(())
+                }
                 _ => Walk::Continue(()),
             })
         },
         false,
     )?;
-    let get = |record: &str, key: &str| -> Result<String> {
-        metadata
-            .get(record)
-            .and_then(|m| m.get(key))
-            .cloned()
-            .ok_or_else(|| {
-                Error::invalid(
-                    path,
-                    record,
-                    format!("metadata record `{record}` with key `{key}` is missing"),
-                )
-            })
-    };
-    let format: u32 = get(names::META_BUILD, "format_version")?
-        .parse()
-        .map_err(|_| Error::invalid(path, names::META_BUILD, "format_version is not a number"))?;
-    if format > FORMAT_VERSION {
-        return Err(Error::invalid(
-            path,
-            names::META_BUILD,
-            format!("format version {format} is newer than this program's {FORMAT_VERSION}"),
-        ));
-    }
+    let run = crate::format::header::read_run(&metadata, path)?;
     let within = |attachment: &str| PathBuf::from(format!("{}:{attachment}", path.display()));
-    let toml = get(names::META_SCENARIO, "toml")?;
     let scenario_origin = within(names::ATTACH_SCENARIO);
-    let scenario = crate::scenario::parse_recorded_scenario(&toml, &scenario_origin)?;
-    let precompensator = RuleBase::parse(
-        get(names::META_RULES, "precompensator")?,
-        within(names::ATTACH_PRECOMPENSATOR),
-    )?;
-    let platform = RuleBase::parse(
-        get(names::META_RULES, "platform")?,
-        within(names::ATTACH_PLATFORM),
-    )?;
+    let scenario = crate::scenario::parse_recorded_scenario(&run.scenario_toml, &scenario_origin)?;
+    let precompensator = RuleBase::parse(run.precompensator_fcl, within(names::ATTACH_PRECOMPENSATOR))?;
+    let platform = RuleBase::parse(run.platform_fcl, within(names::ATTACH_PLATFORM))?;
     // A sampled path travels with the file (issue 20), as the rule bases do.
-    let samples = match metadata.get(names::META_SCENARIO).and_then(|m| m.get("samples")) {
+    let samples = match run.samples_csv {
         Some(text) => Some(crate::scenario::SampledPath::parse(
-            text.clone(),
+            text,
             within(names::ATTACH_SAMPLES),
         )?),
         None => None,

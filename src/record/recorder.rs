@@ -16,7 +16,7 @@ use super::foxglove::{self as viz, Geometry};
 use super::live::{PaceReport, Pacer};
 use super::writer::{Batch, Channels, Outgoing, BATCH};
 use crate::control::{NetworkInput, NetworkOutput, PlatformControlInput, PlatformControlOutput};
-use crate::format::{convert, program_version, FORMAT_VERSION};
+use crate::format::convert;
 use crate::scenario::{LoadedScenario, Scenario};
 use crate::sim::{JointStep, Observer, PlantSample, RunSummary, Snapshot};
 use crate::wire;
@@ -115,19 +115,7 @@ impl<'w> Recorder<'w> {
             live,
             scenario: s.clone(),
         };
-        let total_steps = crate::sim::total_ticks(&s.timing);
-        let header = wire::RunHeader {
-            format_version: FORMAT_VERSION,
-            program_version: program_version(),
-            scenario_name: s.name.clone(),
-            arm_period_nanos: s.timing.arm_period_nanos,
-            coordinator_period_nanos: s.timing.coordinator_period_nanos,
-            epoch_nanos: epoch,
-            arm_steps: total_steps,
-            arm_steps_per_message: steps_per_message,
-            coordination_mode: s.coordination.mode.name().into(),
-            joints: 3,
-        };
+        let header = crate::format::convert::run_header_to_wire(s, steps_per_message);
         let run = recorder.ch.run;
         recorder.write_mm(run, 0, header);
         recorder.log(
@@ -517,8 +505,7 @@ impl Observer for Recorder<'_> {
                     .reserve_exact(3 * self.steps_per_message as usize);
             }
             r.steps += 1;
-            r.desired_tool_m
-                .extend_from_slice(s.desired_tool_world_m.as_slice());
+            convert::push_reference(r, s);
         }
         // The initial state alone, then blocks that end with each joint block.
         if index == 0 || p.steps >= self.steps_per_message {

@@ -14,7 +14,7 @@ use foxglove::Encode;
 
 use super::live::{ChannelInfo, LiveServer};
 use crate::error::Error;
-use crate::format::{names, program_version, DESCRIPTOR_SET, FORMAT_VERSION};
+use crate::format::{names, DESCRIPTOR_SET};
 use crate::scenario::LoadedScenario;
 
 /// Why writing stopped; mapped to [`Error`] with the path by the caller.
@@ -212,90 +212,9 @@ pub(super) fn open_writer<W: Write + Seek>(
     // open chunk, and a chunk of schemas and channels alone would give viewers a time range
     // from 0 (ARCHITECTURE.md, "The file"). The schemas and channels then open the first
     // chunk, with the first messages.
-    write_inputs(&mut writer, loaded)?;
+    crate::format::header::Header::of_run(loaded).write(&mut writer, loaded.scenario.timing.epoch_nanos)?;
     let channels = register_channels(&mut writer)?;
     Ok((writer, channels))
-}
-
-/// Self-contained: the scenario with every default written out, both rule bases, and the
-/// program, as metadata (for tools) and attachments (for people, in Foxglove).
-fn write_inputs<W: Write + Seek>(
-    writer: &mut mcap::Writer<W>,
-    loaded: &LoadedScenario,
-) -> Result<(), RecordError> {
-    use names::*;
-    let s = &loaded.scenario;
-    let epoch = s.timing.epoch_nanos;
-    let scenario_toml = crate::scenario::to_toml(s);
-    let meta = |pairs: &[(&str, &str)]| {
-        pairs
-            .iter()
-            .map(|(k, v)| (k.to_string(), v.to_string()))
-            .collect()
-    };
-    let origin = loaded.origin.display().to_string();
-    let mut scenario_meta: Vec<(&str, &str)> = vec![("toml", &scenario_toml), ("origin", &origin)];
-    let samples_origin = loaded.samples.as_ref().map(|p| p.origin.display().to_string());
-    if let (Some(samples), Some(samples_origin)) = (&loaded.samples, &samples_origin) {
-        scenario_meta.push(("samples", &samples.text));
-        scenario_meta.push(("samples_origin", samples_origin));
-    }
-    writer.write_metadata(&mcap::records::Metadata {
-        name: META_SCENARIO.into(),
-        metadata: meta(&scenario_meta),
-    })?;
-    writer.write_metadata(&mcap::records::Metadata {
-        name: META_RULES.into(),
-        metadata: meta(&[
-            ("precompensator", &loaded.precompensator_rules.text),
-            (
-                "precompensator_origin",
-                &loaded.precompensator_rules.origin.display().to_string(),
-            ),
-            ("platform", &loaded.platform_rules.text),
-            (
-                "platform_origin",
-                &loaded.platform_rules.origin.display().to_string(),
-            ),
-        ]),
-    })?;
-    writer.write_metadata(&mcap::records::Metadata {
-        name: META_BUILD.into(),
-        metadata: meta(&[
-            ("program", &program_version()),
-            ("format_version", &FORMAT_VERSION.to_string()),
-        ]),
-    })?;
-    let samples = loaded
-        .samples
-        .as_ref()
-        .map(|p| (ATTACH_SAMPLES, "text/csv", p.text.as_bytes()));
-    for (name, media_type, data) in [
-        Some((ATTACH_SCENARIO, "application/toml", scenario_toml.as_bytes())),
-        Some((
-            ATTACH_PRECOMPENSATOR,
-            "text/plain",
-            loaded.precompensator_rules.text.as_bytes(),
-        )),
-        Some((
-            ATTACH_PLATFORM,
-            "text/plain",
-            loaded.platform_rules.text.as_bytes(),
-        )),
-        samples,
-    ]
-    .into_iter()
-    .flatten()
-    {
-        writer.attach(&mcap::Attachment {
-            log_time: epoch,
-            create_time: epoch,
-            name: name.into(),
-            media_type: media_type.into(),
-            data: std::borrow::Cow::Borrowed(data),
-        })?;
-    }
-    Ok(())
 }
 
 /// Every schema and channel a run writes, in the order readers have always seen them.

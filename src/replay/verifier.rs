@@ -16,7 +16,7 @@ use super::ReplayOptions;
 use crate::control::{PlatformController, Precompensator};
 use crate::error::{Error, Result};
 use crate::format::block::{ShortBlock, JOINTS};
-use crate::format::{convert, names, FORMAT_VERSION};
+use crate::format::{convert, names};
 use crate::math::ulps;
 use crate::read::{Damage, Integrity, Walk};
 use crate::scenario::LoadedScenario;
@@ -345,16 +345,7 @@ impl<'a> Verifier<'a> {
     }
 
     fn run_header(&mut self, header: wire::RunHeader) -> Result<()> {
-        if header.format_version > FORMAT_VERSION {
-            return Err(Error::invalid(
-                self.path,
-                names::RUN,
-                format!(
-                    "schema version {} is newer than this program's {FORMAT_VERSION}",
-                    header.format_version
-                ),
-            ));
-        }
+        convert::run_header_from_wire(&header).map_err(|m| Error::invalid(self.path, names::RUN, m))?;
         self.seen_header = true;
         Ok(())
     }
