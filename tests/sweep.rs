@@ -311,3 +311,90 @@ fn every_held_out_trajectory_keeps_tracking() {
         assert!(last <= 0.001, "run {} {:?}: ends {last} m off", r.index, r.axes);
     }
 }
+
+#[test]
+fn summary_csv_reads_back_with_a_standard_csv_reader() {
+    // Python's csv module, an implementation of its own, reads every field back: string axis
+    // values without quotes, list values whose commas are quoted, metrics to the bits of
+    // summary.json, the error column whole.
+    let dir = scratch("csv");
+    let rules = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/rulebases");
+    let sweep = dir.join("csv.toml");
+    std::fs::write(
+        &sweep,
+        format!(
+            "[set]\n\"timing.duration_s\" = 1.0\n\
+             [axes]\n\"arm.plant_coulomb_friction_nm\" = [[0.1, 0.2, 0.3], [0.0, 0.0, 0.0]]\n\
+             [rulebases]\nhand = {{ arm = {:?} }}\nevolved = {{ arm = {:?} }}\n",
+            rules.join("precompensator.fcl"),
+            rules.join("precompensator-evolved.fcl")
+        ),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let o = run(&[os(&sweep), os("--no-record"), os("--out"), os(&out)]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let script = r#"
+import csv, json, sys
+with open(sys.argv[1], newline="") as f:
+    rows = list(csv.reader(f))
+print(json.dumps(rows))
+"#;
+    let parsed = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(out.join("summary.csv"))
+        .output()
+        .expect("python3 runs");
+    assert!(parsed.status.success(), "{}", String::from_utf8_lossy(&parsed.stderr));
+    let rows: Vec<Vec<String>> = serde_json::from_slice(&parsed.stdout).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    let header = &rows[0];
+    assert_eq!(header[0], "run");
+    assert_eq!(header.last().unwrap(), "error");
+    let axes: Vec<String> = summary["axes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(header[1..=axes.len()], axes[..]);
+    let runs = summary["runs"].as_array().unwrap();
+    assert_eq!(rows.len(), 1 + runs.len());
+    assert_eq!(runs.len(), 4);
+    let mut sets = std::collections::BTreeSet::new();
+    for (row, run) in rows[1..].iter().zip(runs) {
+        assert_eq!(row.len(), header.len(), "{row:?}");
+        assert_eq!(row[0], run["index"].to_string());
+        for (k, axis) in axes.iter().enumerate() {
+            let value = &run["axes"][axis];
+            let expected = match value {
+                serde_json::Value::String(s) => s.clone(),
+                v => v.to_string(),
+            };
+            assert_eq!(row[1 + k], expected, "axis {axis}");
+        }
+        sets.insert(row[1 + axes.iter().position(|a| a == "rulebases").unwrap()].clone());
+        for (k, metric) in header[1 + axes.len()..header.len() - 1].iter().enumerate() {
+            let cell = &row[1 + axes.len() + k];
+            match run["metrics"].get(metric).and_then(serde_json::Value::as_f64) {
+                Some(v) => assert_eq!(
+                    cell.parse::<f64>().unwrap().to_bits(),
+                    v.to_bits(),
+                    "{metric}"
+                ),
+                None => assert_eq!(cell, "", "{metric}"),
+            }
+        }
+        assert_eq!(row.last().unwrap(), run["error"].as_str().unwrap_or(""));
+    }
+    // The set names as written in the sweep file, no quotes around them.
+    assert_eq!(
+        sets.into_iter().collect::<Vec<_>>(),
+        ["evolved".to_string(), "hand".to_string()]
+    );
+    // A list value's commas are inside one field, quoted.
+    let text = std::fs::read_to_string(out.join("summary.csv")).unwrap();
+    assert!(text.contains("\"[0.1,0.2,0.3]\""), "{text}");
+}

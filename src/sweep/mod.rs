@@ -1012,9 +1012,12 @@ pub fn merge(parts: &[(PathBuf, Summary)]) -> Result<Summary> {
     Ok(summarise(head, runs.into_values().collect()))
 }
 
-/// `summary.csv`: a row per run, its axis values then the reported metrics.
+/// `summary.csv`: a row per run, its axis values then the reported metrics, then the run's
+/// error. Valid RFC 4180 through the `csv` crate (a field with a comma, quote or line break is
+/// quoted, and only then), so any CSV reader gets the values back: a string axis value is its
+/// text (`hand`, not `"hand"`), any other its JSON (`0.5`, `[0.3,0.3,0.3]`), a metric the
+/// shortest decimal that reads back to the same f64, an absent one empty.
 pub fn csv(summary: &Summary) -> String {
-    use std::fmt::Write;
     let metrics: Vec<&String> = summary
         .aggregates
         .values()
@@ -1023,35 +1026,31 @@ pub fn csv(summary: &Summary) -> String {
         .collect::<std::collections::BTreeSet<_>>()
         .into_iter()
         .collect();
-    let mut s = String::from("run");
-    for a in &summary.axes {
-        let _ = write!(s, ",{a}");
-    }
-    for m in &metrics {
-        let _ = write!(s, ",{m}");
-    }
-    s.push_str(",error\n");
+    let mut out = ::csv::WriterBuilder::new()
+        .terminator(::csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    let header = std::iter::once("run")
+        .chain(summary.axes.iter().map(String::as_str))
+        .chain(metrics.iter().map(|m| m.as_str()))
+        .chain(std::iter::once("error"));
+    // Writing into a Vec<u8> cannot fail.
+    out.write_record(header).expect("in memory");
     for r in &summary.runs {
-        let _ = write!(s, "{}", r.index);
-        for a in &summary.axes {
-            let v = r.axes.get(a).map_or_else(String::new, |v| v.to_string());
-            let _ = write!(s, ",\"{}\"", v.replace('"', "\"\""));
-        }
-        for m in &metrics {
-            match r.metrics.get(*m) {
-                Some(v) => {
-                    let _ = write!(s, ",{v:?}");
-                }
-                None => s.push(','),
-            }
-        }
-        let _ = writeln!(
-            s,
-            ",{}",
-            r.error.as_deref().unwrap_or("").replace([',', '\n'], ";")
+        let mut row = vec![r.index.to_string()];
+        row.extend(summary.axes.iter().map(|a| match r.axes.get(a) {
+            Some(serde_json::Value::String(text)) => text.clone(),
+            Some(v) => v.to_string(),
+            None => String::new(),
+        }));
+        row.extend(
+            metrics
+                .iter()
+                .map(|m| r.metrics.get(*m).map_or_else(String::new, |v| format!("{v:?}"))),
         );
+        row.push(r.error.clone().unwrap_or_default());
+        out.write_record(&row).expect("in memory");
     }
-    s
+    String::from_utf8(out.into_inner().expect("in memory")).expect("every field is UTF-8")
 }
 
 /// The human-readable account: the worst run per reported metric and every broken limit.
