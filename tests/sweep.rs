@@ -346,7 +346,11 @@ print(json.dumps(rows))
         .arg(out.join("summary.csv"))
         .output()
         .expect("python3 runs");
-    assert!(parsed.status.success(), "{}", String::from_utf8_lossy(&parsed.stderr));
+    assert!(
+        parsed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&parsed.stderr)
+    );
     let rows: Vec<Vec<String>> = serde_json::from_slice(&parsed.stdout).unwrap();
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
@@ -379,11 +383,7 @@ print(json.dumps(rows))
         for (k, metric) in header[1 + axes.len()..header.len() - 1].iter().enumerate() {
             let cell = &row[1 + axes.len() + k];
             match run["metrics"].get(metric).and_then(serde_json::Value::as_f64) {
-                Some(v) => assert_eq!(
-                    cell.parse::<f64>().unwrap().to_bits(),
-                    v.to_bits(),
-                    "{metric}"
-                ),
+                Some(v) => assert_eq!(cell.parse::<f64>().unwrap().to_bits(), v.to_bits(), "{metric}"),
                 None => assert_eq!(cell, "", "{metric}"),
             }
         }

@@ -19,6 +19,8 @@
 use std::fmt::Write;
 use std::path::Path;
 
+// The one number format of mm's rule-base writers (issue 25).
+use super::fcl::format_number as number;
 use super::model::*;
 use crate::error::{Error, Result};
 
@@ -202,11 +204,6 @@ fn rule_text(fb: &FunctionBlock, r: &ExportRule<'_>) -> String {
         let _ = write!(s, " with {}", number(r.weight));
     }
     s
-}
-
-/// Shortest text that reads back to the same f64 (fuzzylite parses with `strtod`-like rules).
-fn number(v: f64) -> String {
-    format!("{v}")
 }
 
 fn write_fcl(fb: &FunctionBlock, blocks: &[Vec<ExportRule<'_>>]) -> String {

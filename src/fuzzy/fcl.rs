@@ -842,8 +842,10 @@ fn check_unique_terms(terms: &[Term]) -> std::result::Result<(), String> {
     Ok(())
 }
 
-/// Shortest text that parses back to the same f64 (Rust's `Display` guarantees round-trip).
-fn format_number(v: f64) -> String {
+/// Shortest text that parses back to the same f64 (Rust's `Display` guarantees round-trip),
+/// with a `.0` on whole numbers so they read as reals. The one number format of every rule
+/// base mm writes: its own FCL and the fuzzylite exports (`strtod` reads it the same).
+pub(crate) fn format_number(v: f64) -> String {
     if v == v.trunc() && v.abs() < 1e15 {
         format!("{v:.1}")
     } else {
