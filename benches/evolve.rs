@@ -5,7 +5,7 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use mm::evolve::random::Stream;
-use mm::evolve::{ep, ga, parallel, EvolveConfig};
+use mm::evolve::{ep, ga, parallel, EvolveConfig, RuleBaseProblem};
 use mm::scenario::LoadedScenario;
 
 fn population_evaluation(c: &mut Criterion) {

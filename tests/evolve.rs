@@ -10,7 +10,7 @@ use std::process::{Command, Output};
 use mm::evolve::config::{
     ArmFitnessConfig, ArmTrajectory, EvolveConfig, Goal, PlatformFitnessConfig, StartPose,
 };
-use mm::evolve::{ep, ga, parallel};
+use mm::evolve::{ep, ga, parallel, RuleBaseProblem};
 use mm::scenario::{LoadedScenario, RuleBase, RuleOverrides};
 use prost::Message;
 

@@ -16,7 +16,7 @@ use super::config::{EpConfig, PlatformFitnessConfig};
 use super::ga::check_evolvable;
 use super::platform::PlatformFitness;
 use super::random::Stream;
-use super::{evaluate, ranking, spread, Generation};
+use super::{evaluate, ranking, spread, Generation, RuleBaseProblem};
 use crate::error::Result;
 use crate::fuzzy::{Defuzzification, Engine, FunctionBlock, Membership, Term};
 use crate::scenario::LoadedScenario;
@@ -79,10 +79,16 @@ impl EpProblem {
             .map(|r| terms[r.consequents[0].term].membership.peak())
             .collect()
     }
+}
+
+impl RuleBaseProblem for EpProblem {
+    type Genome = [f64];
+    type Cost = f64;
+    const ORIGIN: &'static str = "<ep>";
 
     /// The base rule base with rule r's consequent replaced by a singleton at
     /// `consequents_deg[r]`, named after the rule.
-    pub fn block(&self, consequents_deg: &[f64]) -> FunctionBlock {
+    fn block(&self, consequents_deg: &[f64]) -> FunctionBlock {
         let mut block = self.base.clone();
         let rules = &mut block.rule_blocks[0].rules;
         let output = &mut block.outputs[0];
@@ -101,15 +107,9 @@ impl EpProblem {
         block
     }
 
-    /// The rule base with these consequents, compiled.
-    pub fn engine(&self, consequents_deg: &[f64]) -> Engine {
-        Engine::new(&self.block(consequents_deg), std::path::Path::new("<ep>"))
-            .expect("singleton consequents of a compiled rule base always compile")
-    }
-
-    /// f of the rule base with these consequents.
-    pub fn cost(&self, consequents_deg: &[f64]) -> f64 {
-        self.fitness.cost(&self.engine(consequents_deg))
+    /// f.
+    fn score(&self, engine: &Engine) -> f64 {
+        self.fitness.cost(engine)
     }
 }
 

@@ -7,7 +7,7 @@ use std::ops::ControlFlow;
 use super::arm::{ArmCost, ArmFitness};
 use super::config::{ArmFitnessConfig, Crossover, GaConfig, Selection};
 use super::random::Stream;
-use super::{evaluate, ranking, spread, Generation};
+use super::{evaluate, ranking, spread, Generation, RuleBaseProblem};
 use crate::error::{Error, Result};
 use crate::fuzzy::{Engine, FunctionBlock};
 use crate::scenario::LoadedScenario;
@@ -77,8 +77,19 @@ impl GaProblem {
         rules.iter().map(|r| r.consequents[0].term as u8).collect()
     }
 
+    /// A chromosome's consequent values (for the recording).
+    pub fn values(&self, genes: &[u8]) -> Vec<f64> {
+        genes.iter().map(|&g| self.alleles[usize::from(g)]).collect()
+    }
+}
+
+impl RuleBaseProblem for GaProblem {
+    type Genome = [u8];
+    type Cost = ArmCost;
+    const ORIGIN: &'static str = "<ga>";
+
     /// The rule base a chromosome encodes.
-    pub fn block(&self, genes: &[u8]) -> FunctionBlock {
+    fn block(&self, genes: &[u8]) -> FunctionBlock {
         let mut block = self.base.clone();
         for (rule, &g) in block.rule_blocks[0].rules.iter_mut().zip(genes) {
             rule.consequents[0].term = usize::from(g);
@@ -86,20 +97,9 @@ impl GaProblem {
         block
     }
 
-    /// That rule base, compiled.
-    pub fn engine(&self, genes: &[u8]) -> Engine {
-        Engine::new(&self.block(genes), std::path::Path::new("<ga>"))
-            .expect("only consequent terms of a compiled rule base changed, to existing terms")
-    }
-
-    /// Φ_F of a chromosome.
-    pub fn cost(&self, genes: &[u8]) -> ArmCost {
-        self.fitness.cost(&self.engine(genes))
-    }
-
-    /// A chromosome's consequent values (for the recording).
-    pub fn values(&self, genes: &[u8]) -> Vec<f64> {
-        genes.iter().map(|&g| self.alleles[usize::from(g)]).collect()
+    /// Φ_F.
+    fn score(&self, engine: &Engine) -> ArmCost {
+        self.fitness.cost(engine)
     }
 }
 

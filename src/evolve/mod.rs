@@ -21,6 +21,35 @@ pub mod sweep;
 
 pub use config::EvolveConfig;
 
+/// The problem shape the GA and the EP share: a genome is written into the base rule base
+/// ([`RuleBaseProblem::block`]), compiled, and scored by the fitness ([`RuleBaseProblem::score`]).
+/// Only the genome and the score differ; compiling, and the cost of a genome, are this trait's.
+pub trait RuleBaseProblem {
+    /// The GA's S_m indices, the EP's consequents in degrees.
+    type Genome: ?Sized;
+    /// Φ_F with its parts for the GA, f for the EP.
+    type Cost;
+    /// How a compiled candidate names its origin in errors (`<ga>`, `<ep>`).
+    const ORIGIN: &'static str;
+
+    /// The rule base a genome encodes.
+    fn block(&self, genome: &Self::Genome) -> crate::fuzzy::FunctionBlock;
+
+    /// The fitness of a compiled rule base.
+    fn score(&self, engine: &crate::fuzzy::Engine) -> Self::Cost;
+
+    /// The rule base a genome encodes, compiled.
+    fn engine(&self, genome: &Self::Genome) -> crate::fuzzy::Engine {
+        crate::fuzzy::Engine::new(&self.block(genome), std::path::Path::new(Self::ORIGIN))
+            .expect("a compiled rule base with other consequents of its own kind compiles")
+    }
+
+    /// The fitness of a genome.
+    fn cost(&self, genome: &Self::Genome) -> Self::Cost {
+        self.score(&self.engine(genome))
+    }
+}
+
 /// What one generation looked like, for progress and the recording.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Generation {
