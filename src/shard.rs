@@ -167,22 +167,132 @@ impl Shard {
 }
 
 /// "run 3 is missing", "runs 1, 5, 9 are missing", "shards 1, 2, … (40 in all) are missing".
-pub fn missing(noun: &str, indices: &[usize]) -> String {
-    match indices {
+pub fn missing<T: std::fmt::Display>(noun: &str, items: &[T]) -> String {
+    match items {
         [one] => format!("{noun} {one} is missing"),
-        _ => format!("{noun}s {} are missing", list_indices(indices)),
+        _ => format!("{noun}s {} are missing", list_indices(items)),
     }
 }
 
-/// Index lists, "1, 5, 9" or "1, 5, 9, … (40 in all)".
-pub fn list_indices(indices: &[usize]) -> String {
+/// Lists, "1, 5, 9" or "1, 5, 9, … (40 in all)".
+pub fn list_indices<T: std::fmt::Display>(indices: &[T]) -> String {
     const SHOWN: usize = 12;
-    let shown: Vec<String> = indices.iter().take(SHOWN).map(usize::to_string).collect();
+    let shown: Vec<String> = indices.iter().take(SHOWN).map(T::to_string).collect();
     if indices.len() > SHOWN {
         format!("{}, … ({} in all)", shown.join(", "), indices.len())
     } else {
         shown.join(", ")
     }
+}
+
+/// A report one shard writes and [`merge`] joins: `mm-regress`'s suite report and `mm-sweep`'s
+/// summary. The checks a merge makes and the errors it gives are the same for both; only
+/// what a report holds differs.
+pub trait ShardReport: Sized {
+    /// One piece of work's result (a scenario's case, a run).
+    type Item: Clone;
+    /// Its identity, in the whole report's order.
+    type Key: Ord + Clone + std::fmt::Display;
+    /// The `format` every part must carry.
+    const FORMAT: &'static str;
+    /// What errors call a part ("report", "summary").
+    const PART: &'static str;
+    /// What errors call a piece of work ("scenario", "run").
+    const ITEM: &'static str;
+    /// The field holding the items ("cases", "runs").
+    const ITEMS_FIELD: &'static str;
+
+    /// This part's `format`.
+    fn format(&self) -> &str;
+    /// This part's build and inputs.
+    fn provenance(&self) -> &Provenance;
+    /// `Some((field, job))` when `other` is of another job (another suite, another sweep).
+    fn other_job(&self, other: &Self) -> Option<(&'static str, &'static str)>;
+    /// This part's items.
+    fn items(&self) -> &[Self::Item];
+    /// An item's identity.
+    fn key(item: &Self::Item) -> Self::Key;
+    /// Every key of the whole job.
+    fn all_keys(&self) -> Vec<Self::Key>;
+    /// The shards this part covers (none: all of it).
+    fn shards(&self) -> Vec<Shard>;
+    /// The whole report, from the first part's head, every item in key order, and the shards
+    /// it was joined from.
+    fn assemble(first: &Self, items: Vec<Self::Item>, shards: Vec<Shard>) -> Self;
+}
+
+/// Joins shard reports into the whole job's: every part of the same format, job, build and
+/// inputs, no item twice, and every item of the job present (else the error names the missing
+/// items, and the missing shards when the parts agree on the count).
+pub fn merge<R: ShardReport>(parts: &[(std::path::PathBuf, R)]) -> Result<R> {
+    let Some((first_path, first)) = parts.first() else {
+        return Err(Error::invalid(
+            "<merge>",
+            "REPORTS",
+            format!("no {}s given", R::PART),
+        ));
+    };
+    let mut items: BTreeMap<R::Key, R::Item> = BTreeMap::new();
+    let mut shards = Vec::new();
+    for (path, part) in parts {
+        if part.format() != R::FORMAT {
+            return Err(Error::invalid(
+                path,
+                "format",
+                format!("`{}`, expected `{}`", part.format(), R::FORMAT),
+            ));
+        }
+        if let Some((field, job)) = first.other_job(part) {
+            return Err(Error::invalid(
+                path,
+                field,
+                format!("is of another {job} than {}", first_path.display()),
+            ));
+        }
+        first
+            .provenance()
+            .check_same(first_path, part.provenance(), path)?;
+        shards.extend(part.shards());
+        for item in part.items() {
+            let key = R::key(item);
+            if items.insert(key.clone(), item.clone()).is_some() {
+                return Err(Error::invalid(
+                    path,
+                    R::ITEMS_FIELD,
+                    format!("{} {key} is in two {}s", R::ITEM, R::PART),
+                ));
+            }
+        }
+    }
+    let all = first.all_keys();
+    let absent: Vec<&R::Key> = all.iter().filter(|k| !items.contains_key(*k)).collect();
+    if !absent.is_empty() {
+        // The shards the parts say the work was split into, and which of them are absent.
+        let counts: std::collections::BTreeSet<usize> = shards.iter().map(|s| s.count).collect();
+        let absent_shards = match counts.iter().next() {
+            Some(&count) if counts.len() == 1 => {
+                let present: std::collections::BTreeSet<usize> = shards.iter().map(|s| s.index).collect();
+                let absent: Vec<usize> = (0..count).filter(|i| !present.contains(i)).collect();
+                format!("; of {count} shards, {}", missing("shard", &absent))
+            }
+            _ => String::new(),
+        };
+        return Err(Error::invalid(
+            first_path,
+            R::ITEMS_FIELD,
+            format!(
+                "the {}s hold {} of {} {}s: {}{absent_shards}",
+                R::PART,
+                all.len() - absent.len(),
+                all.len(),
+                R::ITEM,
+                missing(R::ITEM, &absent)
+            ),
+        ));
+    }
+    shards.sort_by_key(|s| (s.count, s.index));
+    let items = all.iter().filter_map(|k| items.remove(k)).collect();
+    Ok(R::assemble(first, items, shards))
 }
 
 /// What a report was made by and from: the program, the file format, and the SHA-256 of every

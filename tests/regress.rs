@@ -181,7 +181,12 @@ fn shards_partition_the_suite_and_merge_back_into_the_whole() {
     assert_eq!(merged.exit_code(), 0);
     // A missing shard or one given twice is refused.
     let err = regress::merge(&reports[..2]).unwrap_err().to_string();
-    assert!(err.contains("do not cover"), "{err}");
+    assert!(
+        err.contains("the reports hold")
+            && err.contains("of 13 scenarios: scenario")
+            && err.contains("; of 3 shards, shard 2 is missing"),
+        "{err}"
+    );
     let twice = [
         reports[0].clone(),
         reports[0].clone(),
@@ -243,7 +248,7 @@ fn shard_reports_written_by_the_command_merge_with_its_exit_status() {
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(
         err.contains("shard-0.json")
-            && err.contains("do not cover")
+            && err.contains("of 13 scenarios: scenarios ")
             && err.contains("of 2 shards, shard 1 is missing"),
         "{err}"
     );

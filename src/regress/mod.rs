@@ -569,68 +569,54 @@ fn step_of(data: &[u8], index: Option<usize>) -> (Option<u64>, Option<u32>) {
 /// Combines shard reports into one: they must come from the same suite and cover each of its
 /// scenarios exactly once.
 pub fn merge(reports: &[(PathBuf, SuiteReport)]) -> Result<SuiteReport> {
-    let Some((first_path, first)) = reports.first() else {
-        return Err(Error::invalid("<merge>", "REPORTS", "no reports given"));
-    };
-    let mut cases: BTreeMap<String, CaseReport> = BTreeMap::new();
-    let mut shards = Vec::new();
-    for (path, r) in reports {
-        if r.format != REPORT_FORMAT {
-            return Err(Error::invalid(
-                path,
-                "format",
-                format!("`{}`, expected `{REPORT_FORMAT}`", r.format),
-            ));
-        }
-        if r.suite != first.suite {
-            return Err(Error::invalid(
-                path,
-                "suite",
-                format!("is not the suite of {}", first_path.display()),
-            ));
-        }
-        first.provenance.check_same(first_path, &r.provenance, path)?;
-        shards.extend(r.shards.iter().copied());
-        for c in &r.cases {
-            if cases.insert(c.scenario.clone(), c.clone()).is_some() {
-                return Err(Error::invalid(
-                    path,
-                    "cases",
-                    format!("scenario `{}` is in two reports", c.scenario),
-                ));
-            }
+    crate::shard::merge(reports)
+}
+
+impl crate::shard::ShardReport for SuiteReport {
+    type Item = CaseReport;
+    type Key = String;
+    const FORMAT: &'static str = REPORT_FORMAT;
+    const PART: &'static str = "report";
+    const ITEM: &'static str = "scenario";
+    const ITEMS_FIELD: &'static str = "cases";
+
+    fn format(&self) -> &str {
+        &self.format
+    }
+
+    fn provenance(&self) -> &Provenance {
+        &self.provenance
+    }
+
+    fn other_job(&self, other: &Self) -> Option<(&'static str, &'static str)> {
+        (other.suite != self.suite).then_some(("suite", "suite"))
+    }
+
+    fn items(&self) -> &[CaseReport] {
+        &self.cases
+    }
+
+    fn key(item: &CaseReport) -> String {
+        item.scenario.clone()
+    }
+
+    fn all_keys(&self) -> Vec<String> {
+        self.suite.clone()
+    }
+
+    fn shards(&self) -> Vec<Shard> {
+        self.shards.clone()
+    }
+
+    fn assemble(first: &Self, cases: Vec<CaseReport>, shards: Vec<Shard>) -> Self {
+        SuiteReport {
+            format: REPORT_FORMAT.into(),
+            suite: first.suite.clone(),
+            provenance: first.provenance.clone(),
+            shards,
+            cases,
         }
     }
-    let missing: Vec<&str> = first
-        .suite
-        .iter()
-        .filter(|s| !cases.contains_key(*s))
-        .map(String::as_str)
-        .collect();
-    if !missing.is_empty() {
-        let counts: std::collections::BTreeSet<usize> = shards.iter().map(|s| s.count).collect();
-        let absent = match counts.iter().next() {
-            Some(&count) if counts.len() == 1 => {
-                let present: Vec<usize> = shards.iter().map(|s| s.index).collect();
-                let absent: Vec<usize> = (0..count).filter(|i| !present.contains(i)).collect();
-                format!("of {count} shards, {}", crate::shard::missing("shard", &absent))
-            }
-            _ => "a shard missing?".to_string(),
-        };
-        return Err(Error::invalid(
-            first_path,
-            "suite",
-            format!("the reports do not cover {} ({absent})", missing.join(", ")),
-        ));
-    }
-    shards.sort_by_key(|s| (s.count, s.index));
-    Ok(SuiteReport {
-        format: REPORT_FORMAT.into(),
-        suite: first.suite.clone(),
-        provenance: first.provenance.clone(),
-        shards,
-        cases: first.suite.iter().filter_map(|s| cases.remove(s)).collect(),
-    })
 }
 
 /// The report as text: one line per scenario, and for a regression where and how to look.

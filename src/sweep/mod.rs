@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::scenario::{LoadedScenario, RuleOverrides, Scenario};
-use crate::shard::{missing, Provenance, Shard};
+use crate::shard::{Provenance, Shard};
 
 /// Identifies the summary format, for `mm-sweep merge`.
 ///
@@ -938,78 +938,61 @@ fn summarise(head: Head, mut runs: Vec<RunResult>) -> Summary {
 /// named with both values), a run in two summaries, and a grid not covered (the missing runs
 /// and shards are named).
 pub fn merge(parts: &[(PathBuf, Summary)]) -> Result<Summary> {
-    let (first_path, first) = parts
-        .first()
-        .ok_or_else(|| Error::invalid("merge", "REPORTS", "no summaries given"))?;
-    let mut runs: BTreeMap<usize, RunResult> = BTreeMap::new();
-    for (path, s) in parts {
-        if s.format != SUMMARY_FORMAT {
-            return Err(Error::invalid(
-                path,
-                "format",
-                format!("`{}`, expected `{SUMMARY_FORMAT}`", s.format),
-            ));
-        }
-        if s.sweep != first.sweep
-            || s.axes != first.axes
-            || s.limits != first.limits
-            || s.grid_runs != first.grid_runs
-        {
-            return Err(Error::invalid(
-                path,
-                "sweep",
-                format!("is of another sweep than {}", first_path.display()),
-            ));
-        }
-        first.provenance.check_same(first_path, &s.provenance, path)?;
-        for r in &s.runs {
-            if runs.insert(r.index, r.clone()).is_some() {
-                return Err(Error::invalid(
-                    path,
-                    "runs",
-                    format!("run {} is in two summaries", r.index),
-                ));
-            }
-        }
+    crate::shard::merge(parts)
+}
+
+impl crate::shard::ShardReport for Summary {
+    type Item = RunResult;
+    type Key = usize;
+    const FORMAT: &'static str = SUMMARY_FORMAT;
+    const PART: &'static str = "summary";
+    const ITEM: &'static str = "run";
+    const ITEMS_FIELD: &'static str = "runs";
+
+    fn format(&self) -> &str {
+        &self.format
     }
-    if runs.len() != first.grid_runs {
-        let absent_runs: Vec<usize> = (0..first.grid_runs).filter(|i| !runs.contains_key(i)).collect();
-        // The shards the given ones say the grid was split into, and which of them are absent.
-        let counts: std::collections::BTreeSet<usize> = parts
-            .iter()
-            .filter_map(|(_, s)| s.shard.map(|s| s.count))
-            .collect();
-        let shards = match counts.iter().next() {
-            Some(&count) if counts.len() == 1 => {
-                let present: std::collections::BTreeSet<usize> = parts
-                    .iter()
-                    .filter_map(|(_, s)| s.shard.map(|s| s.index))
-                    .collect();
-                let absent: Vec<usize> = (0..count).filter(|i| !present.contains(i)).collect();
-                format!("; of {count} shards, {}", missing("shard", &absent))
-            }
-            _ => String::new(),
+
+    fn provenance(&self) -> &Provenance {
+        &self.provenance
+    }
+
+    fn other_job(&self, other: &Self) -> Option<(&'static str, &'static str)> {
+        let same = other.sweep == self.sweep
+            && other.axes == self.axes
+            && other.limits == self.limits
+            && other.grid_runs == self.grid_runs;
+        (!same).then_some(("sweep", "sweep"))
+    }
+
+    fn items(&self) -> &[RunResult] {
+        &self.runs
+    }
+
+    fn key(item: &RunResult) -> usize {
+        item.index
+    }
+
+    fn all_keys(&self) -> Vec<usize> {
+        (0..self.grid_runs).collect()
+    }
+
+    fn shards(&self) -> Vec<Shard> {
+        self.shard.into_iter().collect()
+    }
+
+    fn assemble(first: &Self, runs: Vec<RunResult>, _shards: Vec<Shard>) -> Self {
+        // A merged summary covers the whole grid: it has no shard.
+        let head = Head {
+            sweep: first.sweep.clone(),
+            provenance: first.provenance.clone(),
+            shard: None,
+            grid_runs: first.grid_runs,
+            axes: first.axes.clone(),
+            limits: first.limits.clone(),
         };
-        return Err(Error::invalid(
-            first_path,
-            "runs",
-            format!(
-                "the summaries hold {} of {} runs: {}{shards}",
-                runs.len(),
-                first.grid_runs,
-                missing("run", &absent_runs)
-            ),
-        ));
+        summarise(head, runs)
     }
-    let head = Head {
-        sweep: first.sweep.clone(),
-        provenance: first.provenance.clone(),
-        shard: None,
-        grid_runs: first.grid_runs,
-        axes: first.axes.clone(),
-        limits: first.limits.clone(),
-    };
-    Ok(summarise(head, runs.into_values().collect()))
 }
 
 /// `summary.csv`: a row per run, its axis values then the reported metrics, then the run's
