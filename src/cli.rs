@@ -44,6 +44,17 @@ macro_rules! outln {
     };
 }
 
+/// A report on standard output: pretty JSON with `--json`, else its text (its `Display`).
+pub fn print_report<T: serde::Serialize + std::fmt::Display>(report: &T, json: bool) -> Result<()> {
+    if json {
+        // Reports are plain data with string keys: serde_json cannot fail on them.
+        let text = serde_json::to_string_pretty(report).expect("a report serialises");
+        print(format_args!("{text}\n"))
+    } else {
+        print(format_args!("{report}"))
+    }
+}
+
 /// Parses the command line. A usage error is one line — clap's first, then where to look —
 /// and exit 2; `--help` and `--version` print in full and exit 0.
 pub fn parse_args<A: clap::Parser>(tool: &str) -> std::result::Result<A, ExitCode> {

@@ -221,6 +221,16 @@ pub trait ShardReport: Sized {
     fn assemble(first: &Self, items: Vec<Self::Item>, shards: Vec<Shard>) -> Self;
 }
 
+/// Reads shard reports (JSON) for [`merge`]; an error names its file.
+pub fn read_parts<R: serde::de::DeserializeOwned>(
+    paths: &[std::path::PathBuf],
+) -> Result<Vec<(std::path::PathBuf, R)>> {
+    paths
+        .iter()
+        .map(|p| Ok((p.clone(), crate::error::read_json(p)?)))
+        .collect()
+}
+
 /// Joins shard reports into the whole job's: every part of the same format, job, build and
 /// inputs, no item twice, and every item of the job present (else the error names the missing
 /// items, and the missing shards when the parts agree on the count).

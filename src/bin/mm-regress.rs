@@ -1,10 +1,10 @@
 //! mm-regress: every scenario of the suite recorded afresh and compared with its golden file.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use mm::regress::{self, RunOptions, Shard, Suite, SuiteReport};
+use mm::regress::{self, RunOptions, Shard, Suite};
 
 #[derive(Parser)]
 #[command(
@@ -50,28 +50,11 @@ enum Command {
     },
 }
 
-fn read_report(path: &Path) -> anyhow::Result<(PathBuf, SuiteReport)> {
-    Ok((path.to_path_buf(), mm::error::read_json(path)?))
-}
-
-fn print(report: &SuiteReport, json: bool) -> anyhow::Result<()> {
-    if json {
-        mm::outln!("{}", serde_json::to_string_pretty(report)?)?;
-    } else {
-        mm::out!("{}", regress::report_text(report))?;
-    }
-    Ok(())
-}
-
 fn run(args: Args) -> anyhow::Result<u8> {
     let report = match args.command {
         Some(Command::Merge { reports, json }) => {
-            let reports = reports
-                .iter()
-                .map(|p| read_report(p))
-                .collect::<anyhow::Result<Vec<_>>>()?;
-            let merged = regress::merge(&reports)?;
-            print(&merged, json)?;
+            let merged = regress::merge(&mm::shard::read_parts(&reports)?)?;
+            mm::cli::print_report(&merged, json)?;
             return Ok(merged.exit_code());
         }
         None => {
@@ -89,7 +72,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
         let text = serde_json::to_string_pretty(&report)?;
         mm::fsutil::write_output(path, true, "--report", (text + "\n").as_bytes())?;
     }
-    print(&report, args.json)?;
+    mm::cli::print_report(&report, args.json)?;
     Ok(report.exit_code())
 }
 

@@ -65,10 +65,6 @@ enum Command {
     },
 }
 
-fn read_summary(path: &Path) -> anyhow::Result<(PathBuf, Summary)> {
-    Ok((path.to_path_buf(), mm::error::read_json(path)?))
-}
-
 /// summary.json and summary.csv into `dir`, each whole or not at all.
 fn write_summary(summary: &Summary, dir: &Path, extra: Option<&Path>) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| mm::Error::io(dir, e))?;
@@ -86,27 +82,14 @@ fn write_summary(summary: &Summary, dir: &Path, extra: Option<&Path>) -> anyhow:
     Ok(())
 }
 
-fn print(summary: &Summary, json: bool) -> anyhow::Result<()> {
-    if json {
-        mm::outln!("{}", serde_json::to_string_pretty(summary)?)?;
-    } else {
-        mm::out!("{}", sweep::text(summary))?;
-    }
-    Ok(())
-}
-
 fn run(args: Args) -> anyhow::Result<u8> {
     if let Some(Command::Merge { reports, out, json }) = args.command {
-        let parts = reports
-            .iter()
-            .map(|p| read_summary(p))
-            .collect::<anyhow::Result<Vec<_>>>()?;
-        let merged = sweep::merge(&parts)?;
+        let merged = sweep::merge(&mm::shard::read_parts(&reports)?)?;
         if let Some(dir) = &out {
             write_summary(&merged, dir, None)?;
             sweep::figures::draw(&merged, dir)?;
         }
-        print(&merged, json)?;
+        mm::cli::print_report(&merged, json)?;
         return Ok(merged.exit_code());
     }
     let Some(path) = args.sweep else {
@@ -137,7 +120,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
     }
     write_summary(&summary, &out, args.report.as_deref())?;
     let figures = sweep::figures::draw(&summary, &out)?;
-    print(&summary, args.json)?;
+    mm::cli::print_report(&summary, args.json)?;
     if !args.json {
         for f in &figures {
             mm::outln!("wrote {}", f.display())?;
