@@ -11,9 +11,7 @@ use mm::analysis::{self, Recording};
 use mm::scenario::LoadedScenario;
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-analyze-{}-{test}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("analyze", test)
 }
 
 fn record_default(dir: &Path) -> PathBuf {
@@ -451,3 +449,5 @@ fn metrics_of_a_run_without_its_recording_equal_the_recordings_bit_for_bit() {
     let m = compare(&loaded, "non-finite");
     assert!(m.arm_steps < 1000, "the run stopped early: {} steps", m.arm_steps);
 }
+
+mod common;

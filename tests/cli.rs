@@ -3,23 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-fn bin(name: &str) -> Command {
-    Command::new(match name {
-        "mm-record" => env!("CARGO_BIN_EXE_mm-record"),
-        "mm-fuzzy" => env!("CARGO_BIN_EXE_mm-fuzzy"),
-        _ => unreachable!(),
-    })
-}
+use common::bin;
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+    common::fixtures()
 }
 
-/// A scratch directory per test, removed by nobody: the OS temp dir is cleared anyway.
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-cli-{}-{test}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("cli", test)
 }
 
 fn fuzzy_eval(rules: &Path, points: &Path) -> Output {
@@ -371,3 +362,5 @@ fn an_unknown_network_form_names_the_file_line_and_key() {
         "{line}"
     );
 }
+
+mod common;

@@ -94,7 +94,7 @@ impl Cross {
 }
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+    common::fixtures()
 }
 
 fn succeeded(what: &str, output: Output) -> Output {

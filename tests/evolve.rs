@@ -19,9 +19,7 @@ fn root() -> PathBuf {
 }
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-evolve-{}-{test}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("evolve", test)
 }
 
 /// Small enough for a test: a few generations over short runs.
@@ -724,3 +722,5 @@ fn the_progress_line_tells_the_rate_and_the_time_left() {
     assert_eq!(duration_text(2.0 * 3600.0 + 7.0 * 60.0 + 29.0), "2 h 07 min");
     assert_eq!(duration_text(-1.0), "0 s");
 }
+
+mod common;

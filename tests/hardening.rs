@@ -8,26 +8,14 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-fn bin(name: &str) -> Command {
-    Command::new(match name {
-        "mm-record" => env!("CARGO_BIN_EXE_mm-record"),
-        "mm-replay" => env!("CARGO_BIN_EXE_mm-replay"),
-        "mm-fuzzy" => env!("CARGO_BIN_EXE_mm-fuzzy"),
-        "mm-evolve" => env!("CARGO_BIN_EXE_mm-evolve"),
-        "mm-analyze" => env!("CARGO_BIN_EXE_mm-analyze"),
-        _ => unreachable!(),
-    })
-}
+use common::bin;
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+    common::fixtures()
 }
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-hardening-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_scratch("hardening", test)
 }
 
 /// Exit 2, one line on stderr, no panic; returns the line.

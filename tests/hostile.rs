@@ -8,14 +8,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+    common::fixtures()
 }
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-hostile-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_scratch("hostile", test)
 }
 
 /// xorshift64*: the mutations are the same on every machine.
@@ -487,3 +484,5 @@ fn ten_megabyte_text_inputs_stay_under_100_mb() {
         o.status.code()
     );
 }
+
+mod common;

@@ -11,10 +11,7 @@ use std::time::Duration;
 use mm::replay::{verify_file, ReplayOptions, Verdict};
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-interrupts-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_scratch("interrupts", test)
 }
 
 /// The delays and signals, from splitmix64 over a fixed seed.
@@ -316,3 +313,5 @@ fn interrupted_and_terminated_runs_leave_files_that_verify_or_none() {
         assert!(clean >= 5, "{tool}: {outcomes:?}");
     }
 }
+
+mod common;

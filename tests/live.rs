@@ -15,9 +15,7 @@ use tungstenite::client::IntoClientRequest;
 use tungstenite::{Message, WebSocket};
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-live-{}-{test}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("live", test)
 }
 
 type Stdout = BufReader<std::process::ChildStdout>;
@@ -315,3 +313,5 @@ fn mm_evolve_live_streams_the_generations_the_file_records() {
     let last = mm::wire::EvolutionGeneration::decode(&received[received.len() - 1][..]).unwrap();
     assert_eq!(last.generation, 150);
 }
+
+mod common;

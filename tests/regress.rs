@@ -7,7 +7,7 @@ use std::process::{Command, Output};
 use mm::regress::{self, Outcome, RunOptions, Shard, Suite};
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+    common::fixtures()
 }
 
 fn regress_bin(args: &[&str], dir: &Path) -> Output {
@@ -275,3 +275,5 @@ fn shard_reports_written_by_the_command_merge_with_its_exit_status() {
         "{err}"
     );
 }
+
+mod common;

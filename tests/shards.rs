@@ -9,10 +9,7 @@ use std::process::{Command, Output};
 use mm::shard::Shard;
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-shards-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_scratch("shards", test)
 }
 
 /// Two headings × two payloads × two frictions: 8 runs of 1.5 s.
@@ -361,3 +358,5 @@ fn resume_reruns_what_is_missing_and_gives_the_same_bytes() {
         "the refused resume left the directory alone"
     );
 }
+
+mod common;

@@ -11,10 +11,7 @@ fn sweep_bin() -> Command {
 }
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-sweep-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::fresh_scratch("sweep", test)
 }
 
 /// Two headings × two payloads × a zipped friction group: 8 runs of 3 s.
@@ -398,3 +395,5 @@ print(json.dumps(rows))
     let text = std::fs::read_to_string(out.join("summary.csv")).unwrap();
     assert!(text.contains("\"[0.1,0.2,0.3]\""), "{text}");
 }
+
+mod common;

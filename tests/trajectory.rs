@@ -13,13 +13,11 @@ use mm::model::Trajectory;
 use mm::scenario::{LoadedScenario, RuleOverrides, SampledPath};
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+    common::fixtures()
 }
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-trajectory-{}-{test}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("trajectory", test)
 }
 
 fn norm(v: [f64; 3]) -> f64 {
@@ -384,3 +382,5 @@ fn bad_sampled_paths_are_one_line_naming_the_csv_line_and_column() {
         "missing-file",
     );
 }
+
+mod common;

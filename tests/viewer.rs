@@ -14,9 +14,7 @@ fn root() -> PathBuf {
 }
 
 fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-viewer-{}-{test}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+    common::scratch("viewer", test)
 }
 
 fn record(dir: &Path, extra: &[&str]) -> PathBuf {

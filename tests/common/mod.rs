@@ -1,7 +1,45 @@
-//! Helpers shared by the integration tests that compare against Python reference
-//! implementations.
+//! Helpers shared by the integration tests: scratch directories, the fixtures, the Python
+//! reference implementations, small recordings.
 
 use std::path::PathBuf;
+
+/// One of mm's binaries, as this test build made it.
+#[allow(dead_code)]
+pub fn bin(name: &str) -> std::process::Command {
+    std::process::Command::new(match name {
+        "mm-record" => env!("CARGO_BIN_EXE_mm-record"),
+        "mm-replay" => env!("CARGO_BIN_EXE_mm-replay"),
+        "mm-fuzzy" => env!("CARGO_BIN_EXE_mm-fuzzy"),
+        "mm-evolve" => env!("CARGO_BIN_EXE_mm-evolve"),
+        "mm-analyze" => env!("CARGO_BIN_EXE_mm-analyze"),
+        "mm-regress" => env!("CARGO_BIN_EXE_mm-regress"),
+        "mm-sweep" => env!("CARGO_BIN_EXE_mm-sweep"),
+        other => panic!("no binary {other}"),
+    })
+}
+
+/// The repository's `fixtures/`.
+#[allow(dead_code)] // each test file that includes this module uses what it needs
+pub fn fixtures() -> PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+/// A scratch directory for one test, `<temp>/mm-<suite>-<pid>-<test>`, created. Nobody
+/// removes it: the OS temp dir is cleared anyway.
+#[allow(dead_code)]
+pub fn scratch(suite: &str, test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mm-{suite}-{}-{test}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// [`scratch`], emptied first, for tests that list or count what they wrote there.
+#[allow(dead_code)]
+pub fn fresh_scratch(suite: &str, test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mm-{suite}-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    scratch(suite, test)
+}
 
 /// The venv's Python that `tools/test` sets up (`MM_PYTHON`). Without it the caller skips,
 /// unless `MM_REQUIRE_PYTHON=1` (set by `tools/test` and so by CI), where that is a failure.
