@@ -20,11 +20,7 @@ fn scratch(test: &str) -> PathBuf {
 
 /// Exit 2, one line on stderr, no panic; returns the line.
 fn bad_input(o: &Output) -> String {
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    assert_eq!(err.lines().count(), 1, "one line, got: {err}");
-    err.trim_end().to_string()
+    common::refused(o).trim_end().to_string()
 }
 
 /// The §7 line squeezed into `duration_s`: a workload, faster than the platform can follow, so

@@ -42,14 +42,7 @@ fn sweep(dir: &Path, args: &[&str], env: &[(&str, &str)]) -> Output {
     command.envs(env.iter().copied()).output().unwrap()
 }
 
-/// Exit 2 with one line on stderr, no panic; returns the line.
-fn refused(o: &Output) -> String {
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    err
-}
+use common::refused;
 
 fn resolve(flag: Option<&str>, shards: Option<usize>, env: &[(&str, &str)]) -> Result<Option<Shard>, String> {
     let env: BTreeMap<String, String> = env.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();

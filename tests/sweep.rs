@@ -194,14 +194,7 @@ fn the_summary_holds_what_mm_analyze_reads_from_each_file_and_limits_fail_by_run
     assert_eq!(worst, largest);
 }
 
-/// Exit 2, one line on stderr; returns it.
-fn refused(o: &Output) -> String {
-    let err = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert_eq!(err.lines().count(), 1, "{err}");
-    assert!(!err.contains("panicked"), "{err}");
-    err
-}
+use common::refused;
 
 #[test]
 fn bad_sweep_files_are_refused_in_one_line_naming_the_place() {

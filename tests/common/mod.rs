@@ -18,6 +18,17 @@ pub fn bin(name: &str) -> std::process::Command {
     })
 }
 
+/// A refusal as every tool must give it: exit 2, one line on stderr, no panic. Returns the
+/// line.
+#[allow(dead_code)]
+pub fn refused(o: &std::process::Output) -> String {
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(err.lines().count(), 1, "one line, got: {err}");
+    err
+}
+
 /// The repository's `fixtures/`.
 #[allow(dead_code)] // each test file that includes this module uses what it needs
 pub fn fixtures() -> PathBuf {
