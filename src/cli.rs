@@ -57,7 +57,7 @@ pub fn print_report<T: serde::Serialize + std::fmt::Display>(report: &T, json: b
 
 /// Parses the command line. A usage error is one line — clap's first, then where to look —
 /// and exit 2; `--help` and `--version` print in full and exit 0.
-pub fn parse_args<A: clap::Parser>(tool: &str) -> std::result::Result<A, ExitCode> {
+pub(crate) fn parse_args<A: clap::Parser>(tool: &str) -> std::result::Result<A, ExitCode> {
     A::try_parse().map_err(|e| {
         use clap::error::ErrorKind;
         match e.kind() {
@@ -88,7 +88,7 @@ pub fn parse_args<A: clap::Parser>(tool: &str) -> std::result::Result<A, ExitCod
     })
 }
 
-/// A binary's whole `main`: parses the command line ([`parse_args`]), runs `run`, and maps
+/// A binary's whole `main`: parses the command line (`parse_args`), runs `run`, and maps
 /// its outcome to the exit code in this one place ([`failure`] for an error). Every binary
 /// is `fn main() -> ExitCode { mm::cli::main("mm-x", run) }`.
 pub fn main<A, T, E>(tool: &str, run: impl FnOnce(A) -> std::result::Result<T, E>) -> ExitCode
@@ -128,7 +128,7 @@ impl<T: std::ops::Deref<Target = dyn std::error::Error + Send + Sync + 'static>>
 
 /// The exit code of a failed run: 0 (and nothing said) when standard output was closed by
 /// its reader, otherwise the error on one line of standard error as `tool: error` and 2
-/// ([`EXIT_INTERRUPTED`] for [`Error::Interrupted`]).
+/// (`EXIT_INTERRUPTED` for [`Error::Interrupted`]).
 pub fn failure(tool: &str, error: &(dyn std::error::Error + 'static)) -> ExitCode {
     let code = match error.downcast_ref::<Error>() {
         Some(Error::StdoutClosed) => return ExitCode::SUCCESS,
@@ -142,11 +142,11 @@ pub fn failure(tool: &str, error: &(dyn std::error::Error + 'static)) -> ExitCod
 /// The exit code of a run that an interrupt or termination signal ended before its end
 /// without a result to show (an `mm-sweep` writes no summary then): 128 + SIGINT's 2, as a
 /// shell reports a command its Ctrl-C ended.
-pub const EXIT_INTERRUPTED: u8 = 130;
+pub(crate) const EXIT_INTERRUPTED: u8 = 130;
 
 /// A flag that Ctrl-C, SIGTERM and SIGHUP set, so a long tool finishes what it writes and
 /// stops (README, "Interrupting a run"). A second signal ends the process at once (exit
-/// [`EXIT_INTERRUPTED`]): the way out when finishing takes too long. Installed once per
+/// `EXIT_INTERRUPTED`): the way out when finishing takes too long. Installed once per
 /// process; a failure to install leaves the default (the process ends at the signal).
 pub fn stop_on_signal() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     use std::sync::atomic::{AtomicBool, Ordering};

@@ -49,7 +49,7 @@ pub enum Error {
     StdoutClosed,
 
     /// An interrupt or termination signal ended a job before it had a result to write; what
-    /// it says is what was kept (exit [`crate::cli::EXIT_INTERRUPTED`]).
+    /// it says is what was kept (exit `crate::cli::EXIT_INTERRUPTED`).
     #[error("interrupted: {kept}")]
     Interrupted {
         /// What was finished and kept, and what was not written.
@@ -67,7 +67,11 @@ impl Error {
     }
 
     /// A value in `path` at `field` that parses but is out of range or inconsistent.
-    pub fn invalid(path: impl Into<PathBuf>, field: impl Into<String>, message: impl Into<String>) -> Self {
+    pub(crate) fn invalid(
+        path: impl Into<PathBuf>,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> Self {
         Error::Invalid {
             path: path.into(),
             field: field.into(),
@@ -77,7 +81,7 @@ impl Error {
 }
 
 /// 1-based line and column of a byte offset, as editors count them (columns in characters).
-pub fn line_column(text: &str, byte_offset: usize) -> (usize, usize) {
+pub(crate) fn line_column(text: &str, byte_offset: usize) -> (usize, usize) {
     let offset = byte_offset.min(text.len());
     let before = &text[..offset];
     let line = before.matches('\n').count() + 1;
@@ -111,7 +115,7 @@ pub fn open_regular(path: &std::path::Path) -> Result<std::fs::File> {
 
 /// The bytes of a regular file of at most `limit` bytes; a larger one is refused as `field`:
 /// "is larger than N bytes, the limit for `kind`".
-pub fn read_capped(path: &std::path::Path, limit: u64, field: &str, kind: &str) -> Result<Vec<u8>> {
+pub(crate) fn read_capped(path: &std::path::Path, limit: u64, field: &str, kind: &str) -> Result<Vec<u8>> {
     use std::io::Read;
     let file = open_regular(path)?;
     let mut bytes = Vec::new();
@@ -130,12 +134,12 @@ pub fn read_capped(path: &std::path::Path, limit: u64, field: &str, kind: &str) 
 
 /// Largest text input (rule base, scenario, config, points file, report): a thousand times
 /// any real one, and far below the memory budget.
-pub const MAX_TEXT_BYTES: u64 = 16 << 20;
+pub(crate) const MAX_TEXT_BYTES: u64 = 16 << 20;
 
 /// Reads a whole text file: a regular file (a device or FIFO such as `/dev/zero` would be
 /// read forever) of at most [`MAX_TEXT_BYTES`], in UTF-8; each refusal names the file, and
 /// invalid UTF-8 its line and column.
-pub fn read_text(path: &std::path::Path) -> Result<String> {
+pub(crate) fn read_text(path: &std::path::Path) -> Result<String> {
     let bytes = read_capped(path, MAX_TEXT_BYTES, "file", "a text input")?;
     String::from_utf8(bytes).map_err(|e| {
         let valid = e.utf8_error().valid_up_to();
@@ -155,7 +159,7 @@ pub fn read_text(path: &std::path::Path) -> Result<String> {
 /// field, so the message leads to the line that pointed there
 /// (`s.toml:23:9: precompensator.rules: rule base /dev/zero is not a regular file …`). What is wrong
 /// inside a file that was read (its UTF-8) is that file's, with its own line.
-pub fn read_referenced(
+pub(crate) fn read_referenced(
     path: &std::path::Path,
     referrer: &std::path::Path,
     field: &str,
@@ -178,10 +182,10 @@ pub fn read_referenced(
 /// recording's metadata. The TOML parser builds a document tree first, at up to ~90 bytes per
 /// byte of input (11 MB of one-key tables took 1 GB), so the text cap is what keeps a parse
 /// under the 100 MB budget; the default scenario is 2 KB.
-pub const MAX_TOML_BYTES: usize = 256 << 10;
+pub(crate) const MAX_TOML_BYTES: usize = 256 << 10;
 
 /// Refuses `text` longer than `limit`, naming `path` and what kind of input it is.
-pub fn check_length(text: &str, limit: usize, path: &std::path::Path, kind: &str) -> Result<()> {
+pub(crate) fn check_length(text: &str, limit: usize, path: &std::path::Path, kind: &str) -> Result<()> {
     if text.len() > limit {
         return Err(Error::invalid(
             path,
@@ -194,7 +198,7 @@ pub fn check_length(text: &str, limit: usize, path: &std::path::Path, kind: &str
 
 /// Reads a JSON file (a regression report, a sweep summary) into `T`; errors name the file,
 /// line and column.
-pub fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T> {
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Result<T> {
     let text = read_text(path)?;
     serde_json::from_str(&text).map_err(|e| Error::Parse {
         path: path.to_path_buf(),
@@ -205,7 +209,7 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> Resu
 }
 
 /// Parses TOML into `T`; syntax errors and unknown keys name the line and column.
-pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, path: &std::path::Path) -> Result<T> {
+pub(crate) fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, path: &std::path::Path) -> Result<T> {
     check_length(text, MAX_TOML_BYTES, path, "a TOML input")?;
     toml::from_str::<T>(text).map_err(|e| {
         let (line, column) = e.span().map_or((1, 1), |s| line_column(text, s.start));

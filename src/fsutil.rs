@@ -14,8 +14,8 @@ use crate::error::{Error, Result};
 static NEXT_TEMP: AtomicU64 = AtomicU64::new(0);
 
 /// One output file being written. Write to [`Output::path`] (or the file
-/// [`Output::create`] opens), then [`Output::commit`]. Dropped uncommitted, the temporary file
-/// is removed unless it was marked [`Output::keep_partial`].
+/// [`Output::create`] opens), then `Output::commit`. Dropped uncommitted, the temporary file
+/// is removed unless it was marked `Output::keep_partial`.
 #[derive(Debug)]
 pub struct Output {
     target: PathBuf,
@@ -52,7 +52,7 @@ impl Output {
 
     /// Keeps the temporary file when writing fails: a recording's closed chunks are worth
     /// verifying.
-    pub fn keep_partial(mut self) -> Self {
+    pub(crate) fn keep_partial(mut self) -> Self {
         self.keep_partial = true;
         self
     }
@@ -84,7 +84,7 @@ impl Output {
 
     /// Moves the complete file into place. Without `force` an output that appeared meanwhile
     /// is not replaced: the error names the temporary file, which is kept.
-    pub fn commit(mut self) -> Result<PathBuf> {
+    pub(crate) fn commit(mut self) -> Result<PathBuf> {
         self.settled = true;
         if self.path == self.target {
             return Ok(self.target.clone());
@@ -157,7 +157,7 @@ pub fn write_output(target: &Path, force: bool, flag: &str, bytes: &[u8]) -> Res
 
 /// Whether `name` may become a file name by itself: `[A-Za-z0-9._-]`, not empty, `.` or
 /// `..` — so a scenario's name cannot write outside the working directory.
-pub fn is_plain_name(name: &str) -> bool {
+pub(crate) fn is_plain_name(name: &str) -> bool {
     !name.is_empty()
         && name != "."
         && name != ".."
@@ -168,7 +168,7 @@ pub fn is_plain_name(name: &str) -> bool {
 
 /// Whether two output paths name the same file, before either exists: compared as absolute
 /// paths with `.` and `..` resolved, and through the file system when both exist.
-pub fn same_file(a: &Path, b: &Path) -> bool {
+pub(crate) fn same_file(a: &Path, b: &Path) -> bool {
     if let (Ok(x), Ok(y)) = (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
         return x == y;
     }

@@ -28,13 +28,13 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 
 #[inline]
 /// arccos, by libm.
-pub fn acos(x: f64) -> f64 {
+pub(crate) fn acos(x: f64) -> f64 {
     libm::acos(x)
 }
 
 #[inline]
 /// atan2(y, x), by libm.
-pub fn atan2(y: f64, x: f64) -> f64 {
+pub(crate) fn atan2(y: f64, x: f64) -> f64 {
     libm::atan2(y, x)
 }
 
@@ -70,7 +70,7 @@ pub fn hypot(x: f64, y: f64) -> f64 {
 
 /// Base-10 logarithm, by libm (axis ticks and log-scaled figures: their pixels are outputs too).
 #[inline]
-pub fn log10(x: f64) -> f64 {
+pub(crate) fn log10(x: f64) -> f64 {
     libm::log10(x)
 }
 
@@ -145,19 +145,19 @@ pub fn wrap_angle_rad(angle_rad: f64) -> f64 {
 
 /// The angle `angle_rad` + 2πk nearest `near_rad`: the same direction, on `near_rad`'s turn.
 #[inline]
-pub fn on_turn_of_rad(angle_rad: f64, near_rad: f64) -> f64 {
+pub(crate) fn on_turn_of_rad(angle_rad: f64, near_rad: f64) -> f64 {
     near_rad + wrap_angle_rad(angle_rad - near_rad)
 }
 
 #[inline]
 /// Degrees from radians.
-pub fn deg_from_rad(angle_rad: f64) -> f64 {
+pub(crate) fn deg_from_rad(angle_rad: f64) -> f64 {
     angle_rad * (180.0 / PI)
 }
 
 #[inline]
 /// Radians from degrees.
-pub fn rad_from_deg(angle_deg: f64) -> f64 {
+pub(crate) fn rad_from_deg(angle_deg: f64) -> f64 {
     angle_deg * (PI / 180.0)
 }
 

@@ -22,14 +22,14 @@ fn stats_line(f: &mut fmt::Formatter<'_>, label: &str, e: &ErrorStats) -> fmt::R
 }
 
 /// A run summary under its scenario's name, as `mm-record` prints it.
-pub struct SummaryText<'a> {
+pub(crate) struct SummaryText<'a> {
     /// The scenario's name.
     pub name: &'a str,
     /// The run.
     pub summary: &'a RunSummary,
 }
 
-/// The summary as text: [`SummaryText`]'s `Display`.
+/// The summary as text: `SummaryText`'s `Display`.
 pub fn summary_text(name: &str, r: &RunSummary) -> String {
     SummaryText { name, summary: r }.to_string()
 }

@@ -133,7 +133,7 @@ impl TaskKind {
 }
 
 /// The `[task]` table: X_E(t) as the file writes it. Every kind's keys are optional here so
-/// that a key of another kind can be named with its line ([`validate`]); the trajectory
+/// that a key of another kind can be named with its line (`validate`); the trajectory
 /// itself is [`crate::model::Trajectory`], built from a validated table. A table without
 /// `kind` is the §7 line and serialises exactly as it always has (recordings keep their bytes).
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -181,11 +181,11 @@ pub struct Task {
 }
 
 /// The §7 task's P1.
-pub const DEFAULT_START_M: [f64; 3] = [1.0, 1.0, 0.2];
+pub(crate) const DEFAULT_START_M: [f64; 3] = [1.0, 1.0, 0.2];
 /// The §7 task's P2.
-pub const DEFAULT_GOAL_M: [f64; 3] = [5.0, 5.0, 0.5];
+pub(crate) const DEFAULT_GOAL_M: [f64; 3] = [5.0, 5.0, 0.5];
 /// The §7 task's duration.
-pub const DEFAULT_MOVE_DURATION_S: f64 = 20.0;
+pub(crate) const DEFAULT_MOVE_DURATION_S: f64 = 20.0;
 
 /// Two tables are the same task when they are with every default written out: a line that
 /// names P1 is the line that leaves it to the default.
@@ -353,17 +353,17 @@ impl CoordinationMode {
     }
 
     /// The network runs (closed loop and kinematic coordination).
-    pub fn has_network(self) -> bool {
+    pub(crate) fn has_network(self) -> bool {
         matches!(self, CoordinationMode::ClosedLoop | CoordinationMode::Kinematic)
     }
 
     /// The joint controllers run on the arm's dynamics.
-    pub fn has_arm_control(self) -> bool {
+    pub(crate) fn has_arm_control(self) -> bool {
         self != CoordinationMode::Kinematic
     }
 
     /// The platform's fuzzy controller runs.
-    pub fn has_platform_control(self) -> bool {
+    pub(crate) fn has_platform_control(self) -> bool {
         matches!(
             self,
             CoordinationMode::ClosedLoop | CoordinationMode::PlatformOnly
@@ -493,13 +493,13 @@ impl RuleBase {
 
     /// Refuses a rule base the precompensator cannot run (inputs `e`, `de`; output `m`),
     /// the same way in every tool that takes one.
-    pub fn expect_precompensator(&self) -> Result<()> {
+    pub(crate) fn expect_precompensator(&self) -> Result<()> {
         self.expect_signature(&["e", "de"], &["m"], "precompensator")
     }
 
     /// Refuses a rule base the platform controller cannot run (inputs `rho`, `theta`;
     /// output `gamma`).
-    pub fn expect_platform(&self) -> Result<()> {
+    pub(crate) fn expect_platform(&self) -> Result<()> {
         self.expect_signature(&["rho", "theta"], &["gamma"], "platform")
     }
 
@@ -556,14 +556,14 @@ pub struct SampledPath {
 }
 
 /// The columns a sampled path's CSV must have (others are ignored).
-pub const SAMPLES_COLUMNS: [&str; 4] = ["t_s", "x_m", "y_m", "z_m"];
+pub(crate) const SAMPLES_COLUMNS: [&str; 4] = ["t_s", "x_m", "y_m", "z_m"];
 
 /// Fewest rows of a sampled path: a cubic needs four points to be more than a parabola.
-pub const MIN_SAMPLES: usize = 4;
+pub(crate) const MIN_SAMPLES: usize = 4;
 
 impl SampledPath {
     /// Parses CSV text with the header `t_s,x_m,y_m,z_m` (in any order, other columns
-    /// ignored): times strictly increasing, every number finite, at least [`MIN_SAMPLES`] rows.
+    /// ignored): times strictly increasing, every number finite, at least `MIN_SAMPLES` rows.
     /// Errors name `origin`, the line and the column.
     pub fn parse(text: String, origin: PathBuf) -> Result<Self> {
         let at = |line: usize, column: usize, message: String| Error::Parse {
@@ -698,7 +698,7 @@ pub struct RuleOverrides {
 
 impl LoadedScenario {
     /// `<name>.mcap` in the working directory, the output when none is named. Only a plain
-    /// name qualifies ([`crate::fsutil::is_plain_name`]): a name with a path in it would
+    /// name qualifies (`crate::fsutil::is_plain_name`): a name with a path in it would
     /// write elsewhere.
     pub fn default_output(&self) -> Result<PathBuf> {
         let name = &self.scenario.name;
@@ -733,7 +733,7 @@ impl LoadedScenario {
 
     /// [`LoadedScenario::load`] of a scenario file's text, read by the caller (which names
     /// the file that pointed to it when it cannot be read).
-    pub fn load_text(path: &Path, text: String, overrides: &RuleOverrides) -> Result<Self> {
+    pub(crate) fn load_text(path: &Path, text: String, overrides: &RuleOverrides) -> Result<Self> {
         let scenario = parse_scenario(&text, path)?;
         Self::from_scenario(scenario, path.to_path_buf(), path.parent(), overrides)
             .map_err(|e| at_line(e, path, &text))
@@ -801,7 +801,7 @@ impl LoadedScenario {
 
     /// A scenario with rule bases (and sampled path) already in hand (a recording's own):
     /// its paths are not read.
-    pub fn from_parts(
+    pub(crate) fn from_parts(
         scenario: Scenario,
         origin: PathBuf,
         precompensator_rules: RuleBase,
@@ -902,7 +902,11 @@ impl LoadedScenario {
 
 /// The trajectory a validated `[task]` table describes; a waypoint corner that cannot be
 /// rounded is the one error left to find here.
-pub fn build_trajectory(task: &Task, samples: Option<&SampledPath>, origin: &Path) -> Result<Trajectory> {
+pub(crate) fn build_trajectory(
+    task: &Task,
+    samples: Option<&SampledPath>,
+    origin: &Path,
+) -> Result<Trajectory> {
     use crate::model::trajectory as tr;
     Ok(match task.kind() {
         TaskKind::Line => Trajectory::Line(tr::Line {
@@ -962,7 +966,7 @@ pub fn parse_scenario(text: &str, path: &Path) -> Result<Scenario> {
 /// today's default: no posture preference (`network.posture_time_s` = 0), the `turn-and-drive`
 /// platform mapping, and a start heading along the task's line (issue 10 changed all three),
 /// and the chapter's multiplicative network form (`network.form`, issue 28).
-pub fn parse_recorded_scenario(text: &str, path: &Path) -> Result<Scenario> {
+pub(crate) fn parse_recorded_scenario(text: &str, path: &Path) -> Result<Scenario> {
     // Errors are reported against the text as written.
     let scenario = parse_scenario(text, path)?;
     let Ok(mut table) = text.parse::<toml::Table>() else {
@@ -1095,10 +1099,10 @@ fn validate(s: &Scenario, origin: &Path) -> Result<()> {
 }
 
 /// Shortest arm period a scenario may ask for.
-pub const MIN_ARM_PERIOD_NANOS: u64 = 10_000;
+pub(crate) const MIN_ARM_PERIOD_NANOS: u64 = 10_000;
 
 /// Most arm steps one run may take: about 15 s of simulation on one core and a 6 GB recording.
-pub const MAX_ARM_STEPS: f64 = 1e7;
+pub(crate) const MAX_ARM_STEPS: f64 = 1e7;
 
 /// Periods, duration and epoch.
 fn validate_timing(c: &Checker, s: &Scenario) -> Result<()> {
@@ -1496,7 +1500,7 @@ fn check_feasible(loaded: &LoadedScenario) -> Result<()> {
 
 /// A validation error of the file `path` (text `text`) with the line of its field, so that a
 /// refusal reads `file:line:column: field: why`; other errors as they are.
-pub fn at_line(e: Error, path: &Path, text: &str) -> Error {
+pub(crate) fn at_line(e: Error, path: &Path, text: &str) -> Error {
     match e {
         Error::Invalid {
             path: p,
@@ -1522,7 +1526,7 @@ pub fn at_line(e: Error, path: &Path, text: &str) -> Error {
 /// Where a dotted field (`task.points_m[2]`, `network.form`) is written in a TOML text:
 /// 1-based line and column of its key, or of its section when the key is not written there
 /// (a default the validation refused). `None` when neither is in the text.
-pub fn locate_field(text: &str, field: &str) -> Option<(usize, usize)> {
+pub(crate) fn locate_field(text: &str, field: &str) -> Option<(usize, usize)> {
     let doc = toml_edit::ImDocument::parse(text).ok()?;
     let path: Vec<&str> = field.split('.').collect();
     let mut table: &dyn toml_edit::TableLike = doc.as_table();

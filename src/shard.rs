@@ -29,7 +29,7 @@ const ENVIRONMENT: &str = "<environment>";
 
 /// The Kubernetes completion index's companion: the shard count, which the Job knows as
 /// `completions` but does not export.
-pub const SHARD_COUNT_VARIABLE: &str = "MM_SHARD_COUNT";
+pub(crate) const SHARD_COUNT_VARIABLE: &str = "MM_SHARD_COUNT";
 
 impl Shard {
     /// Parses `I/N` with 0 ≤ I < N (0-based, as a Kubernetes Indexed Job's completion index
@@ -175,7 +175,7 @@ pub fn missing<T: std::fmt::Display>(noun: &str, items: &[T]) -> String {
 }
 
 /// Lists, "1, 5, 9" or "1, 5, 9, … (40 in all)".
-pub fn list_indices<T: std::fmt::Display>(indices: &[T]) -> String {
+pub(crate) fn list_indices<T: std::fmt::Display>(indices: &[T]) -> String {
     const SHOWN: usize = 12;
     let shown: Vec<String> = indices.iter().take(SHOWN).map(T::to_string).collect();
     if indices.len() > SHOWN {
@@ -319,7 +319,7 @@ pub struct Provenance {
 
 impl Provenance {
     /// This build's, with no inputs yet.
-    pub fn of_this_build() -> Self {
+    pub(crate) fn of_this_build() -> Self {
         Provenance {
             program: crate::format::program_version(),
             format_version: crate::format::FORMAT_VERSION,
@@ -335,7 +335,7 @@ impl Provenance {
 
     /// `Ok` when `other` (read from `other_path`) has the same provenance; otherwise the first
     /// field that differs, with both values.
-    pub fn check_same(
+    pub(crate) fn check_same(
         &self,
         first_path: &std::path::Path,
         other: &Provenance,

@@ -72,7 +72,7 @@ pub struct JointStep {
 /// e' = θc − θ and ė = θ̇d − θ̇.
 /// With `firing`, the precompensator's rule firing strengths land there from the same
 /// evaluation ([`Precompensator::step_with_firing`]).
-pub fn control_joint(
+pub(crate) fn control_joint(
     precompensator: &mut Precompensator,
     pid: &mut Pid,
     joint: usize,
@@ -201,7 +201,7 @@ impl ErrorStats {
     }
 
     /// RMS error per world axis.
-    pub fn rms_axis_m(&self) -> [f64; 3] {
+    pub(crate) fn rms_axis_m(&self) -> [f64; 3] {
         let n = self.samples.max(1) as f64;
         self.sum_sq_axis_m2.map(|s| (s / n).sqrt())
     }
@@ -461,7 +461,7 @@ pub struct Simulation {
 }
 
 /// Arm steps in a run of the scenario's duration.
-pub fn total_ticks(t: &crate::scenario::Timing) -> u64 {
+pub(crate) fn total_ticks(t: &crate::scenario::Timing) -> u64 {
     (t.duration_s * 1e9 / t.arm_period_nanos as f64).round() as u64
 }
 
@@ -571,7 +571,7 @@ impl Simulation {
     }
 
     /// Arm ticks in the whole run.
-    pub fn total_ticks(&self) -> u64 {
+    pub(crate) fn total_ticks(&self) -> u64 {
         total_ticks(&self.scenario.timing)
     }
 

@@ -15,7 +15,7 @@ const HEADER: &str = "time_s,desired_x_m,desired_y_m,desired_z_m,x_m,y_m,z_m,err
      theta1_rad,theta2_rad,theta3_rad,phi_rad,b_x_m,b_y_m,torque1_nm,torque2_nm,torque3_nm\n";
 
 /// `time_series.csv`, written row by row as the samples go by.
-pub struct TimeSeriesCsv {
+pub(crate) struct TimeSeriesCsv {
     path: PathBuf,
     out: BufWriter<File>,
     output: crate::fsutil::Output,
@@ -82,7 +82,7 @@ pub fn write(r: &Recording, m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
 }
 
 /// Writes one `rules_<rule base>.csv` per rule base with firing counts.
-pub fn write_firings(m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn write_firings(m: &Metrics, dir: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut written = Vec::new();
     for (name, f) in [

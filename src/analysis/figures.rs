@@ -1,11 +1,11 @@
 //! The figures' data, decimated while the samples go by, so drawing a recording of any length
 //! takes the same memory:
 //!
-//! * time plots keep, per bin of [`TIME_BINS`] across the run, the first, lowest, highest and
+//! * time plots keep, per bin of `TIME_BINS` across the run, the first, lowest, highest and
 //!   last point (M4 aggregation): at two bins per pixel column the drawn line is the one all
 //!   points would draw, extremes included;
 //! * paths (Figures 15, 20, 21) keep every `stride`-th sample, the stride doubling whenever
-//!   [`PATH_POINTS`] would be exceeded, plus the last sample; their axes come from the exact
+//!   `PATH_POINTS` would be exceeded, plus the last sample; their axes come from the exact
 //!   bounds of every sample;
 //! * Figure 21's robot is drawn at the six samples `k (N − 1) / 5`, captured as they pass.
 
@@ -13,9 +13,9 @@ use super::series::{Extent, Sample};
 use crate::math::Bounded;
 
 /// Bins across a time plot: two per pixel column of the 1000-pixel-wide figures.
-pub const TIME_BINS: u64 = 2000;
+pub(crate) const TIME_BINS: u64 = 2000;
 /// The most path points kept before the stride doubles.
-pub const PATH_POINTS: usize = 8192;
+pub(crate) const PATH_POINTS: usize = 8192;
 
 /// One bin's first, lowest, highest and last point, as (sample, value).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,7 +90,7 @@ impl TimeSeries {
     }
 }
 
-/// Every `stride`-th sample of a path, and its last, within [`PATH_POINTS`].
+/// Every `stride`-th sample of a path, and its last, within `PATH_POINTS`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Thinned {
     stride: u64,

@@ -160,7 +160,7 @@ impl Recording {
     }
 
     /// B, the platform's control point, per plant sample.
-    pub fn platform_b_m(&self) -> Vec<[f64; 2]> {
+    pub(crate) fn platform_b_m(&self) -> Vec<[f64; 2]> {
         let params = &self.loaded.scenario.platform;
         self.platform.iter().map(|p| series::b_of(params, *p)).collect()
     }

@@ -62,7 +62,7 @@ pub(crate) fn b_of(params: &PlatformParams, p: [f64; 3]) -> [f64; 2] {
 
 impl Recording {
     /// How many samples [`Recording::for_each_sample`] hands over.
-    pub fn extent(&self) -> Extent {
+    pub(crate) fn extent(&self) -> Extent {
         Extent {
             samples: self.tool_m.len() as u64,
             desired_entries: self.desired_tool_m.len() as u64,
@@ -70,7 +70,7 @@ impl Recording {
     }
 
     /// Hands every plant sample over in order.
-    pub fn for_each_sample(&self, each: &mut dyn FnMut(&Sample) -> Result<()>) -> Result<()> {
+    pub(crate) fn for_each_sample(&self, each: &mut dyn FnMut(&Sample) -> Result<()>) -> Result<()> {
         let params = &self.loaded.scenario.platform;
         for (n, tool) in self.tool_m.iter().enumerate() {
             let platform = self.platform.get(n).copied();
@@ -141,7 +141,7 @@ impl Joiner<'_> {
 /// Hands every plant sample of a file over in order, in one pass over its messages. `extent`
 /// is the file's own (from a pass before, e.g. the metrics'): with it, a sample waits only
 /// for a desired entry that will come.
-pub fn stream_samples<R: Read>(
+pub(crate) fn stream_samples<R: Read>(
     reader: R,
     path: &Path,
     loaded: &crate::scenario::LoadedScenario,

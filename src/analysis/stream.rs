@@ -445,7 +445,7 @@ struct ArmStep {
     saturated: [bool; 3],
 }
 
-/// [`Sums`] fed by a running simulation: the metrics of a run without its recording, equal
+/// `Sums` fed by a running simulation: the metrics of a run without its recording, equal
 /// bit for bit to what [`metrics_of_bytes`] computes from the recording of the same run
 /// (`tests/analyze.rs`). `mm-sweep --no-record` runs this way and encodes nothing.
 pub struct MetricsObserver<'a> {

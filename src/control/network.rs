@@ -86,7 +86,7 @@ impl NetworkForm {
     }
 
     /// ∂u_i/∂w_i: q_i in the chapter's form, the unit s_i in the invariant one.
-    pub fn sensitivity(self, q: &NetworkQ) -> NetworkQ {
+    pub(crate) fn sensitivity(self, q: &NetworkQ) -> NetworkQ {
         match self {
             NetworkForm::Chapter => *q,
             NetworkForm::Invariant => Self::INVARIANT_UNIT,
@@ -152,7 +152,7 @@ impl Default for NetworkConfig {
 /// The network's input vector q of §5: [θ, θ2, θ3, x_B, y_B] with θ = θ1 + φ.
 pub type NetworkQ = [f64; 5];
 /// W = [w11, w22, w33, b1, b2].
-pub type NetworkWeights = [f64; 5];
+pub(crate) type NetworkWeights = [f64; 5];
 
 /// Every node of the graph, kept so that back-propagation can reuse them.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -121,7 +121,7 @@ impl Precompensator {
     /// strengths of its (e, Δe), the numbers [`Precompensator::firing`] gives, from the step's
     /// own evaluation: an observer that counts firings needs no second one (a disabled
     /// precompensator evaluates for them all the same, and still corrects nothing).
-    pub fn step_with_firing(
+    pub(crate) fn step_with_firing(
         &mut self,
         input: &PrecompensatorInput,
         firing: Option<&mut [f64]>,

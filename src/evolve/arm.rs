@@ -20,7 +20,7 @@ use crate::scenario::{CoordinationMode, LoadedScenario, Scenario};
 use crate::sim::{control_joint, holding_pids, initial_state, Observer, PlantSample, Simulation};
 
 /// Φ_F of a rule base whose run blew up (non-finite state): worse than any real one.
-pub const DIVERGED_COST: f64 = 1e6;
+pub(crate) const DIVERGED_COST: f64 = 1e6;
 
 /// A joint reference sampled at every arm tick: position and rate.
 #[derive(Debug, Clone)]

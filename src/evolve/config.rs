@@ -431,11 +431,11 @@ impl EvolveConfig {
 }
 
 /// Largest population, μ or λ.
-pub const MAX_POPULATION: usize = 10_000;
+pub(crate) const MAX_POPULATION: usize = 10_000;
 /// Most generations.
-pub const MAX_GENERATIONS: usize = 100_000;
+pub(crate) const MAX_GENERATIONS: usize = 100_000;
 /// Longest simulated test case, in seconds.
-pub const MAX_TEST_SECONDS: f64 = 3600.0;
+pub(crate) const MAX_TEST_SECONDS: f64 = 3600.0;
 
 /// The range checks of [`EvolveConfig::validate`], each an error naming the field.
 struct Check<'a> {

@@ -22,7 +22,7 @@ use crate::fuzzy::{Defuzzification, Engine, FunctionBlock, Membership, Term};
 use crate::scenario::LoadedScenario;
 
 /// Steering range of γ, eq. (32).
-pub const CONSEQUENT_RANGE_DEG: (f64, f64) = (-90.0, 90.0);
+pub(crate) const CONSEQUENT_RANGE_DEG: (f64, f64) = (-90.0, 90.0);
 
 #[derive(Debug, Clone, PartialEq)]
 /// An EP individual: L consequents and their L standard deviations.

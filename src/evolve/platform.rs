@@ -88,7 +88,7 @@ impl PlatformFitness {
     }
 
     /// Runs per evaluation.
-    pub fn run_count(&self) -> usize {
+    pub(crate) fn run_count(&self) -> usize {
         self.runs.len() + self.config.tracks.len() + usize::from(self.config.scenario_duration_s > 0.0)
     }
 
@@ -114,7 +114,7 @@ impl PlatformFitness {
 
     /// RMS end-effector error of the scenario's closed-loop run with this rule base, if the
     /// test set has it.
-    pub fn scenario_error_m(&self, engine: &Engine) -> Option<f64> {
+    pub(crate) fn scenario_error_m(&self, engine: &Engine) -> Option<f64> {
         if self.config.scenario_duration_s <= 0.0 {
             return None;
         }

@@ -53,7 +53,7 @@ impl Stream {
     }
 
     /// Standard normal by Box–Muller (one variate per pair of words: no cached state).
-    pub fn normal(&mut self) -> f64 {
+    pub(crate) fn normal(&mut self) -> f64 {
         let u1 = 1.0 - self.unit(); // (0, 1]: ln is finite
         let u2 = self.unit();
         crate::math::sqrt(-2.0 * crate::math::ln(u1)) * crate::math::cos(std::f64::consts::TAU * u2)

@@ -24,7 +24,7 @@ const GENERATION_NANOS: u64 = 1_000_000_000;
 /// What the file says about the run, besides its generations. The thread count is not in it:
 /// it does not change the result, and the file must not change with it either.
 #[derive(Debug, Clone)]
-pub struct EvolutionHeader<'a> {
+pub(crate) struct EvolutionHeader<'a> {
     /// "ga" or "ep".
     pub algorithm: &'static str,
     /// The run's seed.
@@ -40,7 +40,7 @@ pub struct EvolutionHeader<'a> {
 }
 
 /// A generation as the file and the live view carry it, with its log_time.
-pub fn generation_message(
+pub(crate) fn generation_message(
     algorithm: &str,
     epoch_nanos: u64,
     g: &Generation,
@@ -60,7 +60,7 @@ pub fn generation_message(
 }
 
 /// The live view's one channel: the file's, under the id it has there.
-pub fn live_channel() -> crate::record::live::ChannelInfo {
+pub(crate) fn live_channel() -> crate::record::live::ChannelInfo {
     crate::record::live::ChannelInfo {
         id: LIVE_CHANNEL_ID,
         topic: GENERATION.into(),
@@ -71,10 +71,10 @@ pub fn live_channel() -> crate::record::live::ChannelInfo {
 }
 
 /// The id [`live_channel`] has (any id works for one channel).
-pub const LIVE_CHANNEL_ID: u16 = 1;
+pub(crate) const LIVE_CHANNEL_ID: u16 = 1;
 
 /// Writes an evolution run's MCAP file, one generation at a time.
-pub struct EvolutionRecorder<W: Write + Seek> {
+pub(crate) struct EvolutionRecorder<W: Write + Seek> {
     path: PathBuf,
     writer: mcap::Writer<W>,
     channel: u16,

@@ -136,7 +136,7 @@ impl SweepTestSet {
 
     /// Run `index`'s error with `engine` in place [m]; NaN when it diverged. One work item of
     /// an evolution's generation ([`super::evaluate`]).
-    pub fn run_error_m(&self, engine: &Engine, index: usize) -> f64 {
+    pub(crate) fn run_error_m(&self, engine: &Engine, index: usize) -> f64 {
         let mut loaded = self.runs[index].clone();
         match self.slot {
             RuleSlot::Precompensator => loaded.precompensator_rules.engine = engine.clone(),
@@ -151,12 +151,12 @@ impl SweepTestSet {
     }
 
     /// The aggregate error [m]; NaN when any run diverged.
-    pub fn aggregate_m(&self, engine: &Engine) -> f64 {
+    pub(crate) fn aggregate_m(&self, engine: &Engine) -> f64 {
         self.aggregate_of(&self.errors_m(engine))
     }
 
     /// The aggregate of the runs' errors, in run order [m]; NaN when any run diverged.
-    pub fn aggregate_of(&self, errors_m: &[f64]) -> f64 {
+    pub(crate) fn aggregate_of(&self, errors_m: &[f64]) -> f64 {
         if errors_m.iter().any(|e| !e.is_finite()) {
             return f64::NAN;
         }
@@ -172,7 +172,7 @@ impl SweepTestSet {
     }
 
     /// The cost of an aggregate error already computed.
-    pub fn cost_of(&self, aggregate_m: f64) -> f64 {
+    pub(crate) fn cost_of(&self, aggregate_m: f64) -> f64 {
         self.config.weight_per_mm * aggregate_m * 1e3
     }
 }

@@ -1,15 +1,15 @@
 //! The step-major layout of the arm-rate blocks (`schemas/mm/v1/recording.proto`): a block
 //! message carries `steps` consecutive steps from `first_step`; per-joint arrays hold
-//! [`JOINTS`] values per step, step-major (entry `k * JOINTS + j` is joint j at step
+//! `JOINTS` values per step, step-major (entry `k * JOINTS + j` is joint j at step
 //! `first_step + k`), per-step arrays one value per step. Every reader and writer indexes
 //! blocks through here, so the layout is written down once.
 
 /// Joints per step in a per-joint array.
-pub const JOINTS: usize = 3;
+pub(crate) const JOINTS: usize = 3;
 
 /// A block array ended before its declared step count: the file is malformed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ShortBlock;
+pub(crate) struct ShortBlock;
 
 impl std::fmt::Display for ShortBlock {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -23,7 +23,7 @@ impl std::error::Error for ShortBlock {}
 /// decoding a block as this skips its arrays, for a reader that needs only where the block
 /// lies (the verifier learns where a run ended from its plant blocks this way).
 #[derive(Clone, Copy, PartialEq, Eq, prost::Message)]
-pub struct BlockSpan {
+pub(crate) struct BlockSpan {
     /// The block's first step.
     #[prost(uint64, tag = "1")]
     pub first_step: u64,
@@ -58,17 +58,17 @@ pub const fn index(k: usize, joint: usize) -> usize {
 }
 
 /// Block step and joint of entry `i` of a per-joint array (the inverse of [`index`]).
-pub const fn step_and_joint(i: usize) -> (usize, usize) {
+pub(crate) const fn step_and_joint(i: usize) -> (usize, usize) {
     (i / JOINTS, i % JOINTS)
 }
 
 /// Joint `joint` at block step `k`.
-pub fn joint_at<T: Copy>(values: &[T], k: usize, joint: usize) -> Result<T, ShortBlock> {
+pub(crate) fn joint_at<T: Copy>(values: &[T], k: usize, joint: usize) -> Result<T, ShortBlock> {
     values.get(index(k, joint)).copied().ok_or(ShortBlock)
 }
 
 /// All joints at block step `k`.
-pub fn joints_at<T: Copy>(values: &[T], k: usize) -> Result<[T; JOINTS], ShortBlock> {
+pub(crate) fn joints_at<T: Copy>(values: &[T], k: usize) -> Result<[T; JOINTS], ShortBlock> {
     values
         .get(index(k, 0)..index(k + 1, 0))
         .map(|s| std::array::from_fn(|j| s[j]))
@@ -76,7 +76,7 @@ pub fn joints_at<T: Copy>(values: &[T], k: usize) -> Result<[T; JOINTS], ShortBl
 }
 
 /// The value of a per-step array at block step `k`.
-pub fn step_at<T: Copy>(values: &[T], k: usize) -> Result<T, ShortBlock> {
+pub(crate) fn step_at<T: Copy>(values: &[T], k: usize) -> Result<T, ShortBlock> {
     values.get(k).copied().ok_or(ShortBlock)
 }
 

@@ -17,7 +17,7 @@ use crate::wire;
 
 /// A wire message whose arrays have the wrong lengths for its model type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Malformed;
+pub(crate) struct Malformed;
 
 fn array<const N: usize>(v: &[f64]) -> Result<[f64; N], Malformed> {
     v.try_into().map_err(|_| Malformed)
@@ -27,7 +27,7 @@ fn array<const N: usize>(v: &[f64]) -> Result<[f64; N], Malformed> {
 
 /// `/run`: what the run is, written before its first step. `steps_per_message` is the arm
 /// blocks' length.
-pub fn run_header_to_wire(s: &crate::scenario::Scenario, steps_per_message: u32) -> wire::RunHeader {
+pub(crate) fn run_header_to_wire(s: &crate::scenario::Scenario, steps_per_message: u32) -> wire::RunHeader {
     wire::RunHeader {
         format_version: super::FORMAT_VERSION,
         program_version: super::program_version(),
@@ -45,7 +45,7 @@ pub fn run_header_to_wire(s: &crate::scenario::Scenario, steps_per_message: u32)
 /// The reader's half of [`run_header_to_wire`]: a header of a newer schema revision than this
 /// program's is refused (the message says why); the rest a reader takes from the embedded
 /// scenario, which the header repeats for people and other tools.
-pub fn run_header_from_wire(w: &wire::RunHeader) -> Result<u32, String> {
+pub(crate) fn run_header_from_wire(w: &wire::RunHeader) -> Result<u32, String> {
     if w.format_version > super::FORMAT_VERSION {
         return Err(format!(
             "schema version {} is newer than this program's {}",
@@ -59,7 +59,7 @@ pub fn run_header_from_wire(w: &wire::RunHeader) -> Result<u32, String> {
 // ---- the network (coordinator rate) ----
 
 /// `/coordinator/nln/input` at arm step `step`.
-pub fn network_input_to_wire(step: u64, i: &NetworkInput) -> wire::NetworkInput {
+pub(crate) fn network_input_to_wire(step: u64, i: &NetworkInput) -> wire::NetworkInput {
     wire::NetworkInput {
         step,
         q: i.q.to_vec(),
@@ -70,7 +70,7 @@ pub fn network_input_to_wire(step: u64, i: &NetworkInput) -> wire::NetworkInput 
 }
 
 /// The inverse of [`network_input_to_wire`] (the step is the message's own).
-pub fn network_input_from_wire(w: &wire::NetworkInput) -> Result<NetworkInput, Malformed> {
+pub(crate) fn network_input_from_wire(w: &wire::NetworkInput) -> Result<NetworkInput, Malformed> {
     Ok(NetworkInput {
         q: array(&w.q)?,
         heading_rad: w.heading_rad,
@@ -85,7 +85,7 @@ pub fn network_input_from_wire(w: &wire::NetworkInput) -> Result<NetworkInput, M
 }
 
 /// `/coordinator/nln/output` at arm step `step`.
-pub fn network_output_to_wire(step: u64, o: &NetworkOutput) -> wire::NetworkOutput {
+pub(crate) fn network_output_to_wire(step: u64, o: &NetworkOutput) -> wire::NetworkOutput {
     wire::NetworkOutput {
         step,
         weights: o.weights.to_vec(),
@@ -101,7 +101,7 @@ pub fn network_output_to_wire(step: u64, o: &NetworkOutput) -> wire::NetworkOutp
 }
 
 /// The inverse of [`network_output_to_wire`].
-pub fn network_output_from_wire(w: &wire::NetworkOutput) -> Result<NetworkOutput, Malformed> {
+pub(crate) fn network_output_from_wire(w: &wire::NetworkOutput) -> Result<NetworkOutput, Malformed> {
     Ok(NetworkOutput {
         weights: array(&w.weights)?,
         reference: reference_from_wire(w)?,
@@ -135,7 +135,7 @@ fn reference_from_wire(w: &wire::NetworkOutput) -> Result<CoordinatedReference, 
 // ---- the platform controller (coordinator rate) ----
 
 /// `/platform/flc/input` at arm step `step`.
-pub fn platform_input_to_wire(step: u64, i: &PlatformControlInput) -> wire::PlatformControlInput {
+pub(crate) fn platform_input_to_wire(step: u64, i: &PlatformControlInput) -> wire::PlatformControlInput {
     wire::PlatformControlInput {
         step,
         goal_x_m: i.goal_x_m,
@@ -147,7 +147,7 @@ pub fn platform_input_to_wire(step: u64, i: &PlatformControlInput) -> wire::Plat
 }
 
 /// The inverse of [`platform_input_to_wire`].
-pub fn platform_input_from_wire(w: &wire::PlatformControlInput) -> PlatformControlInput {
+pub(crate) fn platform_input_from_wire(w: &wire::PlatformControlInput) -> PlatformControlInput {
     PlatformControlInput {
         goal_x_m: w.goal_x_m,
         goal_y_m: w.goal_y_m,
@@ -158,7 +158,7 @@ pub fn platform_input_from_wire(w: &wire::PlatformControlInput) -> PlatformContr
 }
 
 /// `/platform/flc/output` at arm step `step`.
-pub fn platform_output_to_wire(step: u64, o: &PlatformControlOutput) -> wire::PlatformControlOutput {
+pub(crate) fn platform_output_to_wire(step: u64, o: &PlatformControlOutput) -> wire::PlatformControlOutput {
     wire::PlatformControlOutput {
         step,
         rho_m: o.rho_m,
@@ -172,7 +172,7 @@ pub fn platform_output_to_wire(step: u64, o: &PlatformControlOutput) -> wire::Pl
 }
 
 /// The inverse of [`platform_output_to_wire`].
-pub fn platform_output_from_wire(w: &wire::PlatformControlOutput) -> PlatformControlOutput {
+pub(crate) fn platform_output_from_wire(w: &wire::PlatformControlOutput) -> PlatformControlOutput {
     PlatformControlOutput {
         rho_m: w.rho_m,
         bearing_deg: w.bearing_deg,
@@ -189,7 +189,7 @@ pub fn platform_output_from_wire(w: &wire::PlatformControlOutput) -> PlatformCon
 // ---- the joint controllers (arm rate, blocks) ----
 
 /// Appends one joint's precompensator step to the open input and output blocks.
-pub fn push_precompensator(
+pub(crate) fn push_precompensator(
     input_block: &mut wire::PrecompensatorInput,
     output_block: &mut wire::PrecompensatorOutput,
     i: &PrecompensatorInput,
@@ -204,7 +204,7 @@ pub fn push_precompensator(
 }
 
 /// The inverse of [`push_precompensator`] for the input: joint `joint` at block step `k`.
-pub fn precompensator_input_at(
+pub(crate) fn precompensator_input_at(
     b: &wire::PrecompensatorInput,
     k: usize,
     joint: usize,
@@ -216,7 +216,7 @@ pub fn precompensator_input_at(
 }
 
 /// The inverse of [`push_precompensator`] for the output.
-pub fn precompensator_output_at(
+pub(crate) fn precompensator_output_at(
     b: &wire::PrecompensatorOutput,
     k: usize,
     joint: usize,
@@ -231,7 +231,7 @@ pub fn precompensator_output_at(
 
 /// Appends one joint's PID step to the open input and output blocks. `dt_s` is per block
 /// (the caller sets it when the block opens).
-pub fn push_pid(
+pub(crate) fn push_pid(
     input_block: &mut wire::PidInput,
     output_block: &mut wire::PidOutput,
     i: &PidInput,
@@ -245,7 +245,7 @@ pub fn push_pid(
 }
 
 /// The inverse of [`push_pid`] for the input.
-pub fn pid_input_at(b: &wire::PidInput, k: usize, joint: usize) -> Result<PidInput, ShortBlock> {
+pub(crate) fn pid_input_at(b: &wire::PidInput, k: usize, joint: usize) -> Result<PidInput, ShortBlock> {
     Ok(PidInput {
         error_rad: block::joint_at(&b.error_rad, k, joint)?,
         error_rate_rad_per_s: block::joint_at(&b.error_rate_rad_per_s, k, joint)?,
@@ -254,7 +254,7 @@ pub fn pid_input_at(b: &wire::PidInput, k: usize, joint: usize) -> Result<PidInp
 }
 
 /// The inverse of [`push_pid`] for the output.
-pub fn pid_output_at(b: &wire::PidOutput, k: usize, joint: usize) -> Result<PidOutput, ShortBlock> {
+pub(crate) fn pid_output_at(b: &wire::PidOutput, k: usize, joint: usize) -> Result<PidOutput, ShortBlock> {
     Ok(PidOutput {
         torque_nm: block::joint_at(&b.torque_nm, k, joint)?,
         unsaturated_torque_nm: block::joint_at(&b.unsaturated_torque_nm, k, joint)?,
@@ -267,7 +267,7 @@ pub fn pid_output_at(b: &wire::PidOutput, k: usize, joint: usize) -> Result<PidO
 /// One plant sample as `/plant/state` holds it (the desired tool position travels on
 /// `/reference`).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct PlantRow {
+pub(crate) struct PlantRow {
     /// Joint angles θ.
     pub q_rad: [f64; JOINTS],
     /// Joint rates θ̇.
@@ -302,7 +302,7 @@ impl From<&PlantSample> for PlantRow {
 }
 
 /// Appends one plant sample to the open `/plant/state` block.
-pub fn push_plant(b: &mut wire::PlantState, s: &PlantSample) {
+pub(crate) fn push_plant(b: &mut wire::PlantState, s: &PlantSample) {
     b.q_rad.extend_from_slice(s.arm.q_rad.as_slice());
     b.qd_rad_per_s.extend_from_slice(s.arm.qd_rad_per_s.as_slice());
     b.qdd_rad_per_s2.extend_from_slice(s.qdd_rad_per_s2.as_slice());
@@ -323,17 +323,17 @@ pub fn push_plant(b: &mut wire::PlantState, s: &PlantSample) {
 /// What the metrics read of a plant block, in order: each sample's tool position (world
 /// frame) and applied torques, and the platform poses [x_O, y_O, φ] as far as all three of
 /// their arrays reach (a block cut short keeps what it has).
-pub fn plant_tools_m(b: &wire::PlantState) -> impl Iterator<Item = [f64; 3]> + '_ {
+pub(crate) fn plant_tools_m(b: &wire::PlantState) -> impl Iterator<Item = [f64; 3]> + '_ {
     block::steps(&b.tool_m)
 }
 
 /// See [`plant_tools_m`].
-pub fn plant_torques_nm(b: &wire::PlantState) -> impl Iterator<Item = [f64; JOINTS]> + '_ {
+pub(crate) fn plant_torques_nm(b: &wire::PlantState) -> impl Iterator<Item = [f64; JOINTS]> + '_ {
     block::steps(&b.applied_torque_nm)
 }
 
 /// See [`plant_tools_m`].
-pub fn plant_platform_poses(b: &wire::PlantState) -> impl Iterator<Item = [f64; 3]> + '_ {
+pub(crate) fn plant_platform_poses(b: &wire::PlantState) -> impl Iterator<Item = [f64; 3]> + '_ {
     b.x_o_m
         .iter()
         .zip(&b.y_o_m)
@@ -343,18 +343,18 @@ pub fn plant_platform_poses(b: &wire::PlantState) -> impl Iterator<Item = [f64; 
 
 /// Appends a sample's desired tool position to the open `/reference` block (samples from 1
 /// on: sample 0, the initial state, has none).
-pub fn push_reference(b: &mut wire::Reference, s: &PlantSample) {
+pub(crate) fn push_reference(b: &mut wire::Reference, s: &PlantSample) {
     b.desired_tool_m
         .extend_from_slice(s.desired_tool_world_m.as_slice());
 }
 
 /// The inverse of [`push_reference`]: the block's desired tool positions, in order.
-pub fn reference_desired_m(b: &wire::Reference) -> impl Iterator<Item = [f64; 3]> + '_ {
+pub(crate) fn reference_desired_m(b: &wire::Reference) -> impl Iterator<Item = [f64; 3]> + '_ {
     block::steps(&b.desired_tool_m)
 }
 
 /// The inverse of [`push_plant`]: the sample at block step `k`.
-pub fn plant_at(b: &wire::PlantState, k: usize) -> Result<PlantRow, ShortBlock> {
+pub(crate) fn plant_at(b: &wire::PlantState, k: usize) -> Result<PlantRow, ShortBlock> {
     Ok(PlantRow {
         q_rad: block::joints_at(&b.q_rad, k)?,
         qd_rad_per_s: block::joints_at(&b.qd_rad_per_s, k)?,
@@ -379,7 +379,7 @@ pub fn plant_at(b: &wire::PlantState, k: usize) -> Result<PlantRow, ShortBlock> 
 // ---- snapshots ----
 
 /// A snapshot on the wire (`/snapshot`).
-pub fn snapshot_to_wire(s: &Snapshot) -> wire::Snapshot {
+pub(crate) fn snapshot_to_wire(s: &Snapshot) -> wire::Snapshot {
     let started = s.precompensator_previous_error_rad.iter().all(Option::is_some);
     wire::Snapshot {
         step: s.tick,
@@ -414,7 +414,7 @@ pub fn snapshot_to_wire(s: &Snapshot) -> wire::Snapshot {
 }
 
 /// The inverse of [`snapshot_to_wire`].
-pub fn snapshot_from_wire(w: &wire::Snapshot) -> Result<Snapshot, Malformed> {
+pub(crate) fn snapshot_from_wire(w: &wire::Snapshot) -> Result<Snapshot, Malformed> {
     let vec3 = |v: &[f64]| array::<3>(v).map(nalgebra::Vector3::from);
     let previous = if w.precompensator_started {
         array::<3>(&w.precompensator_previous_error_rad)?.map(Some)

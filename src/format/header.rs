@@ -1,7 +1,7 @@
 //! The header records every mm file starts with: metadata records, then attachments, written
-//! before any chunk (ARCHITECTURE.md, "The file"). Runs ([`Header::of_run`]) and evolutions
-//! ([`Header::of_evolution`]) build theirs here and write them with the one [`Header::write`];
-//! the run's are read back by [`read_run`], beside them, with the same keys.
+//! before any chunk (ARCHITECTURE.md, "The file"). Runs (`Header::of_run`) and evolutions
+//! (`Header::of_evolution`) build theirs here and write them with the one `Header::write`;
+//! the run's are read back by `read_run`, beside them, with the same keys.
 
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
@@ -17,42 +17,42 @@ pub mod keys {
     /// `mm.scenario`: the scenario's TOML with every default written out.
     pub const TOML: &str = "toml";
     /// `mm.scenario`: the file the scenario was loaded from.
-    pub const ORIGIN: &str = "origin";
+    pub(crate) const ORIGIN: &str = "origin";
     /// `mm.scenario`: a `samples` task's CSV text.
-    pub const SAMPLES: &str = "samples";
+    pub(crate) const SAMPLES: &str = "samples";
     /// `mm.scenario`: where the samples' CSV was read from.
-    pub const SAMPLES_ORIGIN: &str = "samples_origin";
+    pub(crate) const SAMPLES_ORIGIN: &str = "samples_origin";
     /// `mm.rules`: the precompensator's FCL.
-    pub const PRECOMPENSATOR: &str = "precompensator";
+    pub(crate) const PRECOMPENSATOR: &str = "precompensator";
     /// `mm.rules`: where the precompensator's FCL was read from.
-    pub const PRECOMPENSATOR_ORIGIN: &str = "precompensator_origin";
+    pub(crate) const PRECOMPENSATOR_ORIGIN: &str = "precompensator_origin";
     /// `mm.rules`: the platform controller's FCL.
     pub const PLATFORM: &str = "platform";
     /// `mm.rules`: where the platform controller's FCL was read from.
-    pub const PLATFORM_ORIGIN: &str = "platform_origin";
+    pub(crate) const PLATFORM_ORIGIN: &str = "platform_origin";
     /// `mm.build`: `mm <version>`.
-    pub const PROGRAM: &str = "program";
+    pub(crate) const PROGRAM: &str = "program";
     /// `mm.build` of a run: [`super::FORMAT_VERSION`] when it was written.
     pub const FORMAT_VERSION: &str = "format_version";
     /// `mm.evolution`: `ga` or `ep`.
-    pub const ALGORITHM: &str = "algorithm";
+    pub(crate) const ALGORITHM: &str = "algorithm";
     /// `mm.evolution`: the seed.
-    pub const SEED: &str = "seed";
+    pub(crate) const SEED: &str = "seed";
     /// `mm.evolution`: the evolution config's TOML.
-    pub const CONFIG: &str = "config";
+    pub(crate) const CONFIG: &str = "config";
     /// `mm.evolution`: the scenario's TOML.
-    pub const SCENARIO: &str = "scenario";
+    pub(crate) const SCENARIO: &str = "scenario";
     /// `mm.evolution`: the FCL the evolution starts from.
-    pub const BASE_RULES: &str = "base_rules";
+    pub(crate) const BASE_RULES: &str = "base_rules";
 }
 
 /// The metadata records a run's header holds: a reader has all of them once it has seen
 /// this many (format 2 wrote them after a first chunk, so a reader cannot stop at a chunk).
-pub const RUN_METADATA_RECORDS: usize = 3;
+pub(crate) const RUN_METADATA_RECORDS: usize = 3;
 
 /// One attachment of a header.
 #[derive(Debug, Clone, PartialEq)]
-pub struct HeaderAttachment {
+pub(crate) struct HeaderAttachment {
     /// Its name in the file (one of [`names`]' `ATTACH_*`).
     pub name: &'static str,
     /// `application/toml`, `text/plain` or `text/csv`.
@@ -63,7 +63,7 @@ pub struct HeaderAttachment {
 
 /// A file's header: its metadata records and attachments, in the order they are written.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Header {
+pub(crate) struct Header {
     /// Metadata records (name, key → value).
     pub metadata: Vec<(&'static str, BTreeMap<String, String>)>,
     /// Attachments, stamped with the run's epoch.
@@ -78,7 +78,7 @@ impl Header {
     /// A run's: the scenario with every default written out, both rule bases and a sampled
     /// path with their origins, and the program, as metadata (for tools) and attachments (for
     /// people, in Foxglove). Self-contained: a reader needs no other file.
-    pub fn of_run(loaded: &LoadedScenario) -> Header {
+    pub(crate) fn of_run(loaded: &LoadedScenario) -> Header {
         let scenario_toml = crate::scenario::to_toml(&loaded.scenario);
         let mut scenario = vec![
             (keys::TOML, scenario_toml.clone()),
@@ -124,7 +124,7 @@ impl Header {
 
     /// An evolution's: algorithm, seed, config, scenario and base rule base, the program, and
     /// the config as an attachment.
-    pub fn of_evolution(
+    pub(crate) fn of_evolution(
         algorithm: &str,
         seed: u64,
         config_toml: &str,
@@ -183,7 +183,7 @@ impl Header {
 
 /// What a run's header says, as [`read_run`] finds it.
 #[derive(Debug, Clone, PartialEq)]
-pub struct RunMetadata {
+pub(crate) struct RunMetadata {
     /// The format version it was written in (at most [`FORMAT_VERSION`]).
     pub format_version: u32,
     /// The scenario's TOML.
@@ -198,7 +198,10 @@ pub struct RunMetadata {
 
 /// Reads a run's metadata records (name → key → value) back; a missing record or key, or a
 /// newer format, is an error naming `path` and the record.
-pub fn read_run(metadata: &BTreeMap<String, BTreeMap<String, String>>, path: &Path) -> Result<RunMetadata> {
+pub(crate) fn read_run(
+    metadata: &BTreeMap<String, BTreeMap<String, String>>,
+    path: &Path,
+) -> Result<RunMetadata> {
     let get = |record: &str, key: &str| -> Result<String> {
         metadata
             .get(record)

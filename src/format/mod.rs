@@ -23,7 +23,7 @@ pub mod header;
 /// and viewers started the time range at 0), and one message per controller step by default.
 /// 4: `NetworkInput.previous_posture` (the posture preference's starting point), and scenario
 /// keys whose absence means the behaviour before them
-/// ([`crate::scenario::parse_recorded_scenario`]). 5: the scenario's `network.form` (absent:
+/// (`crate::scenario::parse_recorded_scenario`). 5: the scenario's `network.form` (absent:
 /// the chapter's form, as every file before it). Readers take 2 to 5 alike.
 pub const FORMAT_VERSION: u32 = 5;
 
@@ -31,7 +31,7 @@ pub const FORMAT_VERSION: u32 = 5;
 pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_descriptor_set.bin"));
 
 /// The FileDescriptorSet of `schemas/mm/v1/evolution.proto`, for evolution recordings.
-pub const EVOLUTION_DESCRIPTOR_SET: &[u8] =
+pub(crate) const EVOLUTION_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_evolution_descriptor_set.bin"));
 
 /// The program identity stored in every file.
@@ -68,17 +68,17 @@ pub mod names {
     /// Foxglove frame transforms.
     pub const TF: &str = "/tf";
     /// Foxglove scene (platform body, links, line, target).
-    pub const SCENE: &str = "/scene";
+    pub(crate) const SCENE: &str = "/scene";
     /// Foxglove poses: the tool's recent path.
-    pub const TOOL_PATH: &str = "/paths/tool";
+    pub(crate) const TOOL_PATH: &str = "/paths/tool";
     /// Foxglove poses: the platform's recent path.
-    pub const PLATFORM_PATH: &str = "/paths/platform";
+    pub(crate) const PLATFORM_PATH: &str = "/paths/platform";
     /// Foxglove log lines (start, saturation, end).
-    pub const LOG: &str = "/log";
+    pub(crate) const LOG: &str = "/log";
     /// Desired and measured tool position, for plots.
-    pub const VIZ_TOOL: &str = "/viz/tool";
+    pub(crate) const VIZ_TOOL: &str = "/viz/tool";
     /// Joint angles, for plots.
-    pub const VIZ_JOINTS: &str = "/viz/joints";
+    pub(crate) const VIZ_JOINTS: &str = "/viz/joints";
     /// Metadata record: the scenario's TOML with every default, and its origin.
     pub const META_SCENARIO: &str = "mm.scenario";
     /// Metadata record: both rule bases' FCL text and origins.
@@ -93,7 +93,7 @@ pub mod names {
     pub const ATTACH_PLATFORM: &str = "platform.fcl";
     /// A `samples` task's path (the CSV), in metadata `mm.scenario` under `samples` and as
     /// this attachment; absent for the other kinds, whose files keep their bytes.
-    pub const ATTACH_SAMPLES: &str = "samples.csv";
+    pub(crate) const ATTACH_SAMPLES: &str = "samples.csv";
     /// Evolution recordings: one `mm.v1.EvolutionGeneration` per generation.
     pub const GENERATION: &str = "/evolution/generation";
     /// Evolution recordings: metadata record of algorithm, seed, config, scenario, base rules.

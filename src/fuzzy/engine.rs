@@ -14,7 +14,7 @@ use crate::error::{Error, Result};
 
 /// Most terms one input or output may have, and most output pieces that may overlap in one
 /// interval; bounds the stack buffers that keep evaluation free of allocation.
-pub const MAX_TERMS_TOTAL: usize = 256;
+pub(crate) const MAX_TERMS_TOTAL: usize = 256;
 const MAX_OVERLAP: usize = 8;
 const NO_TERM: u32 = u32::MAX;
 const MAX_CANDIDATES: usize = 2 + MAX_OVERLAP + 3 * MAX_OVERLAP * (MAX_OVERLAP - 1) / 2;

@@ -51,7 +51,7 @@ pub const DEFAULT_CENTROID_RESOLUTION: u32 = 1000;
 
 /// Most centroid samples an export may ask fuzzylite for; beyond this fuzzylite's evaluation
 /// becomes the slow part and the sampling error is already below f64 print precision.
-pub const MAX_CENTROID_RESOLUTION: u32 = 1_000_000;
+pub(crate) const MAX_CENTROID_RESOLUTION: u32 = 1_000_000;
 
 /// One rule as fuzzylite will see it: a disjunction of the original rules' antecedents (one
 /// member unless rules sharing a COGS consequent were merged), its consequents and weight.

@@ -10,10 +10,10 @@ use super::model::*;
 use crate::error::{Error, Result};
 
 /// Largest FCL text parsed.
-pub const MAX_FCL_BYTES: usize = 1 << 20;
+pub(crate) const MAX_FCL_BYTES: usize = 1 << 20;
 
 /// The largest magnitude of any number in a rule base.
-pub const MAX_MAGNITUDE: f64 = 1e9;
+pub(crate) const MAX_MAGNITUDE: f64 = 1e9;
 
 /// Parses FCL text; `path` only names the source in errors.
 pub fn parse(text: &str, path: &Path) -> Result<FunctionBlock> {

@@ -128,7 +128,7 @@ pub fn parse(text: &str, path: &Path, fb: &FunctionBlock) -> Result<Points> {
 }
 
 /// Longest line of a points stream: a longer one is refused rather than buffered.
-pub const MAX_LINE_BYTES: u64 = 1 << 20;
+pub(crate) const MAX_LINE_BYTES: u64 = 1 << 20;
 
 /// Reads a point table from `source` and writes each row with its outputs to `out` as it goes
 /// (the same text as [`parse`] then [`evaluate`]), in memory bounded by one line: `mm-fuzzy

@@ -165,7 +165,7 @@ pub enum Activation {
 
 impl Defuzzification {
     /// Its FCL `METHOD` keyword.
-    pub fn fcl_name(self) -> &'static str {
+    pub(crate) fn fcl_name(self) -> &'static str {
         match self {
             Defuzzification::Cog => "COG",
             Defuzzification::Cogs => "COGS",
@@ -175,7 +175,7 @@ impl Defuzzification {
 
 impl AndMethod {
     /// Its FCL keyword.
-    pub fn fcl_name(self) -> &'static str {
+    pub(crate) fn fcl_name(self) -> &'static str {
         match self {
             AndMethod::Min => "MIN",
             AndMethod::Prod => "PROD",
@@ -185,7 +185,7 @@ impl AndMethod {
 
 impl OrMethod {
     /// Its FCL keyword.
-    pub fn fcl_name(self) -> &'static str {
+    pub(crate) fn fcl_name(self) -> &'static str {
         match self {
             OrMethod::Max => "MAX",
             OrMethod::Asum => "ASUM",
@@ -195,7 +195,7 @@ impl OrMethod {
 
 impl Activation {
     /// Its FCL keyword.
-    pub fn fcl_name(self) -> &'static str {
+    pub(crate) fn fcl_name(self) -> &'static str {
         match self {
             Activation::Min => "MIN",
             Activation::Prod => "PROD",
@@ -277,7 +277,7 @@ pub struct FunctionBlock {
 
 impl FunctionBlock {
     /// Position of the input called `name` (case-insensitive, as FCL).
-    pub fn input_index(&self, name: &str) -> Option<usize> {
+    pub(crate) fn input_index(&self, name: &str) -> Option<usize> {
         self.inputs.iter().position(|v| v.name.eq_ignore_ascii_case(name))
     }
 

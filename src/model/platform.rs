@@ -64,7 +64,7 @@ pub struct WheelSpeeds {
 impl WheelSpeeds {
     /// The forward speed at `factor` times, the turning rate as it is: the platform drives
     /// ahead on a faster clock without spinning faster under the arm.
-    pub fn with_forward_scaled(&self, factor: f64) -> WheelSpeeds {
+    pub(crate) fn with_forward_scaled(&self, factor: f64) -> WheelSpeeds {
         if factor == 1.0 {
             return *self;
         }

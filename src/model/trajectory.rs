@@ -558,7 +558,7 @@ impl Trajectory {
     /// arm's reach allow: `Some((t0, window, distance))` of the worst window whose distance
     /// exceeds `speed_mps · window + slack_m`. The path is sampled at 1025 instants
     /// (every window between two of them is checked).
-    pub fn outruns(&self, speed_mps: f64, slack_m: f64) -> Option<(f64, f64, f64)> {
+    pub(crate) fn outruns(&self, speed_mps: f64, slack_m: f64) -> Option<(f64, f64, f64)> {
         let end_s = self.end_s();
         if end_s <= 0.0 {
             return None;
@@ -581,7 +581,7 @@ impl Trajectory {
     }
 
     /// The lowest and highest point of the path.
-    pub fn height_range_m(&self) -> (f64, f64) {
+    pub(crate) fn height_range_m(&self) -> (f64, f64) {
         let z: Vec<f64> = match self {
             Trajectory::Line(l) => vec![l.start_m[2], l.goal_m[2]],
             Trajectory::Circle(c) => vec![c.center_m[2]],
@@ -617,6 +617,6 @@ impl Trajectory {
 }
 
 /// √ of a sum of squares, for a 3-vector as an array.
-pub fn norm_m(v: [f64; 3]) -> f64 {
+pub(crate) fn norm_m(v: [f64; 3]) -> f64 {
     sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 }

@@ -36,7 +36,7 @@ impl Integrity {
 /// Whether the walk's end is the crash case: a file without its end magic whose walk ends where
 /// the bytes do (or in the placeholder header of the chunk a crash left open). Anything else
 /// that stops a walk is damage before the end.
-pub fn tail_cut(damage: Option<&Damage>, ends_with_magic: bool) -> bool {
+pub(crate) fn tail_cut(damage: Option<&Damage>, ends_with_magic: bool) -> bool {
     !ends_with_magic
         && matches!(
             damage,
@@ -52,7 +52,7 @@ pub fn tail_cut(damage: Option<&Damage>, ends_with_magic: bool) -> bool {
 /// The verdict on a walk that saw all it could: `damage` is where it stopped, if early;
 /// `summary` the disagreements with the file's summary (`None` when there is none to read,
 /// `Err` when it cannot be read).
-pub fn assess(
+pub(crate) fn assess(
     damage: Option<&Damage>,
     ends_with_magic: bool,
     summary: Option<std::result::Result<Vec<String>, String>>,

@@ -28,7 +28,7 @@ pub fn open(path: &Path) -> Result<std::io::BufReader<std::fs::File>> {
 
 /// Whether the file ends with the MCAP magic (a finished file does; one cut short does not).
 /// Unreadable files count as not finished.
-pub fn ends_with_magic(path: &Path) -> bool {
+pub(crate) fn ends_with_magic(path: &Path) -> bool {
     (|| -> std::io::Result<bool> {
         use std::io::{Seek, SeekFrom};
         let mut f = std::fs::File::open(path)?;
@@ -44,7 +44,7 @@ pub fn ends_with_magic(path: &Path) -> bool {
 }
 
 /// [`ends_with_magic`] for a file in memory.
-pub fn bytes_end_with_magic(bytes: &[u8]) -> bool {
+pub(crate) fn bytes_end_with_magic(bytes: &[u8]) -> bool {
     bytes.len() >= 16 && bytes.ends_with(mcap::MAGIC)
 }
 

@@ -11,7 +11,7 @@ use super::walker::Tally;
 /// Footer record (opcode, length, summary start, summary offset start, CRC) and end magic.
 const FOOTER_BYTES: u64 = 1 + 8 + 8 + 8 + 4;
 /// Largest summary section accepted: ours are a few kilobytes per simulated minute.
-pub const MAX_SUMMARY_BYTES: u64 = 64 << 20;
+pub(crate) const MAX_SUMMARY_BYTES: u64 = 64 << 20;
 
 /// What the summary section says the data section holds.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -109,7 +109,7 @@ fn parse(bytes: &[u8], summary_start: u64) -> Result<FileSummary, String> {
 
 /// Where the data section a walk saw differs from the summary's account of it; empty when
 /// they agree on the data-end record and its CRC, the chunks and every channel's count.
-pub fn disagreements(tally: &Tally, summary: &FileSummary) -> Vec<String> {
+pub(crate) fn disagreements(tally: &Tally, summary: &FileSummary) -> Vec<String> {
     let mut out = Vec::new();
     match tally.data_end {
         None => out.push("the data section has no data-end record before the summary".into()),

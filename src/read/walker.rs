@@ -18,7 +18,7 @@ pub const MAX_CHUNK_EXPANSION: u64 = 4096;
 /// Largest record or uncompressed chunk accepted. mm's writer closes a chunk at 16 MiB (one
 /// simulated second is about 0.6 MiB); a larger claim is damage or a bomb, and refusing it
 /// keeps every reader's memory bounded.
-pub const MAX_CHUNK_BYTES: u64 = 64 << 20;
+pub(crate) const MAX_CHUNK_BYTES: u64 = 64 << 20;
 
 /// Where and why a file stops being readable before its data section ends properly.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -38,7 +38,7 @@ pub enum Damage {
         /// Byte offset of the record.
         offset: u64,
     },
-    /// A record claims more bytes than [`MAX_CHUNK_BYTES`].
+    /// A record claims more bytes than `MAX_CHUNK_BYTES`.
     RecordTooLong {
         /// Byte offset of the record.
         offset: u64,
@@ -236,7 +236,7 @@ impl<R: Read> Read for Hashing<'_, R> {
 }
 
 /// [`records`], noting chunks, messages and the data-end record in `tally`.
-pub fn records_tallied(
+pub(crate) fn records_tallied(
     source: &mut impl Read,
     path: &Path,
     each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,

@@ -22,7 +22,7 @@ use crate::error::{Error, Result};
 /// The server's per-client queue: a client that falls this many messages behind loses the
 /// oldest ones (the server drops them), so a slow client costs bounded memory and never slows
 /// the run.
-pub const CLIENT_BACKLOG_MESSAGES: usize = 4096;
+pub(crate) const CLIENT_BACKLOG_MESSAGES: usize = 4096;
 
 /// One channel as the file declares it, for the server to advertise.
 #[derive(Debug, Clone)]
@@ -216,7 +216,7 @@ pub struct PaceReport {
 
 /// Holds a run to `speed` × real time: tick k (at simulated time t) is due at start + t / speed.
 #[derive(Debug)]
-pub struct Pacer {
+pub(crate) struct Pacer {
     speed: f64,
     start: Option<Instant>,
     report: PaceReport,
@@ -238,7 +238,7 @@ impl Pacer {
     }
 
     /// Waits until simulated time `time_nanos` is due, and notes how late it is.
-    pub fn wait_until(&mut self, time_nanos: u64) {
+    pub(crate) fn wait_until(&mut self, time_nanos: u64) {
         let start = *self.start.get_or_insert_with(Instant::now);
         let due = start + Duration::from_secs_f64(time_nanos as f64 * 1e-9 / self.speed);
         let now = Instant::now();

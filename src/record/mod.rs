@@ -1,7 +1,7 @@
 //! Recording a run into one self-contained MCAP file (ARCHITECTURE.md, "The file").
 //!
 //! [`record_to`] runs the simulation with a [`recorder::Recorder`] as its observer on this
-//! thread and the [`writer`] on a second one; [`record_inline_to`] runs both on this thread,
+//! thread and the `writer` on a second one; [`record_inline_to`] runs both on this thread,
 //! for callers that already keep every core busy (`mm-sweep`), with the same bytes. The file's contract (names, version, schemas,
 //! pinned options, conversions) is [`crate::format`]'s; this module only writes it.
 
@@ -177,7 +177,7 @@ pub fn record_inline_to<W: Write + Seek>(
     batches.finish().map(|()| (summary, messages))
 }
 
-/// A snapshot on the wire (`/snapshot`); [`crate::format::convert::snapshot_to_wire`].
+/// A snapshot on the wire (`/snapshot`); `crate::format::convert::snapshot_to_wire`.
 pub fn wire_snapshot(s: &Snapshot) -> wire::Snapshot {
     crate::format::convert::snapshot_to_wire(s)
 }

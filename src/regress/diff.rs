@@ -10,13 +10,13 @@ use prost_types::{DescriptorProto, FileDescriptorSet};
 
 /// Message types by fully qualified name (no leading dot).
 #[derive(Debug, Default)]
-pub struct Schemas {
+pub(crate) struct Schemas {
     messages: BTreeMap<String, DescriptorProto>,
 }
 
 /// Where two messages first differ.
 #[derive(Debug, Clone, PartialEq)]
-pub struct FieldDifference {
+pub(crate) struct FieldDifference {
     /// Dotted path with indices, e.g. `desired_rad[7]` or `transforms[2].translation.x`.
     pub field: String,
     /// Index into the top-level repeated field, when the difference is inside one.

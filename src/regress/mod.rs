@@ -21,7 +21,7 @@ use crate::shard::Provenance;
 /// Identifies the report format in JSON.
 ///
 /// 2 (issue 22): `provenance`.
-pub const REPORT_FORMAT: &str = "mm-regress/2";
+pub(crate) const REPORT_FORMAT: &str = "mm-regress/2";
 
 pub use crate::shard::Shard;
 
@@ -77,13 +77,13 @@ impl Suite {
     }
 
     /// A scenario's name: its file stem.
-    pub fn name_of(path: &Path) -> String {
+    pub(crate) fn name_of(path: &Path) -> String {
         path.file_stem()
             .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
     }
 
     /// The golden file of a scenario.
-    pub fn golden_of(&self, scenario: &Path) -> PathBuf {
+    pub(crate) fn golden_of(&self, scenario: &Path) -> PathBuf {
         self.golden_dir.join(format!("{}.mcap", Self::name_of(scenario)))
     }
 }
@@ -176,7 +176,7 @@ impl SuiteReport {
     }
 
     /// Cases that regressed.
-    pub fn regressions(&self) -> usize {
+    pub(crate) fn regressions(&self) -> usize {
         self.count(|o| matches!(o, Outcome::Regression { .. }))
     }
 
@@ -251,7 +251,7 @@ fn provenance(suite: &Suite, bless: bool) -> Provenance {
 /// Records a scenario into memory, as `mm-record --scenario` would write it but with the
 /// origins stored in the file (scenario, rule-base and sampled-path paths) made relative to `root`, so that
 /// the bytes do not depend on where the suite is checked out or run from.
-pub fn record_scenario(path: &Path, root: &Path) -> Result<(Vec<u8>, u64)> {
+pub(crate) fn record_scenario(path: &Path, root: &Path) -> Result<(Vec<u8>, u64)> {
     let mut loaded = LoadedScenario::load(path, &RuleOverrides::default())?;
     loaded.origin = portable(&loaded.origin, root);
     // Built-in rule bases (no path in the scenario) keep their fixed name.
@@ -271,7 +271,7 @@ pub fn record_scenario(path: &Path, root: &Path) -> Result<(Vec<u8>, u64)> {
 
 /// Largest golden file compared: it is held in memory beside the fresh recording, and no
 /// scenario's recording comes near it (a 20 s default run is 12 MB).
-pub const MAX_GOLDEN_BYTES: u64 = 1 << 30;
+pub(crate) const MAX_GOLDEN_BYTES: u64 = 1 << 30;
 
 /// A golden file's bytes, `None` when there is none; a device, FIFO or oversized file is
 /// refused by name rather than read for ever.
@@ -418,7 +418,7 @@ const COMPARE_QUEUE: usize = 256;
 
 /// The first difference between a golden file and a fresh recording whose bytes differ.
 /// Both files are walked in step, the golden one on a second thread feeding a bounded queue,
-/// so memory stays at one chunk of each plus [`COMPARE_QUEUE`] messages.
+/// so memory stays at one chunk of each plus `COMPARE_QUEUE` messages.
 pub fn compare(golden_path: &Path, golden: &[u8], fresh: &[u8]) -> Difference {
     let mut schemas = diff::Schemas::default();
     let mut schema_of: BTreeMap<String, String> = BTreeMap::new();

@@ -1,8 +1,8 @@
 //! Verifying a recording: every controller is rebuilt from the scenario and rule bases stored
 //! in the file, started from the file's state snapshot, fed the recorded inputs in log_time
 //! order, and each recomputed output is compared with the recorded one bit for bit
-//! ([`verifier`]). Options add a closed-loop re-run (`resim`) and other rule bases stepped
-//! beside the recorded ones ([`alternative`]). The report is [`report::ReplayReport`].
+//! (`verifier`). Options add a closed-loop re-run (`resim`) and other rule bases stepped
+//! beside the recorded ones (`alternative`). The report is [`report::ReplayReport`].
 
 mod alternative;
 pub mod report;

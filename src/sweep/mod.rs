@@ -26,10 +26,10 @@ use crate::shard::{Provenance, Shard};
 /// Identifies the summary format, for `mm-sweep merge`.
 ///
 /// 2 (issue 22): `provenance` and, in a shard's summary, `shard`.
-pub const SUMMARY_FORMAT: &str = "mm-sweep/2";
+pub(crate) const SUMMARY_FORMAT: &str = "mm-sweep/2";
 
 /// Identifies a run's summary entry (`run-NNNN.json`), what `--resume` reads.
-pub const RUN_ENTRY_FORMAT: &str = "mm-sweep-run/1";
+pub(crate) const RUN_ENTRY_FORMAT: &str = "mm-sweep-run/1";
 
 /// Largest grid run unless `--max-runs` says otherwise.
 pub const DEFAULT_MAX_RUNS: usize = 10_000;
@@ -180,7 +180,7 @@ pub struct Violation {
 /// `summary.json`: the runs, the per-axis aggregates and the broken limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
-    /// [`SUMMARY_FORMAT`].
+    /// `SUMMARY_FORMAT`.
     pub format: String,
     /// The sweep file as given.
     pub sweep: PathBuf,
