@@ -50,7 +50,7 @@ pub mod sweep;
 pub use error::{Error, Result};
 
 /// The `mm.v1` wire types generated from `schemas/` (kept apart from the model types;
-/// [`format::convert`] converts between them). Generated code: its fields are documented in
+/// `format::convert` converts between them). Generated code: its fields are documented in
 /// the `.proto` files, not here.
 #[allow(clippy::all, missing_docs)]
 pub mod wire {

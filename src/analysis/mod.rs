@@ -7,7 +7,7 @@
 pub mod csv;
 pub mod figures;
 pub mod plots;
-pub mod series;
+pub(crate) mod series;
 pub mod stream;
 
 use crate::math::Bounded;

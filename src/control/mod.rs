@@ -5,7 +5,7 @@
 pub mod network;
 pub mod pid;
 pub mod platform;
-pub mod precompensator;
+pub(crate) mod precompensator;
 
 pub use network::{Network, NetworkConfig, NetworkForm, NetworkInput, NetworkOutput, NetworkUpdate};
 pub use pid::{AntiWindup, Pid, PidConfig, PidGains, PidInput, PidOutput};

@@ -6,14 +6,14 @@
 //! * [`FORMAT_VERSION`] and the schemas' FileDescriptorSets.
 //! * [`pinned_write_options`]: the writer settings that make a file's bytes a function of its
 //!   scenario and rule bases alone (ARCHITECTURE.md, "Determinism").
-//! * [`convert`]: model ↔ wire conversions, each beside its inverse.
-//! * [`block`]: the step-major layout of the arm-rate blocks.
-//! * [`header`]: the metadata records and attachments a file starts with, their keys, and
+//! * `convert`: model ↔ wire conversions, each beside its inverse.
+//! * `block`: the step-major layout of the arm-rate blocks.
+//! * `header`: the metadata records and attachments a file starts with, their keys, and
 //!   their reading back.
 
-pub mod block;
-pub mod convert;
-pub mod header;
+pub(crate) mod block;
+pub(crate) mod convert;
+pub(crate) mod header;
 
 /// Revision of the mm.v1 schemas this program writes ([`crate::wire::RunHeader::format_version`]).
 /// 2: `/reference` blocks follow the plant samples (entry k is sample `first_step + k`, from

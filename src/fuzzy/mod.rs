@@ -5,7 +5,7 @@
 //! with the centroid integrated exactly over the piecewise-linear aggregate. [`export`] writes
 //! them for C++ fuzzylite.
 
-pub mod engine;
+pub(crate) mod engine;
 pub mod export;
 pub mod fcl;
 pub mod fld;

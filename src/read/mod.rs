@@ -1,10 +1,10 @@
 //! Reading mm files, shared by every tool that reads them (replay, analysis, regress): the
-//! streaming chunk walker ([`walker`]) and the scenario and rule bases a recording carries
+//! streaming chunk walker (`walker`) and the scenario and rule bases a recording carries
 //! ([`load_embedded`]). Damage is a typed [`Damage`], turned into text only by reports.
 
-pub mod integrity;
-pub mod summary;
-pub mod walker;
+pub(crate) mod integrity;
+pub(crate) mod summary;
+pub(crate) mod walker;
 
 use std::collections::BTreeMap;
 use std::io::Read;

@@ -146,7 +146,7 @@ pub type Walk = std::ops::ControlFlow<()>;
 pub type OnMessage<'a> = dyn FnMut(&str, u64, &[u8]) -> Result<Walk> + 'a;
 
 /// What a walk saw of the file's structure, to hold against the file's own summary
-/// ([`super::summary`]): a walk that reached the data-end record has seen every chunk.
+/// (`super::summary`): a walk that reached the data-end record has seen every chunk.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Tally {
     /// Messages per channel id.

@@ -6,7 +6,7 @@
 //! the sorted list is I modulo N, so N machines split the suite without talking to each other;
 //! their JSON reports merge into one.
 
-pub mod diff;
+pub(crate) mod diff;
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
