@@ -21,17 +21,12 @@ fn stats_line(f: &mut fmt::Formatter<'_>, label: &str, e: &ErrorStats) -> fmt::R
     Ok(())
 }
 
-/// A run summary under its scenario's name, as `mm-record` prints it.
-pub(crate) struct SummaryText<'a> {
+/// A run summary under its scenario's name, as `mm-record` prints it (its `Display`).
+pub struct SummaryText<'a> {
     /// The scenario's name.
     pub name: &'a str,
     /// The run.
     pub summary: &'a RunSummary,
-}
-
-/// The summary as text: `SummaryText`'s `Display`.
-pub fn summary_text(name: &str, r: &RunSummary) -> String {
-    SummaryText { name, summary: r }.to_string()
 }
 
 impl fmt::Display for SummaryText<'_> {

@@ -38,7 +38,7 @@ fn the_shipped_suite_matches_its_golden_files() {
     let report = regress::run(&suite, &RunOptions::default());
     assert_eq!(report.cases.len(), 13);
     for c in &report.cases {
-        assert_eq!(c.outcome, Outcome::Pass, "{}", regress::report_text(&report));
+        assert_eq!(c.outcome, Outcome::Pass, "{}", report);
     }
     // The suite covers what it must.
     let names: Vec<&str> = report.suite.iter().map(String::as_str).collect();

@@ -610,11 +610,6 @@ fn platform_firing_metrics(r: &Recording, need: &mut Needs, m: &mut Metrics) {
     }
 }
 
-/// The metrics as a text table: their `Display`.
-pub fn metrics_text(m: &Metrics) -> String {
-    m.to_string()
-}
-
 impl std::fmt::Display for Metrics {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let m = self;

@@ -31,7 +31,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
     if args.json {
         mm::outln!("{}", serde_json::to_string_pretty(&metrics)?)?;
     } else {
-        mm::out!("{}", analysis::metrics_text(&metrics))?;
+        mm::out!("{metrics}")?;
         for path in &written {
             mm::outln!("wrote {}", path.display())?;
         }

@@ -96,7 +96,10 @@ fn run(args: Args) -> mm::Result<ExitCode> {
     )?;
     mm::out!(
         "{}",
-        mm::report::summary_text(&loaded.scenario.name, &report.summary)
+        mm::report::SummaryText {
+            name: &loaded.scenario.name,
+            summary: &report.summary
+        }
     )?;
     // The file is whole up to the step where the numbers stopped; the run is an error.
     if let Some(e) = report.summary.non_finite_error(&loaded.origin) {

@@ -620,11 +620,6 @@ impl crate::shard::ShardReport for SuiteReport {
 }
 
 /// The report as text: one line per scenario, and for a regression where and how to look.
-/// The report as text: its `Display`.
-pub fn report_text(report: &SuiteReport) -> String {
-    report.to_string()
-}
-
 impl std::fmt::Display for SuiteReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let report = self;

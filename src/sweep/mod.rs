@@ -1036,11 +1036,6 @@ pub fn csv(summary: &Summary) -> String {
     String::from_utf8(out.into_inner().expect("in memory")).expect("every field is UTF-8")
 }
 
-/// The summary's text: its `Display`.
-pub fn text(summary: &Summary) -> String {
-    summary.to_string()
-}
-
 impl std::fmt::Display for Summary {
     /// The human-readable account: the worst run per reported metric and every broken limit.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
