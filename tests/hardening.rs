@@ -674,7 +674,7 @@ fn every_number_of_a_rule_base_is_bounded_and_surface_and_export_end() {
         .arg("--png")
         .arg(&png)
         .arg("--resolution")
-        .arg(mm::analysis::plots::MAX_SURFACE_RESOLUTION.to_string());
+        .arg(mm::analysis::surface::MAX_SURFACE_RESOLUTION.to_string());
     let o = within(surface, limit);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);

@@ -9,6 +9,7 @@ pub mod figures;
 pub mod plots;
 pub(crate) mod series;
 pub mod stream;
+pub mod surface;
 
 use crate::math::Bounded;
 use std::io::{Cursor, Read};

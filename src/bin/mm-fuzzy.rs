@@ -80,7 +80,7 @@ fn run(args: Args) -> mm::Result<()> {
             resolution,
         } => {
             let rule_base = RuleBase::read(&rules)?;
-            let written = mm::analysis::plots::control_surface(&rule_base, &png, resolution)?;
+            let written = mm::analysis::surface::control_surface(&rule_base, &png, resolution)?;
             mm::outln!("wrote {}", written.display())?;
             Ok(())
         }
