@@ -10,8 +10,8 @@
 //! Runs are independent, so they are handed to threads by index and their results stored by
 //! index: the summary and every file are the same bytes for any `--threads` and any sharding.
 //!
-//! [`grid`] reads the file and spans the grid, [`run`] runs it (threads, shards, resume, each
-//! run's metrics), [`summary`] aggregates, merges and writes the results, [`figures`] draws
+//! `grid` reads the file and spans the grid, `run` runs it (threads, shards, resume, each
+//! run's metrics), `summary` aggregates, merges and writes the results, [`figures`] draws
 //! them. The types every part shares are here.
 
 pub mod figures;
