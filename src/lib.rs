@@ -22,7 +22,8 @@
 //!   or a sweep over machines.
 //! * [`sweep`]: a scenario over a grid of starts, payloads, friction and trajectories.
 //! * [`evolve`]: the GA and EP that find rule bases, and their recordings.
-//! * [`cli`], [`fsutil`]: what the binaries share, and output files renamed into place.
+//! * [`cli`], [`input`], [`fsutil`]: what the binaries share, input files read whole and
+//!   checked, and output files renamed into place.
 
 #![warn(missing_docs)]
 
@@ -34,6 +35,7 @@ pub mod evolve;
 pub mod format;
 pub mod fsutil;
 pub mod fuzzy;
+pub mod input;
 pub mod math;
 pub mod model;
 pub mod parallel;

@@ -227,7 +227,7 @@ pub fn read_parts<R: serde::de::DeserializeOwned>(
 ) -> Result<Vec<(std::path::PathBuf, R)>> {
     paths
         .iter()
-        .map(|p| Ok((p.clone(), crate::error::read_json(p)?)))
+        .map(|p| Ok((p.clone(), crate::input::read_json(p)?)))
         .collect()
 }
 

@@ -63,7 +63,7 @@ fn run(args: Args) -> mm::Result<()> {
             let (b, e) = (&rule_base.block, &rule_base.engine);
             match &points {
                 Some(p) => {
-                    let file = mm::error::open_regular(p)?;
+                    let file = mm::input::open_regular(p)?;
                     let mut source = std::io::BufReader::new(file);
                     fld::eval_stream(&mut source, p, b, e, &mut out, &mm::cli::stdout_error)
                 }

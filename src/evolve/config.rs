@@ -284,7 +284,7 @@ impl Default for PlatformFitnessConfig {
 impl EvolveConfig {
     /// Reads and validates a config file; errors name the file and the line or field.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = crate::error::read_text(path)?;
+        let text = crate::input::read_text(path)?;
         let config = Self::parse(&text, path)?;
         config.validate(path)?;
         Ok(config)
@@ -292,7 +292,7 @@ impl EvolveConfig {
 
     /// Parses a config; syntax errors and unknown keys name the line, bad values the field.
     pub fn parse(text: &str, path: &Path) -> Result<Self> {
-        crate::error::parse_toml(text, path)
+        crate::input::parse_toml(text, path)
     }
 
     /// Every field with its value, defaults included: what a recording of the run stores.

@@ -144,12 +144,12 @@ pub fn load(config_path: Option<&Path>) -> Result<(EvolveConfig, LoadedScenario)
             };
             let text = match base {
                 // An unreadable scenario is the config's `scenario` key's error, at its line.
-                Some(config) => crate::error::read_referenced(&resolved, config, "scenario", "scenario")
-                    .map_err(|e| match crate::error::read_text(config) {
+                Some(config) => crate::input::read_referenced(&resolved, config, "scenario", "scenario")
+                    .map_err(|e| match crate::input::read_text(config) {
                         Ok(config_text) => crate::scenario::at_line(e, config, &config_text),
                         Err(_) => e,
                     })?,
-                None => crate::error::read_text(&resolved)?,
+                None => crate::input::read_text(&resolved)?,
             };
             LoadedScenario::load_text(&resolved, text, &RuleOverrides::default())?
         }

@@ -32,7 +32,7 @@ pub fn parse(text: &str, path: &Path) -> Result<FunctionBlock> {
 
 /// Reads and parses an FCL file.
 pub fn read(path: &Path) -> Result<FunctionBlock> {
-    parse(&crate::error::read_text(path)?, path)
+    parse(&crate::input::read_text(path)?, path)
 }
 
 #[derive(Debug, Clone, PartialEq)]

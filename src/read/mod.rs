@@ -22,7 +22,7 @@ use crate::scenario::{LoadedScenario, RuleBase};
 /// a recording more than once (its metadata, then its messages, then its summary), which a
 /// FIFO or device cannot give, so those are refused by name rather than blocked on.
 pub fn open(path: &Path) -> Result<std::io::BufReader<std::fs::File>> {
-    let file = crate::error::open_regular(path)?;
+    let file = crate::input::open_regular(path)?;
     Ok(std::io::BufReader::with_capacity(1 << 20, file))
 }
 

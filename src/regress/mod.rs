@@ -278,7 +278,7 @@ pub(crate) const MAX_GOLDEN_BYTES: u64 = 1 << 30;
 fn read_golden(path: &Path) -> Result<Option<Vec<u8>>> {
     match std::fs::metadata(path) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        _ => crate::error::read_capped(path, MAX_GOLDEN_BYTES, "golden", "a golden file").map(Some),
+        _ => crate::input::read_capped(path, MAX_GOLDEN_BYTES, "golden", "a golden file").map(Some),
     }
 }
 

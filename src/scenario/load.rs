@@ -21,7 +21,7 @@ impl RuleBase {
 
     /// Reads, parses and compiles an FCL file.
     pub fn read(path: &Path) -> Result<Self> {
-        let text = crate::error::read_text(path)?;
+        let text = crate::input::read_text(path)?;
         Self::parse(text, path.to_path_buf())
     }
 
@@ -94,7 +94,7 @@ impl LoadedScenario {
     /// Reads, parses and validates a scenario file, then loads its rule bases (paths in the
     /// file are relative to it; overrides relative to the working directory).
     pub fn load(path: &Path, overrides: &RuleOverrides) -> Result<Self> {
-        Self::load_text(path, crate::error::read_text(path)?, overrides)
+        Self::load_text(path, crate::input::read_text(path)?, overrides)
     }
 
     /// [`LoadedScenario::load`] of a scenario file's text, read by the caller (which names
@@ -129,7 +129,7 @@ impl LoadedScenario {
                         Some(dir) if p.is_relative() => dir.join(p),
                         _ => p.clone(),
                     };
-                    let text = crate::error::read_referenced(&resolved, &origin, field, "rule base")?;
+                    let text = crate::input::read_referenced(&resolved, &origin, field, "rule base")?;
                     RuleBase::parse(text, resolved)
                 }
             }
@@ -154,7 +154,7 @@ impl LoadedScenario {
                     Some(dir) if p.is_relative() => dir.join(p),
                     _ => p.clone(),
                 };
-                let text = crate::error::read_referenced(&resolved, &origin, "task.file", "sampled path")?;
+                let text = crate::input::read_referenced(&resolved, &origin, "task.file", "sampled path")?;
                 Some(SampledPath::parse(text, resolved)?)
             }
             _ => None,
@@ -324,7 +324,7 @@ pub(crate) fn build_trajectory(
 
 /// Parses scenario TOML; syntax errors and unknown keys name the line and column.
 pub fn parse_scenario(text: &str, path: &Path) -> Result<Scenario> {
-    crate::error::parse_toml(text, path)
+    crate::input::parse_toml(text, path)
 }
 
 /// A scenario as a recording stores it. Recordings write every key, so a key missing from one
@@ -365,7 +365,7 @@ pub(crate) fn parse_recorded_scenario(text: &str, path: &Path) -> Result<Scenari
     if !changed {
         return Ok(scenario);
     }
-    crate::error::parse_toml(&toml::to_string(&table).expect("a parsed table serialises"), path)
+    crate::input::parse_toml(&toml::to_string(&table).expect("a parsed table serialises"), path)
 }
 
 /// Every scenario, with all defaults written out: what a recording stores.

@@ -141,8 +141,8 @@ impl Sweep {
     /// Reads and checks a sweep file: keys that exist, values that validate for every run,
     /// limits on metrics that exist, a grid no larger than `max_runs`.
     pub fn load(path: &Path, max_runs: usize) -> Result<Sweep> {
-        let text = crate::error::read_text(path)?;
-        let file: SweepToml = crate::error::parse_toml(&text, path)?;
+        let text = crate::input::read_text(path)?;
+        let file: SweepToml = crate::input::parse_toml(&text, path)?;
         let dir = path.parent().map(Path::to_path_buf);
         let resolve = |p: &Path| match &dir {
             Some(d) if p.is_relative() => d.join(p),
@@ -153,7 +153,7 @@ impl Sweep {
         let (base, base_dir) = match &file.base {
             Some(b) => {
                 let b = resolve(b);
-                let base_text = crate::error::read_referenced(&b, path, "base", "scenario")
+                let base_text = crate::input::read_referenced(&b, path, "base", "scenario")
                     .map_err(|e| crate::scenario::at_line(e, path, &text))?;
                 provenance.add("base", &b, base_text.as_bytes());
                 (

@@ -154,7 +154,7 @@ impl Sweep {
             let index = run_index_of(&path, "json").expect("filtered on the name");
             // Entries are written whole (by rename); one that does not parse is not an entry
             // of any sweep, and its run is simply run again.
-            let Ok(entry) = crate::error::read_json::<RunEntry>(&path) else {
+            let Ok(entry) = crate::input::read_json::<RunEntry>(&path) else {
                 continue;
             };
             if entry.format != RUN_ENTRY_FORMAT {
