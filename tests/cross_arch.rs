@@ -118,26 +118,6 @@ fn first_difference(reference: &Path, reference_bytes: &[u8], other: &[u8]) -> S
     format!("{:?}", mm::regress::compare(reference, reference_bytes, other))
 }
 
-/// Runs `jobs` on two threads (the machine's cores; each is one emulated process).
-fn on_two_threads<T: Send>(jobs: Vec<Box<dyn FnOnce() -> T + Send + '_>>) -> Vec<T> {
-    let jobs = std::sync::Mutex::new(jobs.into_iter().enumerate().collect::<Vec<_>>());
-    let results = std::sync::Mutex::new(Vec::new());
-    std::thread::scope(|scope| {
-        for _ in 0..2 {
-            scope.spawn(|| loop {
-                let Some((index, job)) = jobs.lock().unwrap().pop() else {
-                    break;
-                };
-                let result = job();
-                results.lock().unwrap().push((index, result));
-            });
-        }
-    });
-    let mut results = results.into_inner().unwrap();
-    results.sort_by_key(|(index, _)| *index);
-    results.into_iter().map(|(_, r)| r).collect()
-}
-
 /// One scenario recorded on both architectures.
 struct Pair {
     name: String,
@@ -153,38 +133,31 @@ fn recordings(cross: &Cross) -> &'static [Pair] {
         let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cross-arch");
         let _ = std::fs::remove_dir_all(&out);
         std::fs::create_dir_all(&out).unwrap();
-        let mut scenarios: Vec<Option<String>> = std::fs::read_dir(fixtures().join("scenarios"))
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        let mut scenarios: Vec<Option<String>> = common::fixture_files("scenarios", "toml")
+            .iter()
             .map(|p| Some(p.file_stem().unwrap().to_string_lossy().into_owned()))
             .collect();
-        scenarios.sort();
         scenarios.push(None);
-        let mut jobs: Vec<Box<dyn FnOnce() -> Pair + Send + '_>> = Vec::new();
-        for scenario in scenarios {
-            let out = out.clone();
-            jobs.push(Box::new(move || {
-                let name = scenario.clone().unwrap_or_else(|| "default".into());
-                let record = |mut command: Command, file: &Path| {
-                    command
-                        .current_dir(fixtures())
-                        .arg("--out")
-                        .arg(file)
-                        .arg("--force");
-                    if let Some(s) = &scenario {
-                        command.arg("--scenario").arg(format!("scenarios/{s}.toml"));
-                    }
-                    succeeded(&format!("mm-record {name}"), command.output().unwrap());
-                };
-                let x86 = out.join(format!("{name}.x86_64.mcap"));
-                let aarch64 = out.join(format!("{name}.aarch64.mcap"));
-                record(Command::new(X86_RECORD), &x86);
-                record(cross.command("mm-record"), &aarch64);
-                Pair { name, x86, aarch64 }
-            }));
-        }
-        on_two_threads(jobs)
+        // Two at a time: the machine's cores, each one emulated process.
+        mm::parallel::map(&scenarios, 2, |scenario| {
+            let name = scenario.clone().unwrap_or_else(|| "default".into());
+            let record = |mut command: Command, file: &Path| {
+                command
+                    .current_dir(fixtures())
+                    .arg("--out")
+                    .arg(file)
+                    .arg("--force");
+                if let Some(s) = scenario {
+                    command.arg("--scenario").arg(format!("scenarios/{s}.toml"));
+                }
+                succeeded(&format!("mm-record {name}"), command.output().unwrap());
+            };
+            let x86 = out.join(format!("{name}.x86_64.mcap"));
+            let aarch64 = out.join(format!("{name}.aarch64.mcap"));
+            record(Command::new(X86_RECORD), &x86);
+            record(cross.command("mm-record"), &aarch64);
+            Pair { name, x86, aarch64 }
+        })
     })
 }
 
@@ -287,33 +260,32 @@ fn replay(mut command: Command, file: &Path, resim: bool) -> (Option<i32>, Strin
 fn recordings_verify_across_architectures_including_resimulation() {
     let Some(cross) = Cross::find() else { return };
     let pairs = recordings(cross);
-    let mut jobs: Vec<Box<dyn FnOnce() -> Vec<String> + Send + '_>> = Vec::new();
-    for pair in pairs {
-        jobs.push(Box::new(move || {
-            let mut failures = Vec::new();
-            let runs = [
-                (
-                    "x86_64 mm-replay --resim of the aarch64 file",
-                    Command::new(X86_REPLAY),
-                    &pair.aarch64,
-                ),
-                (
-                    "aarch64 mm-replay --resim of the x86_64 file",
-                    cross.command("mm-replay"),
-                    &pair.x86,
-                ),
-            ];
-            for (what, command, file) in runs {
-                let (code, text) = replay(command, file, true);
-                // Exit 0 only when every controller output and every plant state matched.
-                if code != Some(0) || !text.contains("verified") {
-                    failures.push(format!("{}: {what}: exit {code:?}\n{text}", pair.name));
-                }
+    let failures: Vec<String> = mm::parallel::map(pairs, 2, |pair| {
+        let mut failures = Vec::new();
+        let runs = [
+            (
+                "x86_64 mm-replay --resim of the aarch64 file",
+                Command::new(X86_REPLAY),
+                &pair.aarch64,
+            ),
+            (
+                "aarch64 mm-replay --resim of the x86_64 file",
+                cross.command("mm-replay"),
+                &pair.x86,
+            ),
+        ];
+        for (what, command, file) in runs {
+            let (code, text) = replay(command, file, true);
+            // Exit 0 only when every controller output and every plant state matched.
+            if code != Some(0) || !text.contains("verified") {
+                failures.push(format!("{}: {what}: exit {code:?}\n{text}", pair.name));
             }
-            failures
-        }));
-    }
-    let failures: Vec<String> = on_two_threads(jobs).into_iter().flatten().collect();
+        }
+        failures
+    })
+    .into_iter()
+    .flatten()
+    .collect();
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
@@ -398,12 +370,7 @@ fn fuzzy_evaluation_prints_the_same_bytes_on_a_dense_grid() {
     let Some(cross) = Cross::find() else { return };
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("cross-arch-fuzzy");
     std::fs::create_dir_all(&dir).unwrap();
-    let mut rule_bases: Vec<PathBuf> = std::fs::read_dir(fixtures().join("rulebases"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "fcl"))
-        .collect();
-    rule_bases.sort();
+    let rule_bases = common::fixture_files("rulebases", "fcl");
     assert!(rule_bases.len() >= 5, "the shipped rule bases");
     for rules in &rule_bases {
         let name = rules.file_stem().unwrap().to_string_lossy().into_owned();

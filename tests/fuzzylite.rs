@@ -240,13 +240,7 @@ fn every_shipped_rule_base_evaluates_the_same_in_fuzzylite_in_both_dialects() {
     let Some(fuzzylite) = fuzzylite_binary() else {
         return;
     };
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/rulebases");
-    let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "fcl"))
-        .collect();
-    names.sort();
+    let names = common::fixture_files("rulebases", "fcl");
     assert!(names.len() >= 4, "{names:?}");
     for rules in &names {
         let fb = fcl::parse(&std::fs::read_to_string(rules).unwrap(), rules).unwrap();

@@ -114,13 +114,7 @@ const TOLERANCE: Deviation = Deviation {
 
 #[test]
 fn every_shipped_scenario_tracks_the_same_when_moved_rigidly() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/scenarios");
-    let mut paths: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
-        .collect();
-    paths.sort();
+    let paths = common::fixture_files("scenarios", "toml");
     assert!(paths.len() >= 8, "the shipped scenarios: {paths:?}");
     let mut checked = 0;
     for (i, path) in paths.iter().enumerate() {
@@ -201,3 +195,5 @@ fn the_chapters_form_is_not_invariant_and_says_why() {
     let invariant = worst_deviation(&base, &[onto_axis]);
     assert!(invariant.error_m < 1e-6, "invariant form: {invariant:?}");
 }
+
+mod common;

@@ -12,6 +12,7 @@ use prost::Message;
 
 use super::Generation;
 use crate::error::{Error, Result};
+pub(crate) use crate::format::header::EvolutionHeader;
 pub use crate::format::names::{ATTACH_CONFIG, ATTACH_RESULT, GENERATION, META_EVOLUTION};
 use crate::format::{pinned_write_options, EVOLUTION_DESCRIPTOR_SET};
 use crate::fsutil::Output;
@@ -20,24 +21,6 @@ use crate::wire;
 
 /// Spacing of generations on the time axis.
 const GENERATION_NANOS: u64 = 1_000_000_000;
-
-/// What the file says about the run, besides its generations. The thread count is not in it:
-/// it does not change the result, and the file must not change with it either.
-#[derive(Debug, Clone)]
-pub(crate) struct EvolutionHeader<'a> {
-    /// "ga" or "ep".
-    pub algorithm: &'static str,
-    /// The run's seed.
-    pub seed: u64,
-    /// The config with every default, as TOML.
-    pub config_toml: &'a str,
-    /// The scenario with every default, as TOML.
-    pub scenario_toml: &'a str,
-    /// The rule base the run started from, as FCL.
-    pub base_rules_fcl: &'a str,
-    /// log_time of generation 0.
-    pub epoch_nanos: u64,
-}
 
 /// A generation as the file and the live view carry it, with its log_time.
 pub(crate) fn generation_message(
@@ -102,14 +85,7 @@ impl<W: Write + Seek> EvolutionRecorder<W> {
         let fail = |e: RecordError| e.at(path);
         let mut writer = pinned_write_options(1).create(out).map_err(|e| fail(e.into()))?;
         let open = |writer: &mut mcap::Writer<W>| -> std::result::Result<u16, RecordError> {
-            crate::format::header::Header::of_evolution(
-                header.algorithm,
-                header.seed,
-                header.config_toml,
-                header.scenario_toml,
-                header.base_rules_fcl,
-            )
-            .write(writer, header.epoch_nanos)?;
+            crate::format::header::Header::of_evolution(header).write(writer, header.epoch_nanos)?;
             // The schema and channel last: they open the first chunk, which the first
             // generation then fills (a chunk without messages would start the viewer's time
             // range at 0).

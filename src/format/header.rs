@@ -46,6 +46,24 @@ pub mod keys {
     pub(crate) const BASE_RULES: &str = "base_rules";
 }
 
+/// What the file says about the run, besides its generations. The thread count is not in it:
+/// it does not change the result, and the file must not change with it either.
+#[derive(Debug, Clone)]
+pub struct EvolutionHeader<'a> {
+    /// "ga" or "ep".
+    pub algorithm: &'static str,
+    /// The run's seed.
+    pub seed: u64,
+    /// The config with every default, as TOML.
+    pub config_toml: &'a str,
+    /// The scenario with every default, as TOML.
+    pub scenario_toml: &'a str,
+    /// The rule base the run started from, as FCL.
+    pub base_rules_fcl: &'a str,
+    /// log_time of generation 0.
+    pub epoch_nanos: u64,
+}
+
 /// The metadata records a run's header holds: a reader has all of them once it has seen
 /// this many (format 2 wrote them after a first chunk, so a reader cannot stop at a chunk).
 pub(crate) const RUN_METADATA_RECORDS: usize = 3;
@@ -124,19 +142,13 @@ impl Header {
 
     /// An evolution's: algorithm, seed, config, scenario and base rule base, the program, and
     /// the config as an attachment.
-    pub(crate) fn of_evolution(
-        algorithm: &str,
-        seed: u64,
-        config_toml: &str,
-        scenario_toml: &str,
-        base_rules_fcl: &str,
-    ) -> Header {
+    pub fn of_evolution(e: &EvolutionHeader) -> Header {
         let evolution = vec![
-            (keys::ALGORITHM, algorithm.to_string()),
-            (keys::SEED, seed.to_string()),
-            (keys::CONFIG, config_toml.to_string()),
-            (keys::SCENARIO, scenario_toml.to_string()),
-            (keys::BASE_RULES, base_rules_fcl.to_string()),
+            (keys::ALGORITHM, e.algorithm.to_string()),
+            (keys::SEED, e.seed.to_string()),
+            (keys::CONFIG, e.config_toml.to_string()),
+            (keys::SCENARIO, e.scenario_toml.to_string()),
+            (keys::BASE_RULES, e.base_rules_fcl.to_string()),
         ];
         Header {
             metadata: vec![
@@ -149,7 +161,7 @@ impl Header {
             attachments: vec![HeaderAttachment {
                 name: names::ATTACH_CONFIG,
                 media_type: "application/toml",
-                text: config_toml.to_string(),
+                text: e.config_toml.to_string(),
             }],
         }
     }

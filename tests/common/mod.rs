@@ -35,6 +35,19 @@ pub fn fixtures() -> PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
 }
 
+/// The files of `fixtures/<dir>` with this extension, sorted: the shipped scenarios or rule
+/// bases, in the same order on every machine.
+#[allow(dead_code)]
+pub fn fixture_files(dir: &str, extension: &str) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(fixtures().join(dir))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == extension))
+        .collect();
+    files.sort();
+    files
+}
+
 /// A scratch directory for one test, `<temp>/mm-<suite>-<pid>-<test>`, created. Nobody
 /// removes it: the OS temp dir is cleared anyway.
 #[allow(dead_code)]
