@@ -32,6 +32,7 @@ pub mod cli;
 pub mod control;
 pub mod error;
 pub mod evolve;
+pub mod export;
 pub mod format;
 pub mod fsutil;
 pub mod fuzzy;

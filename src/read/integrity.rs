@@ -93,3 +93,24 @@ pub fn scan_assessed<R: Read + Seek>(
     };
     Ok(assess(damage.as_ref(), ends_with_magic, summary))
 }
+
+/// Hands every record of the file to `each` as [`super::records`] does with chunks unpacked,
+/// then holds the walk against the summary as [`scan_assessed`] does. Returns the verdict and
+/// the chunks the walk saw.
+pub fn records_assessed<R: Read + Seek>(
+    source: &mut R,
+    path: &Path,
+    ends_with_magic: bool,
+    each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<super::Walk>,
+) -> Result<(Integrity, usize)> {
+    let mut tally = Tally::default();
+    let damage = super::walker::records_tallied(source, path, each, true, &mut tally)?;
+    let summary = if ends_with_magic && damage.is_none() {
+        let read = super::summary::read(source).map_err(|e| Error::io(path, e))?;
+        Some(read.map(|s| super::summary::disagreements(&tally, &s)))
+    } else {
+        None
+    };
+    let chunks = tally.chunk_offsets.len();
+    Ok((assess(damage.as_ref(), ends_with_magic, summary), chunks))
+}

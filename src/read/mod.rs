@@ -5,6 +5,7 @@
 pub(crate) mod integrity;
 pub(crate) mod summary;
 pub(crate) mod walker;
+pub mod window;
 
 use std::collections::BTreeMap;
 use std::io::Read;
@@ -14,7 +15,7 @@ pub use integrity::{scan_assessed, Integrity};
 pub use walker::{records, scan, scan_tallied, ChunkDamage, Damage, DataEnd, OnMessage, Tally, Walk};
 
 use crate::error::Result;
-use crate::format::header::RUN_METADATA_RECORDS;
+use crate::format::header::{RunMetadata, RUN_METADATA_RECORDS};
 use crate::format::names;
 use crate::scenario::{LoadedScenario, RuleBase};
 
@@ -50,7 +51,13 @@ pub(crate) fn bytes_end_with_magic(bytes: &[u8]) -> bool {
 
 /// Reads the scenario and rule bases a recording carries (its metadata records, written
 /// before any message). The rule bases are the file's own, never the paths its scenario names.
-pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenario> {
+pub fn load_embedded(source: impl Read, path: &Path) -> Result<LoadedScenario> {
+    load_from_metadata(embedded_metadata(source, path)?, path)
+}
+
+/// The run header's metadata records as they were written: the scenario's TOML and the rule
+/// bases' FCL, verbatim (what `mm-export` copies into each table's key-value metadata).
+pub(crate) fn embedded_metadata(mut source: impl Read, path: &Path) -> Result<RunMetadata> {
     let mut metadata: BTreeMap<String, BTreeMap<String, String>> = BTreeMap::new();
     records(
         &mut source,
@@ -71,7 +78,11 @@ pub fn load_embedded(mut source: impl Read, path: &Path) -> Result<LoadedScenari
         },
         false,
     )?;
-    let run = crate::format::header::read_run(&metadata, path)?;
+    crate::format::header::read_run(&metadata, path)
+}
+
+/// The scenario and rule bases of a run's metadata, parsed and validated.
+pub(crate) fn load_from_metadata(run: RunMetadata, path: &Path) -> Result<LoadedScenario> {
     let within = |attachment: &str| PathBuf::from(format!("{}:{attachment}", path.display()));
     let scenario_origin = within(names::ATTACH_SCENARIO);
     let scenario = crate::scenario::parse_recorded_scenario(&run.scenario_toml, &scenario_origin)?;

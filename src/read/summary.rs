@@ -26,6 +26,51 @@ pub struct FileSummary {
     pub chunk_count: u32,
     /// The chunk indexes' chunk offsets, in file order.
     pub chunk_offsets: Vec<u64>,
+    /// Statistics: the first and last message log times.
+    pub message_time_range: (u64, u64),
+    /// The chunk indexes, in file order: where each chunk lies and the log times it spans,
+    /// which is what a reader of a time window seeks by.
+    pub chunks: Vec<ChunkEntry>,
+    /// The schemas the summary repeats (`repeat_schemas`), by id: a reader that seeks into
+    /// the middle of the file has not passed the chunk that first declared them.
+    pub schemas: BTreeMap<u16, SchemaEntry>,
+    /// The channels the summary repeats, by id.
+    pub channels: BTreeMap<u16, ChannelEntry>,
+}
+
+/// One chunk index record.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ChunkEntry {
+    /// Offset of the chunk record from the start of the file.
+    pub offset: u64,
+    /// Length of the chunk record, its opcode and length field included.
+    pub length: u64,
+    /// Earliest message log time in the chunk.
+    pub start_time: u64,
+    /// Latest message log time in the chunk.
+    pub end_time: u64,
+}
+
+/// A schema record of the summary section.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SchemaEntry {
+    /// The schema's name (`mm.v1.PidOutput`, `foxglove.FrameTransforms`).
+    pub name: String,
+    /// Its encoding (`protobuf`: `data` is a FileDescriptorSet).
+    pub encoding: String,
+    /// The schema itself.
+    pub data: Vec<u8>,
+}
+
+/// A channel record of the summary section.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ChannelEntry {
+    /// Its topic.
+    pub topic: String,
+    /// The schema id its messages follow.
+    pub schema_id: u16,
+    /// Its message encoding.
+    pub message_encoding: String,
 }
 
 /// Reads the summary section of a finished file. `Ok(Err(why))` is a file whose end does not
@@ -94,8 +139,37 @@ fn parse(bytes: &[u8], summary_start: u64) -> Result<FileSummary, String> {
                 summary.message_count = s.message_count;
                 summary.chunk_count = s.chunk_count;
                 summary.channel_message_counts = s.channel_message_counts;
+                summary.message_time_range = (s.message_start_time, s.message_end_time);
             }
-            Ok(mcap::records::Record::ChunkIndex(c)) => summary.chunk_offsets.push(c.chunk_start_offset),
+            Ok(mcap::records::Record::ChunkIndex(c)) => {
+                summary.chunk_offsets.push(c.chunk_start_offset);
+                summary.chunks.push(ChunkEntry {
+                    offset: c.chunk_start_offset,
+                    length: c.chunk_length,
+                    start_time: c.message_start_time,
+                    end_time: c.message_end_time,
+                });
+            }
+            Ok(mcap::records::Record::Schema { header, data }) => {
+                summary.schemas.insert(
+                    header.id,
+                    SchemaEntry {
+                        name: header.name,
+                        encoding: header.encoding,
+                        data: data.into_owned(),
+                    },
+                );
+            }
+            Ok(mcap::records::Record::Channel(c)) => {
+                summary.channels.insert(
+                    c.id,
+                    ChannelEntry {
+                        topic: c.topic,
+                        schema_id: c.schema_id,
+                        message_encoding: c.message_encoding,
+                    },
+                );
+            }
             Ok(_) => {}
             Err(e) => return Err(format!("the summary record at byte {at} is corrupt: {e}")),
         }

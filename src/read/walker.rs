@@ -71,6 +71,8 @@ pub enum ChunkDamage {
     },
     /// zstd failed to decompress it.
     Zstd(String),
+    /// LZ4 failed to decompress it.
+    Lz4(String),
     /// A compression this reader does not know.
     UnsupportedCompression(String),
     /// It decompressed to another size than it claims.
@@ -125,6 +127,7 @@ impl std::fmt::Display for ChunkDamage {
         match self {
             ChunkDamage::ClaimsTooMuch { claimed } => write!(f, "it claims {claimed} bytes uncompressed"),
             ChunkDamage::Zstd(e) => write!(f, "zstd: {e}"),
+            ChunkDamage::Lz4(e) => write!(f, "lz4: {e}"),
             ChunkDamage::UnsupportedCompression(c) => write!(f, "unsupported compression `{c}`"),
             ChunkDamage::SizeMismatch { actual, claimed } => {
                 write!(f, "{actual} bytes uncompressed where it claims {claimed}")
@@ -219,6 +222,75 @@ pub fn records(
     unpack_chunks: bool,
 ) -> Result<Option<Damage>> {
     records_tallied(source, path, each, unpack_chunks, &mut Tally::default())
+}
+
+/// Walks the chunks of a finished file that `wanted` picks, seeking to each through the
+/// summary's chunk index, so that a window's cost follows its length rather than the file's
+/// (issue 23). The summary's schema and channel records come first, as `each` would have seen
+/// them from the start of the file. Each chunk is checked as [`records`] checks it (CRC,
+/// sizes, record layouts); its damage ends the walk.
+pub fn records_in_chunks<R: Read + std::io::Seek>(
+    source: &mut R,
+    path: &Path,
+    summary: &super::summary::FileSummary,
+    wanted: &dyn Fn(&super::summary::ChunkEntry) -> bool,
+    each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,
+) -> Result<Option<Damage>> {
+    use std::borrow::Cow;
+    for (&id, s) in &summary.schemas {
+        let header = mcap::records::SchemaHeader {
+            id,
+            name: s.name.clone(),
+            encoding: s.encoding.clone(),
+        };
+        if each(mcap::records::Record::Schema {
+            header,
+            data: Cow::Borrowed(&s.data),
+        })?
+        .is_break()
+        {
+            return Ok(None);
+        }
+    }
+    for (&id, c) in &summary.channels {
+        let channel = mcap::records::Channel {
+            id,
+            schema_id: c.schema_id,
+            topic: c.topic.clone(),
+            message_encoding: c.message_encoding.clone(),
+            metadata: BTreeMap::new(),
+        };
+        if each(mcap::records::Record::Channel(channel))?.is_break() {
+            return Ok(None);
+        }
+    }
+    let mut body = Vec::new();
+    for chunk in summary.chunks.iter().filter(|c| wanted(c)) {
+        source
+            .seek(std::io::SeekFrom::Start(chunk.offset))
+            .map_err(|e| Error::io(path, e))?;
+        let op = match read_record(source, &mut body, chunk.offset).map_err(|e| Error::io(path, e))? {
+            Ok(op) => op,
+            Err(damage) => return Ok(Some(damage)),
+        };
+        let at = chunk.offset;
+        let not_a_chunk = || Damage::CorruptRecord {
+            offset: at,
+            reason: "the chunk index points at a record that is not a chunk".into(),
+        };
+        if op != mcap::records::op::CHUNK {
+            return Ok(Some(not_a_chunk()));
+        }
+        let Ok(mcap::records::Record::Chunk { header, data }) = parse_checked(op, &body) else {
+            return Ok(Some(not_a_chunk()));
+        };
+        match unpack_chunk(&header, &data, each)? {
+            Ok(flow) if flow.is_break() => return Ok(None),
+            Ok(_) => {}
+            Err(reason) => return Ok(Some(Damage::CorruptChunk { offset: at, reason })),
+        }
+    }
+    Ok(None)
 }
 
 /// A reader that hashes what passes through it (the data section CRC).
@@ -356,6 +428,20 @@ fn unpack_chunk(
             }
             Err(e) => return Ok(Err(ChunkDamage::Zstd(e.to_string()))),
         },
+        // LZ4's frame format, as `mcap compress` and other writers use it: read up to one
+        // byte past the claimed size, so a frame that inflates further is caught by the size
+        // check below rather than decompressed whole.
+        "lz4" => {
+            let mut frame = lz4_flex::frame::FrameDecoder::new(data).take(claimed + 1);
+            let mut d = Vec::with_capacity(claimed as usize);
+            match frame.read_to_end(&mut d) {
+                Ok(_) => {
+                    owned = d;
+                    &owned
+                }
+                Err(e) => return Ok(Err(ChunkDamage::Lz4(e.to_string()))),
+            }
+        }
         other => return Ok(Err(ChunkDamage::UnsupportedCompression(other.to_string()))),
     };
     if inner.len() as u64 != claimed {

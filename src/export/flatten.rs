@@ -1,0 +1,365 @@
+//! A message, decoded from the schema its file carries, as rows of named cells (issue 23):
+//! one row per controller step. Block messages (`first_step`, `steps`, step-major arrays;
+//! `schemas/mm/v1/recording.proto`) unroll into one row per step, an array of `w` values per
+//! step into `name_0` … `name_{w−1}` (`name` when `w` is 1). Every other message is one row;
+//! its lists are indexed (`transforms_0`), its nested messages flattened by path
+//! (`transforms_0.translation.x`), its enums written by name.
+//!
+//! The schema comes from the file, not from mm's generated code, so a file of an older
+//! format, or a Foxglove type, exports the same way (ARCHITECTURE.md, "Export").
+
+use prost_reflect::{DynamicMessage, FieldDescriptor, Kind, MessageDescriptor, ReflectMessage, Value};
+
+/// One value of a table.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum Cell {
+    F64(f64),
+    F32(f32),
+    U64(u64),
+    I64(i64),
+    U32(u32),
+    I32(i32),
+    Bool(bool),
+    Str(String),
+    Bytes(Vec<u8>),
+}
+
+/// The type of a column: the type of the cells it holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum CellKind {
+    F64,
+    F32,
+    U64,
+    I64,
+    U32,
+    I32,
+    Bool,
+    Str,
+    Bytes,
+}
+
+impl Cell {
+    pub fn kind(&self) -> CellKind {
+        match self {
+            Cell::F64(_) => CellKind::F64,
+            Cell::F32(_) => CellKind::F32,
+            Cell::U64(_) => CellKind::U64,
+            Cell::I64(_) => CellKind::I64,
+            Cell::U32(_) => CellKind::U32,
+            Cell::I32(_) => CellKind::I32,
+            Cell::Bool(_) => CellKind::Bool,
+            Cell::Str(_) => CellKind::Str,
+            Cell::Bytes(_) => CellKind::Bytes,
+        }
+    }
+}
+
+/// A message flattened: `rows` rows of `cells.len() / rows` cells each, row-major, all rows
+/// with the same columns. `shape` lists every list length and optional field's presence met
+/// on the way: two messages of one shape have the same column names, so names are only
+/// worked out for a shape not seen before.
+#[derive(Debug, Default)]
+pub(crate) struct Flat {
+    /// The step of the first row (block messages and messages with a `step` field).
+    pub first_step: Option<u64>,
+    pub rows: usize,
+    pub cells: Vec<Cell>,
+    pub shape: Vec<u32>,
+}
+
+/// How one channel's messages become rows.
+pub(crate) struct Flattener {
+    descriptor: MessageDescriptor,
+    /// `first_step` and `steps`, when the message is a block.
+    block: Option<(FieldDescriptor, FieldDescriptor)>,
+    /// A top-level `step`, which becomes the table's `step` column.
+    step: Option<FieldDescriptor>,
+}
+
+/// A message that cannot be flattened (a block array whose length is not a multiple of its
+/// step count): the file is malformed there.
+pub(crate) type Malformed = String;
+
+impl Flattener {
+    pub fn new(descriptor: MessageDescriptor) -> Flattener {
+        let unsigned = |name: &str, kind: Kind| {
+            descriptor
+                .get_field_by_name(name)
+                .filter(|f| f.kind() == kind && !f.is_list())
+        };
+        let block = unsigned("first_step", Kind::Uint64).zip(unsigned("steps", Kind::Uint32));
+        let step = if block.is_some() {
+            None
+        } else {
+            unsigned("step", Kind::Uint64)
+        };
+        Flattener {
+            descriptor,
+            block,
+            step,
+        }
+    }
+
+    pub fn descriptor(&self) -> &MessageDescriptor {
+        &self.descriptor
+    }
+
+    /// Flattens `message` into `flat` (cleared first).
+    pub fn flatten(&self, message: &DynamicMessage, flat: &mut Flat) -> Result<(), Malformed> {
+        flat.cells.clear();
+        flat.shape.clear();
+        flat.first_step = None;
+        match &self.block {
+            Some((first, steps)) => self.unroll(message, first, steps, flat, None),
+            None => {
+                flat.first_step = self.step.as_ref().and_then(|f| message.get_field(f).as_u64());
+                flat.rows = 1;
+                walk(message, self.skipped(), flat, None);
+                Ok(())
+            }
+        }
+    }
+
+    /// The column names of a message of `flat`'s shape, in cell order.
+    pub fn names(&self, message: &DynamicMessage) -> Vec<String> {
+        let mut names = Names {
+            prefix: String::new(),
+            out: Vec::new(),
+        };
+        let mut flat = Flat::default();
+        match &self.block {
+            // A malformed block was refused by `flatten` before names are asked for.
+            Some((first, steps)) => {
+                let _ = self.unroll(message, first, steps, &mut flat, Some(&mut names));
+            }
+            None => walk(message, self.skipped(), &mut flat, Some(&mut names)),
+        }
+        names.out
+    }
+
+    fn skipped(&self) -> &[FieldDescriptor] {
+        self.step.as_slice()
+    }
+
+    /// One row per step of a block; per-step arrays are split evenly across the steps, the
+    /// block's other fields repeated on every row.
+    fn unroll(
+        &self,
+        message: &DynamicMessage,
+        first: &FieldDescriptor,
+        steps: &FieldDescriptor,
+        flat: &mut Flat,
+        mut names: Option<&mut Names>,
+    ) -> Result<(), Malformed> {
+        let first_step = message.get_field(first).as_u64().unwrap_or(0);
+        let rows = message.get_field(steps).as_u32().unwrap_or(0) as usize;
+        flat.first_step = Some(first_step);
+        flat.rows = rows;
+        let fields: Vec<FieldDescriptor> = self
+            .descriptor
+            .fields()
+            .filter(|f| f != first && f != steps)
+            .collect();
+        let values: Vec<_> = fields.iter().map(|f| message.get_field(f)).collect();
+        let mut widths = Vec::with_capacity(fields.len());
+        for (field, value) in fields.iter().zip(&values) {
+            let width = match value.as_list() {
+                Some(list) if is_scalar(field) => {
+                    if rows == 0 || list.len() % rows != 0 {
+                        return Err(format!(
+                            "block at step {first_step}: field `{}` holds {} values for {rows} steps",
+                            field.name(),
+                            list.len()
+                        ));
+                    }
+                    list.len() / rows
+                }
+                _ => 0,
+            };
+            widths.push(width);
+            flat.shape.push(width as u32);
+        }
+        // Names are the same for every row: worked out on the first.
+        for k in 0..rows.max(usize::from(names.is_some())) {
+            for ((field, value), &width) in fields.iter().zip(&values).zip(&widths) {
+                match value.as_list() {
+                    Some(list) if is_scalar(field) => {
+                        for j in 0..width {
+                            if let Some(n) = names.as_deref_mut() {
+                                if width == 1 {
+                                    n.leaf(field.name(), None);
+                                } else {
+                                    n.leaf(field.name(), Some(j));
+                                }
+                            }
+                            if let Some(v) = list.get(k * width + j) {
+                                flat.cells.push(cell(field, v));
+                            }
+                        }
+                    }
+                    _ => field_cells(field, value, message.has_field(field), flat, names.as_deref_mut()),
+                }
+            }
+            if names.is_some() {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Column names built as the walk goes: `prefix` is the path of the message being walked.
+struct Names {
+    prefix: String,
+    out: Vec<String>,
+}
+
+impl Names {
+    fn leaf(&mut self, name: &str, index: Option<usize>) {
+        let mut s = String::with_capacity(self.prefix.len() + name.len() + 3);
+        s.push_str(&self.prefix);
+        s.push_str(name);
+        if let Some(i) = index {
+            s.push('_');
+            s.push_str(&i.to_string());
+        }
+        self.out.push(s);
+    }
+
+    /// Walks into a nested message at `name` (`name_i` for list element `i`).
+    fn enter(&mut self, name: &str, index: Option<usize>) -> usize {
+        let len = self.prefix.len();
+        self.prefix.push_str(name);
+        if let Some(i) = index {
+            self.prefix.push('_');
+            self.prefix.push_str(&i.to_string());
+        }
+        self.prefix.push('.');
+        len
+    }
+
+    fn leave(&mut self, len: usize) {
+        self.prefix.truncate(len);
+    }
+}
+
+/// Whether a field's values are scalars (not messages).
+fn is_scalar(field: &FieldDescriptor) -> bool {
+    !matches!(field.kind(), Kind::Message(_))
+}
+
+/// Every field of `message` but `skipped`, in field order.
+fn walk(
+    message: &DynamicMessage,
+    skipped: &[FieldDescriptor],
+    flat: &mut Flat,
+    mut names: Option<&mut Names>,
+) {
+    for field in message.descriptor().fields() {
+        if skipped.contains(&field) {
+            continue;
+        }
+        let value = message.get_field(&field);
+        field_cells(
+            &field,
+            &value,
+            message.has_field(&field),
+            flat,
+            names.as_deref_mut(),
+        );
+    }
+}
+
+/// The cells of one field: a list element by element, a map as one cell of its entries
+/// sorted by key, a nested message by path, an absent optional field as nothing.
+fn field_cells(
+    field: &FieldDescriptor,
+    value: &Value,
+    present: bool,
+    flat: &mut Flat,
+    mut names: Option<&mut Names>,
+) {
+    if field.is_map() {
+        if let Some(n) = names {
+            n.leaf(field.name(), None);
+        }
+        let mut entries: Vec<(String, String)> = value
+            .as_map()
+            .map(|m| {
+                m.iter()
+                    .map(|(k, v)| (format!("{k:?}"), format!("{v:?}")))
+                    .collect()
+            })
+            .unwrap_or_default();
+        // A map's iteration order is its hasher's: sorted, the cell is the same every run.
+        entries.sort();
+        let text: Vec<String> = entries.into_iter().map(|(k, v)| format!("{k}={v}")).collect();
+        flat.cells.push(Cell::Str(text.join(";")));
+        return;
+    }
+    if let Some(list) = value.as_list() {
+        flat.shape.push(list.len() as u32);
+        for (i, v) in list.iter().enumerate() {
+            element(field, v, Some(i), flat, names.as_deref_mut());
+        }
+        return;
+    }
+    if field.supports_presence() {
+        flat.shape.push(u32::from(present));
+        if !present {
+            return;
+        }
+    }
+    element(field, value, None, flat, names);
+}
+
+/// One value of a field (a list element when `index` is set).
+fn element(
+    field: &FieldDescriptor,
+    value: &Value,
+    index: Option<usize>,
+    flat: &mut Flat,
+    names: Option<&mut Names>,
+) {
+    match value.as_message() {
+        Some(inner) => match names {
+            Some(n) => {
+                let len = n.enter(field.name(), index);
+                walk(inner, &[], flat, Some(n));
+                n.leave(len);
+            }
+            None => walk(inner, &[], flat, None),
+        },
+        None => {
+            if let Some(n) = names {
+                n.leaf(field.name(), index);
+            }
+            flat.cells.push(cell(field, value));
+        }
+    }
+}
+
+/// A scalar value as a cell; an enum by its name (its number when the schema has no name
+/// for it).
+fn cell(field: &FieldDescriptor, value: &Value) -> Cell {
+    match value {
+        Value::F64(v) => Cell::F64(*v),
+        Value::F32(v) => Cell::F32(*v),
+        Value::U64(v) => Cell::U64(*v),
+        Value::I64(v) => Cell::I64(*v),
+        Value::U32(v) => Cell::U32(*v),
+        Value::I32(v) => Cell::I32(*v),
+        Value::Bool(v) => Cell::Bool(*v),
+        Value::String(v) => Cell::Str(v.clone()),
+        Value::Bytes(v) => Cell::Bytes(v.to_vec()),
+        Value::EnumNumber(n) => match field.kind() {
+            Kind::Enum(e) => match e.get_value(*n) {
+                Some(v) => Cell::Str(v.name().to_string()),
+                None => Cell::Str(n.to_string()),
+            },
+            _ => Cell::I32(*n),
+        },
+        // Messages, lists and maps are walked into before a cell is asked for.
+        Value::Message(_) | Value::List(_) | Value::Map(_) => Cell::Str(String::new()),
+    }
+}

@@ -1,0 +1,368 @@
+//! One channel's table: columns that are fixed by its first row group, filled a row group at
+//! a time and handed to a CSV or Parquet file, so memory holds one row group per table
+//! whatever the file's length (issue 23; ARCHITECTURE.md, "Export").
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use super::flatten::{Cell, CellKind};
+use crate::error::{Error, Result};
+
+/// Rows held before they are written: a row group. The first one fixes the columns.
+pub(crate) const ROW_GROUP: usize = 16_384;
+
+/// The export formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    /// Apache Parquet (zstd), one file per channel, the run's scenario as key-value metadata.
+    Parquet,
+    /// CSV with a header row, one file per channel; floats written exactly (shortest
+    /// round-trip form).
+    Csv,
+}
+
+impl Format {
+    pub(crate) fn extension(self) -> &'static str {
+        match self {
+            Format::Parquet => "parquet",
+            Format::Csv => "csv",
+        }
+    }
+}
+
+/// A column: its name, type, and the current row group's cells (`None` where a row has no
+/// value for it).
+struct Column {
+    name: String,
+    kind: CellKind,
+    cells: Vec<Option<Cell>>,
+}
+
+/// A table being written.
+pub(crate) struct Table {
+    topic: String,
+    path: PathBuf,
+    format: Format,
+    metadata: Vec<(String, String)>,
+    columns: Vec<Column>,
+    by_name: BTreeMap<String, usize>,
+    /// Column indices of each message shape seen (`Flat::shape`).
+    shapes: BTreeMap<Vec<u32>, Vec<usize>>,
+    buffered: usize,
+    written: u64,
+    sink: Option<Sink>,
+}
+
+enum Sink {
+    Csv(Box<csv::Writer<BufWriter<File>>>),
+    Parquet(Box<parquet::arrow::ArrowWriter<File>>),
+}
+
+/// The columns every table starts with.
+const LEADING: [(&str, CellKind); 3] = [
+    ("log_time_ns", CellKind::U64),
+    ("step", CellKind::U64),
+    ("t_s", CellKind::F64),
+];
+
+impl Table {
+    pub fn new(topic: &str, path: PathBuf, format: Format, metadata: Vec<(String, String)>) -> Table {
+        let mut table = Table {
+            topic: topic.to_string(),
+            path,
+            format,
+            metadata,
+            columns: Vec::new(),
+            by_name: BTreeMap::new(),
+            shapes: BTreeMap::new(),
+            buffered: 0,
+            written: 0,
+            sink: None,
+        };
+        for (name, kind) in LEADING {
+            table.add_column(name.to_string(), kind);
+        }
+        table
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn column_names(&self) -> Vec<String> {
+        self.columns.iter().map(|c| c.name.clone()).collect()
+    }
+
+    fn add_column(&mut self, name: String, kind: CellKind) -> usize {
+        let i = self.columns.len();
+        self.by_name.insert(name.clone(), i);
+        self.columns.push(Column {
+            name,
+            kind,
+            cells: vec![None; self.buffered],
+        });
+        i
+    }
+
+    /// The column of each cell of a message of `shape`; `names` gives the cells' names
+    /// (asked only for a shape not seen before) and `kinds` their types. A column that
+    /// first appears after the columns were fixed is an error naming the topic and step.
+    pub fn columns_for(
+        &mut self,
+        shape: &[u32],
+        kinds: &[CellKind],
+        names: impl FnOnce() -> Vec<String>,
+        step: u64,
+    ) -> Result<Vec<usize>> {
+        if let Some(c) = self.shapes.get(shape) {
+            return Ok(c.clone());
+        }
+        let names = names();
+        let mut indices = Vec::with_capacity(names.len());
+        for (name, &kind) in names.into_iter().zip(kinds) {
+            let i = match self.by_name.get(&name) {
+                Some(&i) => i,
+                None if self.sink.is_none() => self.add_column(name, kind),
+                None => {
+                    return Err(Error::invalid(
+                        &self.path,
+                        &self.topic,
+                        format!(
+                            "field `{name}` first appears at step {step}, after the table's columns were \
+                             fixed by its first {ROW_GROUP} rows; export this topic with a window that starts \
+                             at step {step} or later"
+                        ),
+                    ))
+                }
+            };
+            if self.columns[i].kind != kind {
+                return Err(Error::invalid(
+                    &self.path,
+                    &self.topic,
+                    format!("field `{}` changes type at step {step}", self.columns[i].name),
+                ));
+            }
+            indices.push(i);
+        }
+        self.shapes.insert(shape.to_vec(), indices.clone());
+        Ok(indices)
+    }
+
+    /// Appends one row: the leading columns, then `cells` into `columns`.
+    pub fn push(
+        &mut self,
+        log_time_ns: u64,
+        step: u64,
+        t_s: f64,
+        columns: &[usize],
+        cells: &[Cell],
+    ) -> Result<()> {
+        let leading = [Cell::U64(log_time_ns), Cell::U64(step), Cell::F64(t_s)];
+        for (i, c) in leading.into_iter().enumerate() {
+            self.columns[i].cells.push(Some(c));
+        }
+        for (&i, c) in columns.iter().zip(cells) {
+            self.columns[i].cells.push(Some(c.clone()));
+        }
+        self.buffered += 1;
+        // A column this row has no value for.
+        for c in &mut self.columns {
+            if c.cells.len() < self.buffered {
+                c.cells.push(None);
+            }
+        }
+        if self.buffered >= ROW_GROUP {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Writes the buffered rows, opening the file (and fixing the columns) on the first call.
+    fn flush(&mut self) -> Result<()> {
+        if self.sink.is_none() {
+            self.sink = Some(self.open()?);
+        }
+        match self.sink.as_mut().expect("opened above") {
+            Sink::Csv(w) => {
+                let mut text = String::new();
+                for r in 0..self.buffered {
+                    for c in &self.columns {
+                        text.clear();
+                        if let Some(cell) = &c.cells[r] {
+                            write_text(cell, &mut text);
+                        }
+                        w.write_field(&text)
+                            .map_err(|e| Error::io(&self.path, e.into()))?;
+                    }
+                    w.write_record(None::<&[u8]>)
+                        .map_err(|e| Error::io(&self.path, e.into()))?;
+                }
+            }
+            Sink::Parquet(w) => {
+                let batch = record_batch(&self.columns).map_err(|e| parquet_error(&self.path, e))?;
+                w.write(&batch).map_err(|e| parquet_error(&self.path, e))?;
+                // Each buffer is one row group: memory holds one per table.
+                w.flush().map_err(|e| parquet_error(&self.path, e))?;
+            }
+        }
+        for c in &mut self.columns {
+            c.cells.clear();
+        }
+        self.written += self.buffered as u64;
+        self.buffered = 0;
+        Ok(())
+    }
+
+    fn open(&self) -> Result<Sink> {
+        let file = File::create(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        Ok(match self.format {
+            Format::Csv => {
+                let mut w = csv::Writer::from_writer(BufWriter::with_capacity(1 << 20, file));
+                w.write_record(self.columns.iter().map(|c| c.name.as_str()))
+                    .map_err(|e| Error::io(&self.path, e.into()))?;
+                Sink::Csv(Box::new(w))
+            }
+            Format::Parquet => {
+                use parquet::basic::{Compression, ZstdLevel};
+                use parquet::file::metadata::KeyValue;
+                use parquet::file::properties::WriterProperties;
+                let kv = self
+                    .metadata
+                    .iter()
+                    .map(|(k, v)| KeyValue::new(k.clone(), v.clone()))
+                    .collect();
+                let props = WriterProperties::builder()
+                    .set_compression(Compression::ZSTD(
+                        ZstdLevel::try_new(3).expect("3 is a zstd level"),
+                    ))
+                    .set_max_row_group_row_count(Some(ROW_GROUP))
+                    .set_key_value_metadata(Some(kv))
+                    .build();
+                // Without the embedded Arrow schema, pyarrow and polars take the file's
+                // key-value metadata as the table's (`table.schema.metadata`); the column
+                // types are plain Parquet ones either way.
+                let options = parquet::arrow::arrow_writer::ArrowWriterOptions::new()
+                    .with_properties(props)
+                    .with_skip_arrow_metadata(true);
+                let w =
+                    parquet::arrow::ArrowWriter::try_new_with_options(file, schema(&self.columns), options)
+                        .map_err(|e| parquet_error(&self.path, e))?;
+                Sink::Parquet(Box::new(w))
+            }
+        })
+    }
+
+    /// Writes what is buffered and closes the file; `partial` marks a table that stops where
+    /// the recording was damaged or cut (key-value metadata `mm.partial` in Parquet).
+    pub fn finish(mut self, partial: Option<&str>) -> Result<u64> {
+        self.flush()?;
+        match self.sink.take().expect("flushed above") {
+            Sink::Csv(w) => {
+                let inner = w
+                    .into_inner()
+                    .map_err(|e| Error::io(&self.path, e.into_error()))?;
+                let file = inner
+                    .into_inner()
+                    .map_err(|e| Error::io(&self.path, e.into_error()))?;
+                file.sync_all().map_err(|e| Error::io(&self.path, e))?;
+            }
+            Sink::Parquet(mut w) => {
+                if let Some(why) = partial {
+                    w.append_key_value_metadata(parquet::file::metadata::KeyValue::new(
+                        "mm.partial".to_string(),
+                        why.to_string(),
+                    ));
+                }
+                w.close().map_err(|e| parquet_error(&self.path, e))?;
+            }
+        }
+        Ok(self.written)
+    }
+}
+
+fn parquet_error(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::io(path, std::io::Error::other(e.to_string()))
+}
+
+/// A cell as CSV text: floats in their shortest round-trip form (`{:?}`), so a reader that
+/// parses correctly rounded gets every bit back; bytes as hex.
+fn write_text(cell: &Cell, out: &mut String) {
+    use std::fmt::Write as _;
+    let _ = match cell {
+        Cell::F64(v) => write!(out, "{v:?}"),
+        Cell::F32(v) => write!(out, "{v:?}"),
+        Cell::U64(v) => write!(out, "{v}"),
+        Cell::I64(v) => write!(out, "{v}"),
+        Cell::U32(v) => write!(out, "{v}"),
+        Cell::I32(v) => write!(out, "{v}"),
+        Cell::Bool(v) => write!(out, "{v}"),
+        Cell::Str(v) => write!(out, "{v}"),
+        Cell::Bytes(v) => v.iter().try_for_each(|b| write!(out, "{b:02x}")),
+    };
+}
+
+fn data_type(kind: CellKind) -> arrow_schema::DataType {
+    use arrow_schema::DataType as D;
+    match kind {
+        CellKind::F64 => D::Float64,
+        CellKind::F32 => D::Float32,
+        CellKind::U64 => D::UInt64,
+        CellKind::I64 => D::Int64,
+        CellKind::U32 => D::UInt32,
+        CellKind::I32 => D::Int32,
+        CellKind::Bool => D::Boolean,
+        CellKind::Str => D::Utf8,
+        CellKind::Bytes => D::Binary,
+    }
+}
+
+fn schema(columns: &[Column]) -> Arc<arrow_schema::Schema> {
+    let fields: Vec<arrow_schema::Field> = columns
+        .iter()
+        .enumerate()
+        // The leading columns are in every row; the others may be absent from some.
+        .map(|(i, c)| arrow_schema::Field::new(&c.name, data_type(c.kind), i >= LEADING.len()))
+        .collect();
+    Arc::new(arrow_schema::Schema::new(fields))
+}
+
+fn record_batch(
+    columns: &[Column],
+) -> std::result::Result<arrow_array::RecordBatch, arrow_schema::ArrowError> {
+    use arrow_array::*;
+    macro_rules! array {
+        ($cells:expr, $variant:ident, $array:ty) => {
+            Arc::new(<$array>::from_iter($cells.iter().map(|c| match c {
+                Some(Cell::$variant(v)) => Some(v.clone()),
+                _ => None,
+            }))) as ArrayRef
+        };
+    }
+    let arrays: Vec<ArrayRef> = columns
+        .iter()
+        .map(|c| match c.kind {
+            CellKind::F64 => array!(c.cells, F64, Float64Array),
+            CellKind::F32 => array!(c.cells, F32, Float32Array),
+            CellKind::U64 => array!(c.cells, U64, UInt64Array),
+            CellKind::I64 => array!(c.cells, I64, Int64Array),
+            CellKind::U32 => array!(c.cells, U32, UInt32Array),
+            CellKind::I32 => array!(c.cells, I32, Int32Array),
+            CellKind::Bool => array!(c.cells, Bool, BooleanArray),
+            CellKind::Str => array!(c.cells, Str, StringArray),
+            CellKind::Bytes => array!(c.cells, Bytes, BinaryArray),
+        })
+        .collect();
+    RecordBatch::try_new(schema(columns), arrays)
+}
+
+/// Writes `text` to `path` through a buffered file, synced.
+pub(crate) fn write_file(path: &Path, text: &str) -> Result<()> {
+    let mut f = BufWriter::new(File::create(path).map_err(|e| Error::io(path, e))?);
+    f.write_all(text.as_bytes()).map_err(|e| Error::io(path, e))?;
+    let f = f.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
+    f.sync_all().map_err(|e| Error::io(path, e))
+}

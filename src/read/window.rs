@@ -1,0 +1,182 @@
+//! Time windows of a run (`--start S` / `--end S`, seconds from the run's start) and the walk
+//! that reads only what a window needs: through the summary's chunk index when the file has
+//! one, from the start when it is cut short (issue 23; ARCHITECTURE.md, "Windows").
+
+use std::io::{Read, Seek};
+use std::path::Path;
+
+use super::integrity::{self, Integrity};
+use super::summary::{self, FileSummary};
+use super::walker::{self, Walk};
+use crate::error::{Error, Result};
+
+/// A window asked for on the command line, in seconds from the run's start; `None` is the
+/// run's own start or end.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Window {
+    /// `--start`: the first time included.
+    pub start_s: Option<f64>,
+    /// `--end`: the last time included.
+    pub end_s: Option<f64>,
+}
+
+/// A window resolved against a run: simulated nanoseconds from its start, both ends included.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Span {
+    /// First time included.
+    pub start_nanos: u64,
+    /// Last time included.
+    pub end_nanos: u64,
+    /// Whether it covers the whole run (no `--start` or `--end`).
+    pub whole: bool,
+}
+
+impl Span {
+    /// Whether simulated time `nanos` lies in the span.
+    pub fn contains(&self, nanos: u64) -> bool {
+        (self.start_nanos..=self.end_nanos).contains(&nanos)
+    }
+}
+
+impl Window {
+    /// The whole run.
+    pub const WHOLE: Window = Window {
+        start_s: None,
+        end_s: None,
+    };
+
+    /// Whether neither end was given.
+    pub fn is_whole(&self) -> bool {
+        self.start_s.is_none() && self.end_s.is_none()
+    }
+
+    /// Resolves the window against a run that ends at `run_end_nanos` (its last sample).
+    /// A window outside the run, an end at or before the start, or a time that is not a
+    /// finite non-negative number is an error naming `path` and the option.
+    pub fn resolve(&self, run_end_nanos: u64, path: &Path) -> Result<Span> {
+        let nanos = |option: &str, s: f64| -> Result<u64> {
+            if !s.is_finite() || s < 0.0 {
+                return Err(Error::invalid(
+                    path,
+                    option,
+                    format!("{s} s is not a time in the run (seconds from its start, at least 0)"),
+                ));
+            }
+            // Rounded to the nanosecond: 0.1 s is 100 000 000 ns, not 99 999 999.
+            Ok((s * 1e9).round() as u64)
+        };
+        let run_end_s = run_end_nanos as f64 / 1e9;
+        let start_nanos = match self.start_s {
+            Some(s) => nanos("--start", s)?,
+            None => 0,
+        };
+        let end_nanos = match self.end_s {
+            Some(s) => nanos("--end", s)?,
+            None => run_end_nanos,
+        };
+        if start_nanos > run_end_nanos {
+            return Err(Error::invalid(
+                path,
+                "--start",
+                format!(
+                    "{} s is past the run's end at {run_end_s} s",
+                    start_nanos as f64 / 1e9
+                ),
+            ));
+        }
+        if end_nanos <= start_nanos {
+            return Err(Error::invalid(
+                path,
+                "--end",
+                format!(
+                    "{} s is not after --start {} s",
+                    end_nanos as f64 / 1e9,
+                    start_nanos as f64 / 1e9
+                ),
+            ));
+        }
+        Ok(Span {
+            start_nanos,
+            end_nanos: end_nanos.min(run_end_nanos),
+            whole: self.is_whole(),
+        })
+    }
+}
+
+impl std::fmt::Display for Window {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match (self.start_s, self.end_s) {
+            (None, None) => f.write_str("the whole run"),
+            (s, e) => {
+                let s = s.unwrap_or(0.0);
+                match e {
+                    Some(e) => write!(f, "the window {s} s to {e} s"),
+                    None => write!(f, "the window from {s} s to the end"),
+                }
+            }
+        }
+    }
+}
+
+/// How a windowed walk read the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WindowWalk {
+    /// What the walk could trust. For a window read through the index, only the chunks it
+    /// read were checked, and the verdict says so by covering the window alone.
+    pub integrity: Integrity,
+    /// Chunks read.
+    pub chunks_read: usize,
+    /// Whether they were found through the chunk index (else the walk went from the start).
+    pub indexed: bool,
+}
+
+/// The file's summary, when it has a readable one (a finished file).
+pub fn summary_of<R: Read + Seek>(source: &mut R, path: &Path) -> Result<Option<FileSummary>> {
+    Ok(summary::read(source).map_err(|e| Error::io(path, e))?.ok())
+}
+
+/// Hands `each` every record of the chunks holding log times `first..=last` (and the
+/// summary's schemas and channels first), through the chunk index of a finished file; a file
+/// without a readable summary, or a whole-run span, is walked from the start instead, with
+/// the whole-file checks of [`integrity::records_assessed`]. Records outside the span are
+/// handed over too: the caller filters by time, as only it knows what a message covers.
+pub fn records_in_span<R: Read + Seek>(
+    source: &mut R,
+    path: &Path,
+    log_times: (u64, u64),
+    whole: bool,
+    each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,
+) -> Result<WindowWalk> {
+    let ends = super::ends_with_magic(path);
+    let summary = if ends && !whole {
+        summary_of(source, path)?
+    } else {
+        None
+    };
+    match summary {
+        Some(summary) if !summary.chunks.is_empty() => {
+            let (first, last) = log_times;
+            let wanted = |c: &summary::ChunkEntry| c.end_time >= first && c.start_time <= last;
+            let chunks_read = summary.chunks.iter().filter(|c| wanted(c)).count();
+            let damage = walker::records_in_chunks(source, path, &summary, &wanted, each)?;
+            let integrity = match damage {
+                None => Integrity::Whole,
+                Some(d) => Integrity::Damaged(vec![format!("the file is damaged in the window: {d}")]),
+            };
+            Ok(WindowWalk {
+                integrity,
+                chunks_read,
+                indexed: true,
+            })
+        }
+        _ => {
+            source.rewind().map_err(|e| Error::io(path, e))?;
+            let (integrity, chunks) = integrity::records_assessed(source, path, ends, each)?;
+            Ok(WindowWalk {
+                integrity,
+                chunks_read: chunks,
+                indexed: false,
+            })
+        }
+    }
+}
