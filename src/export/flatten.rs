@@ -120,12 +120,9 @@ impl Flattener {
         }
     }
 
-    /// The column names of a message of `flat`'s shape, in cell order.
-    pub fn names(&self, message: &DynamicMessage) -> Vec<String> {
-        let mut names = Names {
-            prefix: String::new(),
-            out: Vec::new(),
-        };
+    /// The columns of `message`'s cells, in cell order.
+    pub fn names(&self, message: &DynamicMessage) -> Vec<Column> {
+        let mut names = Names::default();
         let mut flat = Flat::default();
         match &self.block {
             // A malformed block was refused by `flatten` before names are asked for.
@@ -186,11 +183,7 @@ impl Flattener {
                     Some(list) if is_scalar(field) => {
                         for j in 0..width {
                             if let Some(n) = names.as_deref_mut() {
-                                if width == 1 {
-                                    n.leaf(field.name(), None);
-                                } else {
-                                    n.leaf(field.name(), Some(j));
-                                }
+                                n.leaf(field, (width > 1).then_some(j));
                             }
                             if let Some(v) = list.get(k * width + j) {
                                 flat.cells.push(cell(field, v));
@@ -209,13 +202,30 @@ impl Flattener {
 }
 
 /// Column names built as the walk goes: `prefix` is the path of the message being walked.
+/// Each name has a key, its path as (field number, list index + 1) pairs: the order of the
+/// columns in the schema, whichever message first brought a column (a window that starts
+/// after the first snapshot gets the same column order as the whole run).
+#[derive(Default)]
 struct Names {
     prefix: String,
-    out: Vec<String>,
+    key_prefix: Vec<u32>,
+    out: Vec<Column>,
+}
+
+/// A column's name and where the schema puts it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Column {
+    pub name: String,
+    pub key: Vec<u32>,
+}
+
+fn key_index(index: Option<usize>) -> u32 {
+    index.map_or(0, |i| i as u32 + 1)
 }
 
 impl Names {
-    fn leaf(&mut self, name: &str, index: Option<usize>) {
+    fn leaf(&mut self, field: &FieldDescriptor, index: Option<usize>) {
+        let name = field.name();
         let mut s = String::with_capacity(self.prefix.len() + name.len() + 3);
         s.push_str(&self.prefix);
         s.push_str(name);
@@ -223,23 +233,27 @@ impl Names {
             s.push('_');
             s.push_str(&i.to_string());
         }
-        self.out.push(s);
+        let mut key = self.key_prefix.clone();
+        key.extend([field.number(), key_index(index)]);
+        self.out.push(Column { name: s, key });
     }
 
-    /// Walks into a nested message at `name` (`name_i` for list element `i`).
-    fn enter(&mut self, name: &str, index: Option<usize>) -> usize {
-        let len = self.prefix.len();
-        self.prefix.push_str(name);
+    /// Walks into a nested message at `field` (`name_i` for list element `i`).
+    fn enter(&mut self, field: &FieldDescriptor, index: Option<usize>) -> (usize, usize) {
+        let len = (self.prefix.len(), self.key_prefix.len());
+        self.prefix.push_str(field.name());
         if let Some(i) = index {
             self.prefix.push('_');
             self.prefix.push_str(&i.to_string());
         }
         self.prefix.push('.');
+        self.key_prefix.extend([field.number(), key_index(index)]);
         len
     }
 
-    fn leave(&mut self, len: usize) {
-        self.prefix.truncate(len);
+    fn leave(&mut self, (prefix, key): (usize, usize)) {
+        self.prefix.truncate(prefix);
+        self.key_prefix.truncate(key);
     }
 }
 
@@ -281,7 +295,7 @@ fn field_cells(
 ) {
     if field.is_map() {
         if let Some(n) = names {
-            n.leaf(field.name(), None);
+            n.leaf(field, None);
         }
         let mut entries: Vec<(String, String)> = value
             .as_map()
@@ -324,7 +338,7 @@ fn element(
     match value.as_message() {
         Some(inner) => match names {
             Some(n) => {
-                let len = n.enter(field.name(), index);
+                let len = n.enter(field, index);
                 walk(inner, &[], flat, Some(n));
                 n.leave(len);
             }
@@ -332,7 +346,7 @@ fn element(
         },
         None => {
             if let Some(n) = names {
-                n.leaf(field.name(), index);
+                n.leaf(field, index);
             }
             flat.cells.push(cell(field, value));
         }

@@ -8,7 +8,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use super::flatten::{Cell, CellKind};
+use super::flatten::{Cell, CellKind, Column as Named};
 use crate::error::{Error, Result};
 
 /// Rows held before they are written: a row group. The first one fixes the columns.
@@ -38,6 +38,8 @@ impl Format {
 /// value for it).
 struct Column {
     name: String,
+    /// Where the schema puts it (`flatten::Column::key`); the leading columns have none.
+    key: Vec<u32>,
     kind: CellKind,
     cells: Vec<Option<Cell>>,
 }
@@ -84,7 +86,7 @@ impl Table {
             sink: None,
         };
         for (name, kind) in LEADING {
-            table.add_column(name.to_string(), kind);
+            table.add_column(name.to_string(), Vec::new(), kind);
         }
         table
     }
@@ -97,11 +99,12 @@ impl Table {
         self.columns.iter().map(|c| c.name.clone()).collect()
     }
 
-    fn add_column(&mut self, name: String, kind: CellKind) -> usize {
+    fn add_column(&mut self, name: String, key: Vec<u32>, kind: CellKind) -> usize {
         let i = self.columns.len();
         self.by_name.insert(name.clone(), i);
         self.columns.push(Column {
             name,
+            key,
             kind,
             cells: vec![None; self.buffered],
         });
@@ -115,7 +118,7 @@ impl Table {
         &mut self,
         shape: &[u32],
         kinds: &[CellKind],
-        names: impl FnOnce() -> Vec<String>,
+        names: impl FnOnce() -> Vec<Named>,
         step: u64,
     ) -> Result<Vec<usize>> {
         if let Some(c) = self.shapes.get(shape) {
@@ -123,10 +126,10 @@ impl Table {
         }
         let names = names();
         let mut indices = Vec::with_capacity(names.len());
-        for (name, &kind) in names.into_iter().zip(kinds) {
+        for (Named { name, key }, &kind) in names.into_iter().zip(kinds) {
             let i = match self.by_name.get(&name) {
                 Some(&i) => i,
-                None if self.sink.is_none() => self.add_column(name, kind),
+                None if self.sink.is_none() => self.add_column(name, key, kind),
                 None => {
                     return Err(Error::invalid(
                         &self.path,
@@ -152,7 +155,9 @@ impl Table {
         Ok(indices)
     }
 
-    /// Appends one row: the leading columns, then `cells` into `columns`.
+    /// Appends one row: the leading columns, then `cells` into `columns`. Returns whether
+    /// the columns were renumbered (the first row group was written and fixed their order):
+    /// the caller then asks [`Table::columns_for`] again.
     pub fn push(
         &mut self,
         log_time_ns: u64,
@@ -160,7 +165,7 @@ impl Table {
         t_s: f64,
         columns: &[usize],
         cells: &[Cell],
-    ) -> Result<()> {
+    ) -> Result<bool> {
         let leading = [Cell::U64(log_time_ns), Cell::U64(step), Cell::F64(t_s)];
         for (i, c) in leading.into_iter().enumerate() {
             self.columns[i].cells.push(Some(c));
@@ -176,14 +181,17 @@ impl Table {
             }
         }
         if self.buffered >= ROW_GROUP {
+            let first = self.sink.is_none();
             self.flush()?;
+            return Ok(first);
         }
-        Ok(())
+        Ok(false)
     }
 
     /// Writes the buffered rows, opening the file (and fixing the columns) on the first call.
     fn flush(&mut self) -> Result<()> {
         if self.sink.is_none() {
+            self.fix_column_order();
             self.sink = Some(self.open()?);
         }
         match self.sink.as_mut().expect("opened above") {
@@ -215,6 +223,30 @@ impl Table {
         self.written += self.buffered as u64;
         self.buffered = 0;
         Ok(())
+    }
+
+    /// Puts the columns in schema order (after the leading three), whichever row brought
+    /// each, and renumbers the shapes' column indices to match.
+    fn fix_column_order(&mut self) {
+        let mut order: Vec<usize> = (0..self.columns.len()).collect();
+        order[LEADING.len()..].sort_by(|&a, &b| self.columns[a].key.cmp(&self.columns[b].key));
+        let mut new_index = vec![0; order.len()];
+        for (new, &old) in order.iter().enumerate() {
+            new_index[old] = new;
+        }
+        let mut old: Vec<Option<Column>> = std::mem::take(&mut self.columns).into_iter().map(Some).collect();
+        self.columns = order
+            .iter()
+            .map(|&i| old[i].take().expect("a permutation"))
+            .collect();
+        for i in self.by_name.values_mut() {
+            *i = new_index[*i];
+        }
+        for indices in self.shapes.values_mut() {
+            for i in indices.iter_mut() {
+                *i = new_index[*i];
+            }
+        }
     }
 
     fn open(&self) -> Result<Sink> {

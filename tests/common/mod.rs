@@ -14,6 +14,7 @@ pub fn bin(name: &str) -> std::process::Command {
         "mm-analyze" => env!("CARGO_BIN_EXE_mm-analyze"),
         "mm-regress" => env!("CARGO_BIN_EXE_mm-regress"),
         "mm-sweep" => env!("CARGO_BIN_EXE_mm-sweep"),
+        "mm-export" => env!("CARGO_BIN_EXE_mm-export"),
         other => panic!("no binary {other}"),
     })
 }
