@@ -6,32 +6,10 @@ use std::io::Cursor;
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use mm::record::names;
-use mm::scenario::LoadedScenario;
-use prost::Message;
 
-fn bare_read(bytes: &[u8]) -> usize {
-    let mut decoded = 0;
-    for m in mcap::MessageStream::new(bytes).unwrap() {
-        let m = m.unwrap();
-        let d = &m.data[..];
-        let ok = match m.channel.topic.as_str() {
-            names::PRECOMPENSATOR_INPUT => mm::wire::PrecompensatorInput::decode(d).is_ok(),
-            names::PRECOMPENSATOR_OUTPUT => mm::wire::PrecompensatorOutput::decode(d).is_ok(),
-            names::PID_INPUT => mm::wire::PidInput::decode(d).is_ok(),
-            names::PID_OUTPUT => mm::wire::PidOutput::decode(d).is_ok(),
-            names::NETWORK_INPUT => mm::wire::NetworkInput::decode(d).is_ok(),
-            names::NETWORK_OUTPUT => mm::wire::NetworkOutput::decode(d).is_ok(),
-            names::PLATFORM_INPUT => mm::wire::PlatformControlInput::decode(d).is_ok(),
-            names::PLATFORM_OUTPUT => mm::wire::PlatformControlOutput::decode(d).is_ok(),
-            names::PLANT => mm::wire::PlantState::decode(d).is_ok(),
-            names::SNAPSHOT => mm::wire::Snapshot::decode(d).is_ok(),
-            _ => true,
-        };
-        decoded += ok as usize;
-    }
-    decoded
-}
+mod common;
+use common::bare_read;
+use mm::scenario::LoadedScenario;
 
 fn replay(c: &mut Criterion) {
     let loaded = LoadedScenario::default_scenario().unwrap();

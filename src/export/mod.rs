@@ -185,6 +185,7 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
         span,
         selected,
         schemas: BTreeMap::new(),
+        pools: BTreeMap::new(),
         tables: BTreeMap::new(),
         topics_by_id: BTreeMap::new(),
         flat: Flat::default(),
@@ -318,6 +319,8 @@ struct Walker {
     span: window::Span,
     selected: Vec<String>,
     schemas: BTreeMap<u16, (String, String, Vec<u8>)>,
+    /// Descriptors by schema data, decoded once: mm's schemas all carry the same file set.
+    pools: BTreeMap<Vec<u8>, prost_reflect::DescriptorPool>,
     tables: BTreeMap<String, TableEntry>,
     topics_by_id: BTreeMap<u16, String>,
     flat: Flat,
@@ -368,7 +371,7 @@ impl Walker {
     }
 
     /// A channel's table, from the schema the file declared for it.
-    fn table_for(&self, c: &mcap::records::Channel) -> std::result::Result<TableEntry, String> {
+    fn table_for(&mut self, c: &mcap::records::Channel) -> std::result::Result<TableEntry, String> {
         let (name, encoding, data) = self.schemas.get(&c.schema_id).ok_or_else(|| {
             format!(
                 "channel {} names schema {}, which the file does not declare",
@@ -381,11 +384,15 @@ impl Walker {
                 c.topic, c.message_encoding
             ));
         }
-        let pool = prost_reflect::DescriptorPool::decode(data.as_slice())
-            .map_err(|e| format!("schema {name} of {} does not decode: {e}", c.topic))?;
+        let pool = match self.pools.get(data) {
+            Some(pool) => pool.clone(),
+            None => prost_reflect::DescriptorPool::decode(data.as_slice())
+                .map_err(|e| format!("schema {name} of {} does not decode: {e}", c.topic))?,
+        };
         let descriptor = pool
             .get_message_by_name(name)
             .ok_or_else(|| format!("schema {name} of {} does not define {name}", c.topic))?;
+        self.pools.insert(data.clone(), pool);
         let mut kv = self.kv.clone();
         kv.push(("mm.topic".to_string(), c.topic.clone()));
         kv.push(("mm.schema".to_string(), name.clone()));

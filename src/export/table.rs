@@ -34,14 +34,152 @@ impl Format {
     }
 }
 
-/// A column: its name, type, and the current row group's cells (`None` where a row has no
-/// value for it).
+/// A column: its name, type, and the current row group's values, typed (8 bytes a float,
+/// not a tagged cell), with whether each row has one.
 struct Column {
     name: String,
     /// Where the schema puts it (`flatten::Column::key`); the leading columns have none.
     key: Vec<u32>,
     kind: CellKind,
-    cells: Vec<Option<Cell>>,
+    values: Values,
+    valid: Vec<bool>,
+}
+
+/// A column's values; a row without a value holds the type's default, marked not valid.
+enum Values {
+    F64(Vec<f64>),
+    F32(Vec<f32>),
+    U64(Vec<u64>),
+    I64(Vec<i64>),
+    U32(Vec<u32>),
+    I32(Vec<i32>),
+    Bool(Vec<bool>),
+    Str(Vec<String>),
+    Bytes(Vec<Vec<u8>>),
+}
+
+impl Column {
+    fn new(name: String, key: Vec<u32>, kind: CellKind, rows: usize) -> Column {
+        let values = match kind {
+            CellKind::F64 => Values::F64(vec![0.0; rows]),
+            CellKind::F32 => Values::F32(vec![0.0; rows]),
+            CellKind::U64 => Values::U64(vec![0; rows]),
+            CellKind::I64 => Values::I64(vec![0; rows]),
+            CellKind::U32 => Values::U32(vec![0; rows]),
+            CellKind::I32 => Values::I32(vec![0; rows]),
+            CellKind::Bool => Values::Bool(vec![false; rows]),
+            CellKind::Str => Values::Str(vec![String::new(); rows]),
+            CellKind::Bytes => Values::Bytes(vec![Vec::new(); rows]),
+        };
+        Column {
+            name,
+            key,
+            kind,
+            values,
+            valid: vec![false; rows],
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.valid.len()
+    }
+
+    /// Appends `cell`; one of another type (which [`Table::columns_for`] refuses) is a null.
+    fn push(&mut self, cell: &Cell) {
+        match (&mut self.values, cell) {
+            (Values::F64(v), Cell::F64(x)) => v.push(*x),
+            (Values::F32(v), Cell::F32(x)) => v.push(*x),
+            (Values::U64(v), Cell::U64(x)) => v.push(*x),
+            (Values::I64(v), Cell::I64(x)) => v.push(*x),
+            (Values::U32(v), Cell::U32(x)) => v.push(*x),
+            (Values::I32(v), Cell::I32(x)) => v.push(*x),
+            (Values::Bool(v), Cell::Bool(x)) => v.push(*x),
+            (Values::Str(v), Cell::Str(x)) => v.push(x.clone()),
+            (Values::Bytes(v), Cell::Bytes(x)) => v.push(x.clone()),
+            _ => return self.push_null(),
+        }
+        self.valid.push(true);
+    }
+
+    fn push_null(&mut self) {
+        match &mut self.values {
+            Values::F64(v) => v.push(0.0),
+            Values::F32(v) => v.push(0.0),
+            Values::U64(v) => v.push(0),
+            Values::I64(v) => v.push(0),
+            Values::U32(v) => v.push(0),
+            Values::I32(v) => v.push(0),
+            Values::Bool(v) => v.push(false),
+            Values::Str(v) => v.push(String::new()),
+            Values::Bytes(v) => v.push(Vec::new()),
+        }
+        self.valid.push(false);
+    }
+
+    /// Row `r` as CSV text (empty when the row has no value): floats in their shortest
+    /// round-trip form (`{:?}`), so a reader that parses correctly rounded gets every bit
+    /// back; bytes as hex.
+    fn text(&self, r: usize, out: &mut String) {
+        use std::fmt::Write as _;
+        if !self.valid[r] {
+            return;
+        }
+        let _ = match &self.values {
+            Values::F64(v) => write!(out, "{:?}", v[r]),
+            Values::F32(v) => write!(out, "{:?}", v[r]),
+            Values::U64(v) => write!(out, "{}", v[r]),
+            Values::I64(v) => write!(out, "{}", v[r]),
+            Values::U32(v) => write!(out, "{}", v[r]),
+            Values::I32(v) => write!(out, "{}", v[r]),
+            Values::Bool(v) => write!(out, "{}", v[r]),
+            Values::Str(v) => write!(out, "{}", v[r]),
+            Values::Bytes(v) => v[r].iter().try_for_each(|b| write!(out, "{b:02x}")),
+        };
+    }
+
+    /// The row group as an Arrow array, leaving the column empty.
+    fn take_array(&mut self) -> arrow_array::ArrayRef {
+        use arrow_array::*;
+        let valid = std::mem::take(&mut self.valid);
+        let nulls = (!valid.iter().all(|&v| v)).then(|| arrow_buffer::NullBuffer::from(valid.clone()));
+        let keep = |i: usize| valid[i];
+        match &mut self.values {
+            Values::F64(v) => Arc::new(Float64Array::new(std::mem::take(v).into(), nulls)),
+            Values::F32(v) => Arc::new(Float32Array::new(std::mem::take(v).into(), nulls)),
+            Values::U64(v) => Arc::new(UInt64Array::new(std::mem::take(v).into(), nulls)),
+            Values::I64(v) => Arc::new(Int64Array::new(std::mem::take(v).into(), nulls)),
+            Values::U32(v) => Arc::new(UInt32Array::new(std::mem::take(v).into(), nulls)),
+            Values::I32(v) => Arc::new(Int32Array::new(std::mem::take(v).into(), nulls)),
+            Values::Bool(v) => Arc::new(BooleanArray::new(std::mem::take(v).into(), nulls)),
+            Values::Str(v) => Arc::new(StringArray::from_iter(
+                std::mem::take(v)
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, s)| keep(i).then_some(s)),
+            )),
+            Values::Bytes(v) => Arc::new(BinaryArray::from_iter(
+                std::mem::take(v)
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, b)| keep(i).then_some(b)),
+            )),
+        }
+    }
+
+    fn clear(&mut self) {
+        self.valid.clear();
+        match &mut self.values {
+            Values::F64(v) => v.clear(),
+            Values::F32(v) => v.clear(),
+            Values::U64(v) => v.clear(),
+            Values::I64(v) => v.clear(),
+            Values::U32(v) => v.clear(),
+            Values::I32(v) => v.clear(),
+            Values::Bool(v) => v.clear(),
+            Values::Str(v) => v.clear(),
+            Values::Bytes(v) => v.clear(),
+        }
+    }
 }
 
 /// A table being written.
@@ -102,12 +240,7 @@ impl Table {
     fn add_column(&mut self, name: String, key: Vec<u32>, kind: CellKind) -> usize {
         let i = self.columns.len();
         self.by_name.insert(name.clone(), i);
-        self.columns.push(Column {
-            name,
-            key,
-            kind,
-            cells: vec![None; self.buffered],
-        });
+        self.columns.push(Column::new(name, key, kind, self.buffered));
         i
     }
 
@@ -167,17 +300,17 @@ impl Table {
         cells: &[Cell],
     ) -> Result<bool> {
         let leading = [Cell::U64(log_time_ns), Cell::U64(step), Cell::F64(t_s)];
-        for (i, c) in leading.into_iter().enumerate() {
-            self.columns[i].cells.push(Some(c));
+        for (i, c) in leading.iter().enumerate() {
+            self.columns[i].push(c);
         }
         for (&i, c) in columns.iter().zip(cells) {
-            self.columns[i].cells.push(Some(c.clone()));
+            self.columns[i].push(c);
         }
         self.buffered += 1;
         // A column this row has no value for.
         for c in &mut self.columns {
-            if c.cells.len() < self.buffered {
-                c.cells.push(None);
+            if c.len() < self.buffered {
+                c.push_null();
             }
         }
         if self.buffered >= ROW_GROUP {
@@ -200,9 +333,7 @@ impl Table {
                 for r in 0..self.buffered {
                     for c in &self.columns {
                         text.clear();
-                        if let Some(cell) = &c.cells[r] {
-                            write_text(cell, &mut text);
-                        }
+                        c.text(r, &mut text);
                         w.write_field(&text)
                             .map_err(|e| Error::io(&self.path, e.into()))?;
                     }
@@ -211,14 +342,16 @@ impl Table {
                 }
             }
             Sink::Parquet(w) => {
-                let batch = record_batch(&self.columns).map_err(|e| parquet_error(&self.path, e))?;
+                let arrays = self.columns.iter_mut().map(Column::take_array).collect();
+                let batch = arrow_array::RecordBatch::try_new(schema(&self.columns), arrays)
+                    .map_err(|e| parquet_error(&self.path, e))?;
                 w.write(&batch).map_err(|e| parquet_error(&self.path, e))?;
                 // Each buffer is one row group: memory holds one per table.
                 w.flush().map_err(|e| parquet_error(&self.path, e))?;
             }
         }
         for c in &mut self.columns {
-            c.cells.clear();
+            c.clear();
         }
         self.written += self.buffered as u64;
         self.buffered = 0;
@@ -269,9 +402,12 @@ impl Table {
                     .collect();
                 let props = WriterProperties::builder()
                     .set_compression(Compression::ZSTD(
-                        ZstdLevel::try_new(3).expect("3 is a zstd level"),
+                        ZstdLevel::try_new(1).expect("1 is a zstd level"),
                     ))
                     .set_max_row_group_row_count(Some(ROW_GROUP))
+                    // Controller signals rarely repeat exactly: a dictionary per float
+                    // column costs a hash table and buys nothing.
+                    .set_dictionary_enabled(false)
                     .set_key_value_metadata(Some(kv))
                     .build();
                 // Without the embedded Arrow schema, pyarrow and polars take the file's
@@ -320,23 +456,6 @@ fn parquet_error(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::io(path, std::io::Error::other(e.to_string()))
 }
 
-/// A cell as CSV text: floats in their shortest round-trip form (`{:?}`), so a reader that
-/// parses correctly rounded gets every bit back; bytes as hex.
-fn write_text(cell: &Cell, out: &mut String) {
-    use std::fmt::Write as _;
-    let _ = match cell {
-        Cell::F64(v) => write!(out, "{v:?}"),
-        Cell::F32(v) => write!(out, "{v:?}"),
-        Cell::U64(v) => write!(out, "{v}"),
-        Cell::I64(v) => write!(out, "{v}"),
-        Cell::U32(v) => write!(out, "{v}"),
-        Cell::I32(v) => write!(out, "{v}"),
-        Cell::Bool(v) => write!(out, "{v}"),
-        Cell::Str(v) => write!(out, "{v}"),
-        Cell::Bytes(v) => v.iter().try_for_each(|b| write!(out, "{b:02x}")),
-    };
-}
-
 fn data_type(kind: CellKind) -> arrow_schema::DataType {
     use arrow_schema::DataType as D;
     match kind {
@@ -360,35 +479,6 @@ fn schema(columns: &[Column]) -> Arc<arrow_schema::Schema> {
         .map(|(i, c)| arrow_schema::Field::new(&c.name, data_type(c.kind), i >= LEADING.len()))
         .collect();
     Arc::new(arrow_schema::Schema::new(fields))
-}
-
-fn record_batch(
-    columns: &[Column],
-) -> std::result::Result<arrow_array::RecordBatch, arrow_schema::ArrowError> {
-    use arrow_array::*;
-    macro_rules! array {
-        ($cells:expr, $variant:ident, $array:ty) => {
-            Arc::new(<$array>::from_iter($cells.iter().map(|c| match c {
-                Some(Cell::$variant(v)) => Some(v.clone()),
-                _ => None,
-            }))) as ArrayRef
-        };
-    }
-    let arrays: Vec<ArrayRef> = columns
-        .iter()
-        .map(|c| match c.kind {
-            CellKind::F64 => array!(c.cells, F64, Float64Array),
-            CellKind::F32 => array!(c.cells, F32, Float32Array),
-            CellKind::U64 => array!(c.cells, U64, UInt64Array),
-            CellKind::I64 => array!(c.cells, I64, Int64Array),
-            CellKind::U32 => array!(c.cells, U32, UInt32Array),
-            CellKind::I32 => array!(c.cells, I32, Int32Array),
-            CellKind::Bool => array!(c.cells, Bool, BooleanArray),
-            CellKind::Str => array!(c.cells, Str, StringArray),
-            CellKind::Bytes => array!(c.cells, Bytes, BinaryArray),
-        })
-        .collect();
-    RecordBatch::try_new(schema(columns), arrays)
 }
 
 /// Writes `text` to `path` through a buffered file, synced.
