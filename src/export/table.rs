@@ -408,6 +408,9 @@ impl Table {
                     // Controller signals rarely repeat exactly: a dictionary per float
                     // column costs a hash table and buys nothing.
                     .set_dictionary_enabled(false)
+                    // Statistics per column chunk, not per page: the page indexes are held
+                    // in memory until the file closes, and would grow with the file.
+                    .set_statistics_enabled(parquet::file::properties::EnabledStatistics::Chunk)
                     .set_key_value_metadata(Some(kv))
                     .build();
                 // Without the embedded Arrow schema, pyarrow and polars take the file's
