@@ -5,8 +5,8 @@
 //! lists every module with its layer, and `tests/architecture.rs` keeps it true):
 //!
 //! ```text
-//! scenario → sim ─Observer→ record → MCAP file → read → replay / analysis / regress
-//!                                        ↑                         ↓
+//! scenario → sim ─Observer→ record → MCAP file → read → replay / analysis / regress / export
+//!                                        ↑                         ↓           diff
 //!                 format (names, version, schemas, model ↔ wire)  sweep → evolve
 //! ```
 //!
@@ -17,9 +17,11 @@
 //!   [`sim::Observer`] hooks for whoever watches; [`report`] prints its summary.
 //! * [`format`]: the file contract shared by writers and readers.
 //! * [`record`]: the recorder (an observer), the writer thread and the live view.
-//! * [`read`]: the streaming chunk walker and the embedded scenario, for every reader.
+//! * [`read`]: the streaming chunk walker, the embedded scenario and time windows through the
+//!   chunk index, for every reader.
 //! * [`replay`], [`analysis`], [`regress`]: the tools that read files; [`shard`] splits a suite
-//!   or a sweep over machines.
+//!   or a sweep over machines; [`export`] writes a recording's channels as Parquet or CSV
+//!   tables, and [`diff`] lines two recordings up by controller step.
 //! * [`sweep`]: a scenario over a grid of starts, payloads, friction and trajectories.
 //! * [`evolve`]: the GA and EP that find rule bases, and their recordings.
 //! * [`cli`], [`input`], [`fsutil`]: what the binaries share, input files read whole and
@@ -30,6 +32,7 @@
 pub mod analysis;
 pub mod cli;
 pub mod control;
+pub mod diff;
 pub mod error;
 pub mod evolve;
 pub mod export;

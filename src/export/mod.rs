@@ -4,7 +4,7 @@
 //! exported up to where it stops, and every table and the manifest say so
 //! (ARCHITECTURE.md, "Export").
 
-mod flatten;
+pub(crate) mod flatten;
 mod table;
 
 use std::collections::BTreeMap;

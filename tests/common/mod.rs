@@ -15,6 +15,7 @@ pub fn bin(name: &str) -> std::process::Command {
         "mm-regress" => env!("CARGO_BIN_EXE_mm-regress"),
         "mm-sweep" => env!("CARGO_BIN_EXE_mm-sweep"),
         "mm-export" => env!("CARGO_BIN_EXE_mm-export"),
+        "mm-diff" => env!("CARGO_BIN_EXE_mm-diff"),
         other => panic!("no binary {other}"),
     })
 }

@@ -1,0 +1,794 @@
+//! `mm-diff A.mcap B.mcap` (issue 23): two runs of the same task with anything changed —
+//! rule bases, gains, mode, a newer mm — lined up by controller step. Per channel and
+//! field: the steps that differ, the first one with both values and their distance in
+//! ULPs, the max and RMS of the difference; then `mm-analyze`'s metrics side by side. Both
+//! files are read at once, a thread each, and compared as their rows arrive, so memory does
+//! not grow with the runs' length (ARCHITECTURE.md, "Diff").
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::export::flatten::{Cell, Column, Flat, Flattener};
+use crate::read::window;
+use crate::read::{Integrity, Walk};
+
+/// Channels left out: drawings of what the others hold, and log lines whose text carries
+/// the metrics (compared below, as numbers).
+const SKIPPED: [&str; 4] = [
+    crate::format::names::SCENE,
+    crate::format::names::TOOL_PATH,
+    crate::format::names::PLATFORM_PATH,
+    crate::format::names::LOG,
+];
+
+/// A threshold on a metric (`--fail-on KEY=X`): the run fails when B's value exceeds A's by
+/// more than `max_increase`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FailOn {
+    /// The metric's key in `mm-analyze --json`, dotted for nested ones
+    /// (`ee_error_after_settle.max_m`, `control_effort_nm2s.1`).
+    pub key: String,
+    /// How much larger B's value may be.
+    pub max_increase: f64,
+}
+
+impl std::str::FromStr for FailOn {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<FailOn, String> {
+        let (key, value) = s
+            .split_once('=')
+            .ok_or_else(|| format!("`{s}` is not KEY=X (e.g. ee_error_after_settle.max_m=1e-6)"))?;
+        let max_increase: f64 = value
+            .parse()
+            .ok()
+            .filter(|v: &f64| v.is_finite())
+            .ok_or_else(|| format!("`{value}` is not a number"))?;
+        Ok(FailOn {
+            key: key.to_string(),
+            max_increase,
+        })
+    }
+}
+
+/// One field's differences.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FieldDiff {
+    /// The column, as `mm-export` names it.
+    pub field: String,
+    /// Steps where the two values differ (bitwise).
+    pub steps_differing: u64,
+    /// The first of them.
+    pub first_step: u64,
+    /// A's value there, exactly (shortest round-trip form).
+    pub first_a: String,
+    /// B's value there.
+    pub first_b: String,
+    /// Their distance in units in the last place (floats).
+    pub first_ulps: Option<u64>,
+    /// The largest |B − A| over the compared steps (numbers).
+    pub max_abs: Option<f64>,
+    /// The RMS of B − A over the compared steps (numbers).
+    pub rms: Option<f64>,
+}
+
+/// One channel's differences.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ChannelDiff {
+    /// The channel's topic.
+    pub topic: String,
+    /// Steps present in both runs.
+    pub steps_compared: u64,
+    /// Steps where any field differs.
+    pub steps_differing: u64,
+    /// Steps only A has.
+    pub steps_only_in_a: u64,
+    /// Steps only B has.
+    pub steps_only_in_b: u64,
+    /// Fields that differ, in column order.
+    pub fields: Vec<FieldDiff>,
+    /// Fields only A has.
+    pub fields_only_in_a: Vec<String>,
+    /// Fields only B has.
+    pub fields_only_in_b: Vec<String>,
+}
+
+impl ChannelDiff {
+    fn identical(&self) -> bool {
+        self.steps_differing == 0
+            && self.steps_only_in_a == 0
+            && self.steps_only_in_b == 0
+            && self.fields_only_in_a.is_empty()
+            && self.fields_only_in_b.is_empty()
+    }
+}
+
+/// A metric of both runs.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct MetricPair {
+    /// Its key in `mm-analyze --json`.
+    pub key: String,
+    /// A's value (`None`: the file lacks what it needs).
+    pub a: Option<f64>,
+    /// B's value.
+    pub b: Option<f64>,
+}
+
+/// What `mm-diff` found.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct DiffReport {
+    /// Run A's file.
+    pub a: PathBuf,
+    /// Run B's file.
+    pub b: PathBuf,
+    /// Every channel both runs have, in topic order.
+    pub channels: Vec<ChannelDiff>,
+    /// Channels only A has.
+    pub channels_only_in_a: Vec<String>,
+    /// Channels only B has.
+    pub channels_only_in_b: Vec<String>,
+    /// `mm-analyze`'s metrics of both runs.
+    pub metrics: Vec<MetricPair>,
+    /// Which run tracks better after the settle time (lower RMS tool error): `a`, `b`, or
+    /// `same`.
+    pub better_after_settle: Option<String>,
+    /// Whether every compared value is the same bits and neither run has anything the other
+    /// lacks.
+    pub identical: bool,
+    /// The `--fail-on` thresholds that were crossed.
+    pub failed: Vec<String>,
+    /// Why the comparison stops early (a file damaged or cut short), if it does.
+    pub partial: Option<String>,
+    /// 0 identical (or within every `--fail-on`), 1 different (or a threshold crossed),
+    /// 1 or 3 for a damaged or cut-short file as `mm-analyze` (2 is bad input).
+    pub exit_code: u8,
+}
+
+/// The metrics compared, as keys of `mm-analyze --json`, with their labels and display scale.
+const METRICS: [(&str, &str, f64); 14] = [
+    ("ee_error_whole_run.rms_m", "tool error, whole run, RMS (mm)", 1e3),
+    ("ee_error_whole_run.max_m", "tool error, whole run, max (mm)", 1e3),
+    (
+        "ee_error_after_settle.rms_m",
+        "tool error after settle, RMS (mm)",
+        1e3,
+    ),
+    (
+        "ee_error_after_settle.max_m",
+        "tool error after settle, max (mm)",
+        1e3,
+    ),
+    ("ee_final_error_m", "final tool error (mm)", 1e3),
+    ("joint_error_rms_rad.0", "joint 1 error RMS (mrad)", 1e3),
+    ("joint_error_rms_rad.1", "joint 2 error RMS (mrad)", 1e3),
+    ("joint_error_rms_rad.2", "joint 3 error RMS (mrad)", 1e3),
+    ("control_effort_nm2s.0", "joint 1 effort (N²m²s)", 1.0),
+    ("control_effort_nm2s.1", "joint 2 effort (N²m²s)", 1.0),
+    ("control_effort_nm2s.2", "joint 3 effort (N²m²s)", 1.0),
+    ("saturated_steps.0", "joint 1 saturated steps", 1.0),
+    ("platform_path_length_m", "platform path length (m)", 1.0),
+    ("platform_final_error_m", "platform final error (m)", 1.0),
+];
+
+fn lookup(value: &serde_json::Value, key: &str) -> Option<f64> {
+    key.split('.')
+        .try_fold(value, |v, part| match part.parse::<usize>() {
+            Ok(i) => v.get(i),
+            Err(_) => v.get(part),
+        })
+        .and_then(serde_json::Value::as_f64)
+}
+
+/// Compares two recordings; see the module's documentation.
+pub fn diff_files(a: &Path, b: &Path, fail_on: &[FailOn]) -> Result<DiffReport> {
+    let loaded_a = crate::read::load_embedded(crate::read::open(a)?, a)?;
+    let loaded_b = crate::read::load_embedded(crate::read::open(b)?, b)?;
+    let (ta, tb) = (&loaded_a.scenario.timing, &loaded_b.scenario.timing);
+    if ta.arm_period_nanos != tb.arm_period_nanos {
+        return Err(Error::invalid(
+            b,
+            "timing.arm_period_nanos",
+            format!(
+                "steps every {} ns where {} steps every {} ns: the two runs' controller steps cannot be lined up",
+                tb.arm_period_nanos,
+                a.display(),
+                ta.arm_period_nanos
+            ),
+        ));
+    }
+    let metrics_a =
+        serde_json::to_value(crate::analysis::stream::metrics_of_file(a)?).expect("metrics serialise");
+    let metrics_b =
+        serde_json::to_value(crate::analysis::stream::metrics_of_file(b)?).expect("metrics serialise");
+    for f in fail_on {
+        if lookup(&metrics_a, &f.key).is_none() && lookup(&metrics_b, &f.key).is_none() {
+            return Err(Error::invalid(
+                a,
+                "--fail-on",
+                format!("`{}` is not a numeric metric of mm-analyze --json", f.key),
+            ));
+        }
+    }
+    let (sides, partial) = compare_rows([(a, ta.epoch_nanos), (b, tb.epoch_nanos)], ta.arm_period_nanos)?;
+    let mut metrics: Vec<MetricPair> = METRICS
+        .iter()
+        .map(|(key, _, _)| MetricPair {
+            key: key.to_string(),
+            a: lookup(&metrics_a, key),
+            b: lookup(&metrics_b, key),
+        })
+        .collect();
+    for f in fail_on {
+        if !metrics.iter().any(|m| m.key == f.key) {
+            metrics.push(MetricPair {
+                key: f.key.clone(),
+                a: lookup(&metrics_a, &f.key),
+                b: lookup(&metrics_b, &f.key),
+            });
+        }
+    }
+    let settle = metrics.iter().find(|m| m.key == "ee_error_after_settle.rms_m");
+    let better_after_settle = settle.and_then(|m| match (m.a, m.b) {
+        (Some(x), Some(y)) if x < y => Some("a".to_string()),
+        (Some(x), Some(y)) if y < x => Some("b".to_string()),
+        (Some(_), Some(_)) => Some("same".to_string()),
+        _ => None,
+    });
+    let failed: Vec<String> = fail_on
+        .iter()
+        .filter_map(|f| {
+            let m = metrics.iter().find(|m| m.key == f.key)?;
+            let (x, y) = (m.a?, m.b?);
+            (y - x > f.max_increase).then(|| {
+                format!(
+                    "{}: B {y:e} exceeds A {x:e} by more than {:e}",
+                    f.key, f.max_increase
+                )
+            })
+        })
+        .collect();
+    let Sides {
+        channels,
+        only_in_a: channels_only_in_a,
+        only_in_b: channels_only_in_b,
+    } = sides;
+    let identical = channels.iter().all(ChannelDiff::identical)
+        && channels_only_in_a.is_empty()
+        && channels_only_in_b.is_empty();
+    let exit_code = match &partial {
+        Some((_, code)) => *code,
+        None if !fail_on.is_empty() => u8::from(!failed.is_empty()),
+        None => u8::from(!identical),
+    };
+    Ok(DiffReport {
+        a: a.to_path_buf(),
+        b: b.to_path_buf(),
+        channels,
+        channels_only_in_a,
+        channels_only_in_b,
+        metrics,
+        better_after_settle,
+        identical,
+        failed,
+        partial: partial.map(|(why, _)| why),
+        exit_code,
+    })
+}
+
+/// The rows of one message: its column names (shared by every message of that shape) and
+/// cells, with the step of each row.
+struct Rows {
+    topic: Arc<str>,
+    names: Arc<Vec<Column>>,
+    first_step: u64,
+    stepped: bool,
+    t_log_step: u64,
+    width: usize,
+    rows: usize,
+    cells: Vec<Cell>,
+}
+
+impl Rows {
+    fn len(&self) -> usize {
+        self.rows
+    }
+
+    fn step(&self, k: usize) -> u64 {
+        if self.stepped {
+            self.first_step + k as u64
+        } else {
+            self.t_log_step
+        }
+    }
+}
+
+enum Event {
+    Rows(Rows),
+    Channel(Arc<str>),
+    End(Integrity),
+}
+
+struct Sides {
+    channels: Vec<ChannelDiff>,
+    only_in_a: Vec<String>,
+    only_in_b: Vec<String>,
+}
+
+/// A channel being read: its topic, how its messages flatten, and its column names by shape.
+type Channel = (Arc<str>, Flattener, BTreeMap<Vec<u32>, Arc<Vec<Column>>>);
+
+/// Walks one file and sends its rows; stops early if the receiver has gone.
+fn produce(
+    path: &Path,
+    epoch: u64,
+    period: u64,
+    side: usize,
+    tx: mpsc::SyncSender<(usize, Event)>,
+) -> Result<()> {
+    let mut source = crate::read::open(path)?;
+    let mut schemas: BTreeMap<u16, (String, Vec<u8>)> = BTreeMap::new();
+    let mut pools: BTreeMap<Vec<u8>, prost_reflect::DescriptorPool> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, Channel> = BTreeMap::new();
+    let mut flat = Flat::default();
+    let mut stopped: Option<String> = None;
+    let walk = window::records_in_span(&mut source, path, (0, u64::MAX), true, &mut |record| {
+        match record {
+            mcap::records::Record::Schema { header, data } if header.encoding == "protobuf" => {
+                schemas.insert(header.id, (header.name, data.into_owned()));
+            }
+            mcap::records::Record::Channel(c) if !SKIPPED.contains(&c.topic.as_str()) => {
+                let Some((name, data)) = schemas.get(&c.schema_id) else {
+                    return Ok(Walk::Continue(()));
+                };
+                let pool = match pools.get(data) {
+                    Some(p) => p.clone(),
+                    None => match prost_reflect::DescriptorPool::decode(data.as_slice()) {
+                        Ok(p) => p,
+                        Err(e) => {
+                            stopped = Some(format!("{}: schema {name} does not decode: {e}", c.topic));
+                            return Ok(Walk::Break(()));
+                        }
+                    },
+                };
+                pools.insert(data.clone(), pool.clone());
+                if let Some(d) = pool.get_message_by_name(name) {
+                    let topic: Arc<str> = c.topic.as_str().into();
+                    if tx.send((side, Event::Channel(topic.clone()))).is_err() {
+                        return Ok(Walk::Break(()));
+                    }
+                    channels.insert(c.id, (topic, Flattener::new(d), BTreeMap::new()));
+                }
+            }
+            mcap::records::Record::Message { header, data } => {
+                let Some((topic, flattener, shapes)) = channels.get_mut(&header.channel_id) else {
+                    return Ok(Walk::Continue(()));
+                };
+                let t_log = header.log_time.saturating_sub(epoch);
+                let message =
+                    match prost_reflect::DynamicMessage::decode(flattener.descriptor().clone(), &data[..]) {
+                        Ok(m) => m,
+                        Err(e) => {
+                            stopped = Some(format!(
+                                "{topic}: the message logged at {} s does not decode: {e}",
+                                t_log as f64 / 1e9
+                            ));
+                            return Ok(Walk::Break(()));
+                        }
+                    };
+                if let Err(why) = flattener.flatten(&message, &mut flat) {
+                    stopped = Some(format!("{topic}: {why}"));
+                    return Ok(Walk::Break(()));
+                }
+                if flat.rows == 0 {
+                    return Ok(Walk::Continue(()));
+                }
+                let names = shapes
+                    .entry(flat.shape.clone())
+                    .or_insert_with(|| Arc::new(flattener.names(&message)))
+                    .clone();
+                let rows = Rows {
+                    topic: topic.clone(),
+                    width: flat.cells.len() / flat.rows,
+                    rows: flat.rows,
+                    names,
+                    first_step: flat.first_step.unwrap_or(t_log / period),
+                    stepped: flat.first_step.is_some(),
+                    t_log_step: t_log / period,
+                    cells: std::mem::take(&mut flat.cells),
+                };
+                if tx.send((side, Event::Rows(rows))).is_err() {
+                    return Ok(Walk::Break(()));
+                }
+            }
+            _ => {}
+        }
+        Ok(Walk::Continue(()))
+    })?;
+    let integrity = match stopped {
+        Some(why) => Integrity::Damaged(vec![why]),
+        None => walk.integrity,
+    };
+    let _ = tx.send((side, Event::End(integrity)));
+    Ok(())
+}
+
+/// One channel's comparison as it goes.
+#[derive(Default)]
+struct ChannelState {
+    pending: [VecDeque<(Rows, usize)>; 2],
+    diff: Option<ChannelDiff>,
+    fields: BTreeMap<String, FieldState>,
+    order: Vec<String>,
+    only: [BTreeMap<String, ()>; 2],
+    seen: [bool; 2],
+}
+
+#[derive(Default)]
+struct FieldState {
+    first: Option<FieldDiff>,
+    differing: u64,
+    sum_sq: f64,
+    count: u64,
+    max_abs: Option<f64>,
+}
+
+fn number(c: &Cell) -> Option<f64> {
+    Some(match c {
+        Cell::F64(v) => *v,
+        Cell::F32(v) => f64::from(*v),
+        Cell::U64(v) => *v as f64,
+        Cell::I64(v) => *v as f64,
+        Cell::U32(v) => f64::from(*v),
+        Cell::I32(v) => f64::from(*v),
+        Cell::Bool(v) => f64::from(u8::from(*v)),
+        Cell::Str(_) | Cell::Bytes(_) => return None,
+    })
+}
+
+fn text(c: &Cell) -> String {
+    match c {
+        Cell::F64(v) => format!("{v:?}"),
+        Cell::F32(v) => format!("{v:?}"),
+        Cell::U64(v) => v.to_string(),
+        Cell::I64(v) => v.to_string(),
+        Cell::U32(v) => v.to_string(),
+        Cell::I32(v) => v.to_string(),
+        Cell::Bool(v) => v.to_string(),
+        Cell::Str(v) => format!("{v:?}"),
+        Cell::Bytes(v) => v.iter().map(|b| format!("{b:02x}")).collect(),
+    }
+}
+
+fn same_bits(a: &Cell, b: &Cell) -> bool {
+    match (a, b) {
+        (Cell::F64(x), Cell::F64(y)) => x.to_bits() == y.to_bits(),
+        (Cell::F32(x), Cell::F32(y)) => x.to_bits() == y.to_bits(),
+        _ => a == b,
+    }
+}
+
+/// The distance of two doubles in units in the last place: their bit patterns as integers
+/// ordered like the numbers (negative ones mirrored), subtracted.
+pub fn ulps(a: f64, b: f64) -> u64 {
+    let ordered = |x: f64| {
+        let i = x.to_bits() as i64;
+        if i < 0 {
+            i64::MIN.wrapping_sub(i)
+        } else {
+            i
+        }
+    };
+    (i128::from(ordered(a)) - i128::from(ordered(b))).unsigned_abs() as u64
+}
+
+/// Row `k` of a message as (name, cell) pairs.
+fn row_cells((r, k): (&Rows, usize)) -> Vec<(&str, &Cell)> {
+    let cells = &r.cells[k * r.width..(k + 1) * r.width];
+    r.names.iter().map(|c| c.name.as_str()).zip(cells).collect()
+}
+
+impl ChannelState {
+    fn compare(&mut self, step: u64, a: (&Rows, usize), b: (&Rows, usize)) {
+        let d = self.diff.as_mut().expect("made with the state");
+        d.steps_compared += 1;
+        let (ra, rb) = (row_cells(a), row_cells(b));
+        let same_names = Arc::ptr_eq(&a.0.names, &b.0.names) || a.0.names == b.0.names;
+        let pairs: Vec<(&str, Option<&Cell>, Option<&Cell>)> = if same_names {
+            ra.iter()
+                .zip(&rb)
+                .map(|((n, x), (_, y))| (*n, Some(*x), Some(*y)))
+                .collect()
+        } else {
+            let mb: BTreeMap<&str, &Cell> = rb.iter().copied().collect();
+            let ma: BTreeMap<&str, &Cell> = ra.iter().copied().collect();
+            let mut out: Vec<_> = ra
+                .iter()
+                .map(|(n, x)| (*n, Some(*x), mb.get(n).copied()))
+                .collect();
+            out.extend(
+                rb.iter()
+                    .filter(|(n, _)| !ma.contains_key(n))
+                    .map(|(n, y)| (*n, None, Some(*y))),
+            );
+            out
+        };
+        let mut any = false;
+        for (name, x, y) in pairs {
+            let (x, y) = match (x, y) {
+                (Some(x), Some(y)) => (x, y),
+                (Some(_), None) => {
+                    self.only[0].insert(name.to_string(), ());
+                    continue;
+                }
+                (None, Some(_)) => {
+                    self.only[1].insert(name.to_string(), ());
+                    continue;
+                }
+                (None, None) => continue,
+            };
+            if !self.fields.contains_key(name) {
+                self.order.push(name.to_string());
+            }
+            let f = self.fields.entry(name.to_string()).or_default();
+            let delta = number(x).zip(number(y)).map(|(p, q)| q - p);
+            if let Some(dv) = delta {
+                f.sum_sq += dv * dv;
+                f.count += 1;
+                let m = crate::math::max(f.max_abs.unwrap_or(0.0), dv.abs());
+                f.max_abs = Some(m);
+            }
+            if same_bits(x, y) {
+                continue;
+            }
+            any = true;
+            f.differing += 1;
+            if f.first.is_none() {
+                f.first = Some(FieldDiff {
+                    field: name.to_string(),
+                    steps_differing: 0,
+                    first_step: step,
+                    first_a: text(x),
+                    first_b: text(y),
+                    first_ulps: match (x, y) {
+                        (Cell::F64(p), Cell::F64(q)) => Some(ulps(*p, *q)),
+                        _ => None,
+                    },
+                    max_abs: None,
+                    rms: None,
+                });
+            }
+        }
+        if any {
+            d.steps_differing += 1;
+        }
+    }
+
+    /// Pairs the rows both sides have queued, by step; a step one side skips is that side's
+    /// alone. `done` says a side has ended, so its missing steps will not come.
+    fn drain(&mut self, done: [bool; 2]) {
+        loop {
+            let (fa, fb) = (self.pending[0].front(), self.pending[1].front());
+            let (sa, sb) = match (fa, fb) {
+                (Some((ra, ka)), Some((rb, kb))) => (Some(ra.step(*ka)), Some(rb.step(*kb))),
+                (Some((ra, ka)), None) if done[1] => (Some(ra.step(*ka)), None),
+                (None, Some((rb, kb))) if done[0] => (None, Some(rb.step(*kb))),
+                _ => return,
+            };
+            match (sa, sb) {
+                (Some(x), Some(y)) if x == y => {
+                    let a = self.pending[0].pop_front().expect("checked");
+                    let b = self.pending[1].pop_front().expect("checked");
+                    self.compare(x, (&a.0, a.1), (&b.0, b.1));
+                    self.advance(0, a);
+                    self.advance(1, b);
+                }
+                (Some(x), y) if y.is_none_or(|y| x < y) => {
+                    self.diff.as_mut().expect("made").steps_only_in_a += 1;
+                    let a = self.pending[0].pop_front().expect("checked");
+                    self.advance(0, a);
+                }
+                _ => {
+                    self.diff.as_mut().expect("made").steps_only_in_b += 1;
+                    let b = self.pending[1].pop_front().expect("checked");
+                    self.advance(1, b);
+                }
+            }
+        }
+    }
+
+    /// Puts a message's rows back at the front with the next row, unless it was its last.
+    fn advance(&mut self, side: usize, (rows, k): (Rows, usize)) {
+        if k + 1 < rows.len() {
+            self.pending[side].push_front((rows, k + 1));
+        }
+    }
+
+    fn finish(mut self) -> ChannelDiff {
+        let mut d = self.diff.take().expect("made");
+        for name in &self.order {
+            let f = &self.fields[name];
+            if let Some(first) = &f.first {
+                d.fields.push(FieldDiff {
+                    steps_differing: f.differing,
+                    max_abs: f.max_abs,
+                    rms: (f.count > 0).then(|| crate::math::sqrt(f.sum_sq / f.count as f64)),
+                    ..first.clone()
+                });
+            }
+        }
+        d.fields_only_in_a = self.only[0].keys().cloned().collect();
+        d.fields_only_in_b = self.only[1].keys().cloned().collect();
+        d
+    }
+}
+
+/// Reads both files on their own threads and compares their rows as they arrive. Returns
+/// the channels' differences and, when a file stops early, why and the exit code.
+fn compare_rows(files: [(&Path, u64); 2], period: u64) -> Result<(Sides, Option<(String, u8)>)> {
+    std::thread::scope(|scope| {
+        let (tx, rx) = mpsc::sync_channel::<(usize, Event)>(256);
+        let mut handles = Vec::new();
+        for (side, (path, epoch)) in files.into_iter().enumerate() {
+            let tx = tx.clone();
+            handles.push(scope.spawn(move || produce(path, epoch, period, side, tx)));
+        }
+        drop(tx);
+        let mut states: BTreeMap<Arc<str>, ChannelState> = BTreeMap::new();
+        let mut done = [false, false];
+        let mut integrity: [Option<Integrity>; 2] = [None, None];
+        for (side, event) in rx {
+            match event {
+                Event::Channel(topic) => {
+                    let s = states.entry(topic.clone()).or_insert_with(|| ChannelState {
+                        diff: Some(ChannelDiff {
+                            topic: topic.to_string(),
+                            steps_compared: 0,
+                            steps_differing: 0,
+                            steps_only_in_a: 0,
+                            steps_only_in_b: 0,
+                            fields: Vec::new(),
+                            fields_only_in_a: Vec::new(),
+                            fields_only_in_b: Vec::new(),
+                        }),
+                        ..Default::default()
+                    });
+                    s.seen[side] = true;
+                }
+                Event::Rows(rows) => {
+                    let s = states.get_mut(&rows.topic).expect("declared before its messages");
+                    s.pending[side].push_back((rows, 0));
+                    s.drain(done);
+                }
+                Event::End(i) => {
+                    done[side] = true;
+                    integrity[side] = Some(i);
+                    for s in states.values_mut() {
+                        s.drain(done);
+                    }
+                }
+            }
+        }
+        for h in handles {
+            h.join().expect("a reader thread does not panic")?;
+        }
+        let mut sides = Sides {
+            channels: Vec::new(),
+            only_in_a: Vec::new(),
+            only_in_b: Vec::new(),
+        };
+        for (topic, s) in states {
+            match s.seen {
+                [true, true] => sides.channels.push(s.finish()),
+                [true, false] => sides.only_in_a.push(topic.to_string()),
+                _ => sides.only_in_b.push(topic.to_string()),
+            }
+        }
+        let mut partial = None;
+        for (side, i) in integrity.into_iter().enumerate() {
+            let path = files[side].0.display();
+            match i {
+                Some(Integrity::Whole) | None => {}
+                Some(Integrity::CutShort(why)) => {
+                    partial.get_or_insert((format!("{path} is cut short: {why}"), 3));
+                }
+                Some(Integrity::Damaged(why)) => {
+                    partial.get_or_insert((format!("{path} is damaged: {}", why.join("; ")), 1));
+                }
+            }
+        }
+        Ok((sides, partial))
+    })
+}
+
+impl std::fmt::Display for DiffReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "A: {}\nB: {}", self.a.display(), self.b.display())?;
+        let differing = self.channels.iter().filter(|c| !c.identical()).count();
+        writeln!(
+            f,
+            "{} channels compared step by step: {} identical, {differing} differ",
+            self.channels.len(),
+            self.channels.len() - differing
+        )?;
+        for t in &self.channels_only_in_a {
+            writeln!(f, "  {t}: only in A")?;
+        }
+        for t in &self.channels_only_in_b {
+            writeln!(f, "  {t}: only in B")?;
+        }
+        for c in self.channels.iter().filter(|c| !c.identical()) {
+            write!(
+                f,
+                "{}: {} of {} steps differ",
+                c.topic, c.steps_differing, c.steps_compared
+            )?;
+            if c.steps_only_in_a + c.steps_only_in_b > 0 {
+                write!(
+                    f,
+                    "; {} steps only in A, {} only in B",
+                    c.steps_only_in_a, c.steps_only_in_b
+                )?;
+            }
+            writeln!(f)?;
+            for d in &c.fields {
+                write!(
+                    f,
+                    "  {:28} {:>7} steps; first at step {}: A {} B {}",
+                    d.field, d.steps_differing, d.first_step, d.first_a, d.first_b
+                )?;
+                if let Some(u) = d.first_ulps {
+                    write!(f, " ({u} ULP)")?;
+                }
+                if let (Some(m), Some(r)) = (d.max_abs, d.rms) {
+                    write!(f, "; max |B−A| {m:.3e}, RMS {r:.3e}")?;
+                }
+                writeln!(f)?;
+            }
+            for n in &c.fields_only_in_a {
+                writeln!(f, "  {n}: only in A")?;
+            }
+            for n in &c.fields_only_in_b {
+                writeln!(f, "  {n}: only in B")?;
+            }
+        }
+        writeln!(f, "{:38} {:>14} {:>14} {:>14}", "metrics", "A", "B", "B − A")?;
+        for m in &self.metrics {
+            let (label, scale) = METRICS
+                .iter()
+                .find(|(k, _, _)| *k == m.key)
+                .map_or((m.key.as_str(), 1.0), |(_, l, s)| (*l, *s));
+            let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{:.6}", v * scale));
+            let delta = m.a.zip(m.b).map(|(x, y)| y - x);
+            writeln!(
+                f,
+                "  {label:36} {:>14} {:>14} {:>14}",
+                show(m.a),
+                show(m.b),
+                show(delta)
+            )?;
+        }
+        match self.better_after_settle.as_deref() {
+            Some("a") => writeln!(f, "after the settle time, A tracks better")?,
+            Some("b") => writeln!(f, "after the settle time, B tracks better")?,
+            Some(_) => writeln!(f, "after the settle time, both track the same")?,
+            None => {}
+        }
+        for why in &self.failed {
+            writeln!(f, "FAIL {why}")?;
+        }
+        if let Some(why) = &self.partial {
+            writeln!(f, "PARTIAL: the comparison stops where a file does: {why}")?;
+        }
+        writeln!(
+            f,
+            "verdict: {}",
+            if self.identical {
+                "the runs are identical, bit for bit"
+            } else {
+                "the runs differ"
+            }
+        )
+    }
+}

@@ -1,0 +1,264 @@
+//! `mm-diff` (issue 23): two runs lined up by controller step, checked against a second
+//! derivation of the same differences from `mm-export`'s CSV tables.
+
+// The second derivation uses std's f64::max on exact values (no CPU dependence in question).
+#![allow(clippy::disallowed_methods)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Output;
+use std::sync::OnceLock;
+
+use common::bin;
+
+fn record(name: &str, args: &[&str]) -> PathBuf {
+    let dir = common::scratch("diff", "recordings");
+    let file = dir.join(format!("{name}.mcap"));
+    let o = bin("mm-record")
+        .arg("--out")
+        .arg(&file)
+        .arg("--force")
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    file
+}
+
+/// The default run, and the same with the evolved precompensator.
+fn runs() -> &'static (PathBuf, PathBuf) {
+    static RUNS: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
+    RUNS.get_or_init(|| {
+        let evolved = common::fixtures().join("rulebases/precompensator-evolved.fcl");
+        (
+            record("default", &[]),
+            record("evolved", &["--rules-arm", evolved.to_str().unwrap()]),
+        )
+    })
+}
+
+fn diff(a: &Path, b: &Path, args: &[&str]) -> Output {
+    bin("mm-diff").arg(a).arg(b).args(args).output().unwrap()
+}
+
+fn json(o: &Output) -> serde_json::Value {
+    serde_json::from_slice(&o.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&o.stderr)))
+}
+
+#[test]
+fn a_run_and_its_rerun_are_identical_and_exit_0() {
+    let (a, _) = runs();
+    let again = record("again", &[]);
+    let o = diff(a, &again, &["--json"]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stdout));
+    let r = json(&o);
+    assert_eq!(r["identical"], true);
+    let pid = r["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["topic"] == "/arm/pid/output")
+        .unwrap();
+    assert_eq!(pid["steps_compared"], 20_000);
+    assert_eq!(pid["steps_differing"], 0);
+    assert_eq!(r["better_after_settle"], "same");
+}
+
+/// The rows of an exported CSV table: its header and each row's cells.
+fn table(dir: &Path, file: &str) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(dir.join(file)).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().split(',').map(str::to_string).collect();
+    (
+        header,
+        lines
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect(),
+    )
+}
+
+#[test]
+fn another_rule_base_differs_where_the_exported_tables_say_and_exit_1() {
+    let (a, b) = runs();
+    let o = diff(a, b, &["--json"]);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = json(&o);
+    assert_eq!(r["identical"], false);
+    // The second derivation: both runs exported, row by row.
+    let dir = common::fresh_scratch("diff", "tables");
+    for (run, name) in [(a, "a"), (b, "b")] {
+        let o = bin("mm-export")
+            .arg(run)
+            .args(["--to", "csv", "--topics", "/arm/pid/output", "--out"])
+            .arg(dir.join(name))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (header, rows_a) = table(&dir.join("a"), "arm.pid.output.csv");
+    let (_, rows_b) = table(&dir.join("b"), "arm.pid.output.csv");
+    let pid = r["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["topic"] == "/arm/pid/output")
+        .unwrap();
+    for field in pid["fields"].as_array().unwrap() {
+        let name = field["field"].as_str().unwrap();
+        let col = header.iter().position(|h| h == name).unwrap();
+        let pairs: Vec<(f64, f64)> = rows_a
+            .iter()
+            .zip(&rows_b)
+            .map(|(x, y)| (x[col].parse().unwrap(), y[col].parse().unwrap()))
+            .collect();
+        let differing: Vec<usize> = (0..pairs.len())
+            .filter(|&i| pairs[i].0.to_bits() != pairs[i].1.to_bits())
+            .collect();
+        assert_eq!(field["steps_differing"], differing.len() as u64, "{name}");
+        let first = differing[0];
+        assert_eq!(
+            field["first_step"],
+            rows_a[first][1].parse::<u64>().unwrap(),
+            "{name}"
+        );
+        let (x, y) = pairs[first];
+        assert_eq!(
+            field["first_a"]
+                .as_str()
+                .unwrap()
+                .parse::<f64>()
+                .unwrap()
+                .to_bits(),
+            x.to_bits()
+        );
+        assert_eq!(
+            field["first_b"]
+                .as_str()
+                .unwrap()
+                .parse::<f64>()
+                .unwrap()
+                .to_bits(),
+            y.to_bits()
+        );
+        // ULPs counted by stepping from one to the other when they are close, else by the
+        // bit patterns of two numbers of one sign.
+        if x.signum() == y.signum() {
+            assert_eq!(field["first_ulps"], x.to_bits().abs_diff(y.to_bits()), "{name}");
+        }
+        let max = pairs.iter().map(|(x, y)| (y - x).abs()).fold(0.0, f64::max);
+        assert_eq!(
+            field["max_abs"].as_f64().unwrap().to_bits(),
+            max.to_bits(),
+            "{name}"
+        );
+        let rms = (pairs.iter().map(|(x, y)| (y - x) * (y - x)).sum::<f64>() / pairs.len() as f64).sqrt();
+        assert!(
+            (field["rms"].as_f64().unwrap() - rms).abs() <= 1e-12 * rms,
+            "{name}"
+        );
+    }
+    assert!(pid["fields"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|f| f["field"] == "torque_nm_0"));
+    // Which run tracks better, as mm-analyze measures each.
+    let after = |f: &Path| {
+        let o = bin("mm-analyze").arg(f).arg("--json").output().unwrap();
+        json(&o)["ee_error_after_settle"]["rms_m"].as_f64().unwrap()
+    };
+    let better = if after(b) < after(a) { "b" } else { "a" };
+    assert_eq!(r["better_after_settle"], better);
+    let text = String::from_utf8(diff(a, b, &[]).stdout).unwrap();
+    assert!(
+        text.contains(&format!(
+            "after the settle time, {} tracks better",
+            better.to_uppercase()
+        )),
+        "{text}"
+    );
+}
+
+#[test]
+fn fail_on_turns_a_metric_threshold_into_the_exit_code() {
+    let (a, b) = runs();
+    let r = json(&diff(a, b, &["--json"]));
+    let m = r["metrics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["key"] == "ee_error_whole_run.max_m")
+        .unwrap();
+    let increase = m["b"].as_f64().unwrap() - m["a"].as_f64().unwrap();
+    let below = format!("ee_error_whole_run.max_m={}", increase.abs() * 2.0);
+    let o = diff(a, b, &["--fail-on", &below]);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stdout));
+    let above = format!("ee_error_whole_run.max_m={}", increase - increase.abs() - 1e-12);
+    let o = diff(a, b, &["--fail-on", &above]);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stdout));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("FAIL ee_error_whole_run.max_m"));
+    let err = common::refused(&diff(a, b, &["--fail-on", "no_such_metric=1"]));
+    assert!(err.contains("no_such_metric"), "{err}");
+    let err = common::refused(&diff(a, b, &["--fail-on", "ee_error_whole_run.max_m"]));
+    assert!(err.contains("KEY=X"), "{err}");
+}
+
+#[test]
+fn runs_at_other_arm_rates_cannot_be_lined_up_and_exit_2() {
+    let (a, _) = runs();
+    let dir = common::scratch("diff", "rates");
+    let scenario = dir.join("slow-arm.toml");
+    std::fs::write(
+        &scenario,
+        "[timing]\nduration_s = 2.0\narm_period_nanos = 2000000\n",
+    )
+    .unwrap();
+    let slow = record("slow-arm", &["--scenario", scenario.to_str().unwrap()]);
+    let err = common::refused(&diff(a, &slow, &[]));
+    assert!(
+        err.contains("steps every 2000000 ns") && err.contains("cannot be lined up"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_cut_short_run_is_compared_up_to_its_cut_and_exits_3() {
+    let (a, _) = runs();
+    let dir = common::scratch("diff", "cut");
+    let bytes = std::fs::read(a).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let o = diff(a, &cut, &["--json"]);
+    assert_eq!(o.status.code(), Some(3), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = json(&o);
+    assert!(r["partial"].as_str().unwrap().contains("cut short"), "{r:#}");
+    let pid = r["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["topic"] == "/arm/pid/output")
+        .unwrap();
+    // What both have is the same bits; the rest is A's alone.
+    assert_eq!(pid["steps_differing"], 0);
+    let (compared, only_a) = (
+        pid["steps_compared"].as_u64().unwrap(),
+        pid["steps_only_in_a"].as_u64().unwrap(),
+    );
+    assert_eq!(compared + only_a, 20_000);
+    assert!(compared > 5_000, "{compared}");
+}
+
+#[test]
+fn ulps_count_representable_doubles_between_two_values() {
+    let next = |x: f64| f64::from_bits(x.to_bits() + 1);
+    assert_eq!(mm::diff::ulps(1.0, 1.0), 0);
+    assert_eq!(mm::diff::ulps(1.0, next(1.0)), 1);
+    assert_eq!(mm::diff::ulps(next(next(1.0)), 1.0), 2);
+    // Across zero: the smallest subnormals either side are two steps apart, the zeros none.
+    let tiny = f64::from_bits(1);
+    assert_eq!(mm::diff::ulps(-tiny, tiny), 2);
+    assert_eq!(mm::diff::ulps(-0.0, 0.0), 0);
+    assert_eq!(mm::diff::ulps(-1.0, -next(1.0)), 1);
+}
