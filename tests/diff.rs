@@ -42,6 +42,16 @@ fn diff(a: &Path, b: &Path, args: &[&str]) -> Output {
     bin("mm-diff").arg(a).arg(b).args(args).output().unwrap()
 }
 
+/// A channel's entry in a report.
+fn channel<'r>(report: &'r serde_json::Value, topic: &str) -> &'r serde_json::Value {
+    report["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["topic"] == topic)
+        .unwrap_or_else(|| panic!("no {topic} in {report:#}"))
+}
+
 fn json(o: &Output) -> serde_json::Value {
     serde_json::from_slice(&o.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&o.stderr)))
@@ -55,12 +65,7 @@ fn a_run_and_its_rerun_are_identical_and_exit_0() {
     assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stdout));
     let r = json(&o);
     assert_eq!(r["identical"], true);
-    let pid = r["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["topic"] == "/arm/pid/output")
-        .unwrap();
+    let pid = channel(&r, "/arm/pid/output");
     assert_eq!(pid["steps_compared"], 20_000);
     assert_eq!(pid["steps_differing"], 0);
     assert_eq!(r["better_after_settle"], "same");
@@ -99,12 +104,7 @@ fn another_rule_base_differs_where_the_exported_tables_say_and_exit_1() {
     }
     let (header, rows_a) = table(&dir.join("a"), "arm.pid.output.csv");
     let (_, rows_b) = table(&dir.join("b"), "arm.pid.output.csv");
-    let pid = r["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["topic"] == "/arm/pid/output")
-        .unwrap();
+    let pid = channel(&r, "/arm/pid/output");
     for field in pid["fields"].as_array().unwrap() {
         let name = field["field"].as_str().unwrap();
         let col = header.iter().position(|h| h == name).unwrap();
@@ -234,12 +234,7 @@ fn a_cut_short_run_is_compared_up_to_its_cut_and_exits_3() {
     assert_eq!(o.status.code(), Some(3), "{}", String::from_utf8_lossy(&o.stderr));
     let r = json(&o);
     assert!(r["partial"].as_str().unwrap().contains("cut short"), "{r:#}");
-    let pid = r["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["topic"] == "/arm/pid/output")
-        .unwrap();
+    let pid = channel(&r, "/arm/pid/output");
     // What both have is the same bits; the rest is A's alone.
     assert_eq!(pid["steps_differing"], 0);
     let (compared, only_a) = (

@@ -297,6 +297,52 @@ fn replay_from_a_snapshot_gives_the_outputs_of_a_replay_from_the_start() {
 }
 
 #[test]
+fn a_window_is_read_through_the_chunk_index_so_damage_before_it_is_never_read() {
+    let mut s = Scenario::default();
+    s.timing.duration_s = 4.0;
+    let mut bytes = record(s);
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert!(summary.chunk_indexes.len() >= 4, "one chunk per simulated second");
+    // A flipped byte inside the second chunk's compressed data.
+    let chunk = &summary.chunk_indexes[1];
+    bytes[(chunk.chunk_start_offset + chunk.chunk_length / 2) as usize] ^= 0x10;
+    let options = |from_step| ReplayOptions {
+        from_step,
+        ..Default::default()
+    };
+    let whole = verify_bytes(&bytes, Path::new("t.mcap"), &options(0)).unwrap();
+    assert_eq!(whole.verdict, Verdict::Damaged, "{}", whole.text());
+    let window = verify_bytes(&bytes, Path::new("t.mcap"), &options(3000)).unwrap();
+    assert_eq!(window.verdict, Verdict::WindowVerified, "{}", window.text());
+    assert_eq!(window.started_at_step, 3000);
+    assert_eq!(window.verified_steps["precompensator"], 1000);
+
+    // The binary's --start is the same window, in seconds; one outside the run is refused.
+    let dir = common::scratch("replay", "start");
+    let file = dir.join("damaged-early.mcap");
+    std::fs::write(&file, &bytes).unwrap();
+    let o = common::bin("mm-replay")
+        .arg(&file)
+        .args(["--start", "3", "--json"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stdout));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(r["started_at_step"], 3000);
+    let err = common::refused(
+        &common::bin("mm-replay")
+            .arg(&file)
+            .args(["--start", "30"])
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        err.contains("--start: 30 s is past the run's end at 4 s"),
+        "{err}"
+    );
+}
+
+#[test]
 fn resimulation_reproduces_every_plant_state_and_finds_a_changed_one() {
     let original = record(short());
     let opts = ReplayOptions {

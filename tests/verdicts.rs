@@ -361,25 +361,37 @@ fn the_analyze_binary_exits_0_1_and_3_and_says_why() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// An lz4 chunk (mm writes zstd and reads nothing else) and a first chunk claiming 1 GiB are
-/// each named for what they are, not reported as a missing run header.
+/// A zstd chunk relabelled `lz4` (mm reads both, issue 23), one relabelled with a compression
+/// no reader knows, and a first chunk claiming 1 GiB are each named for what they are, not
+/// reported as a missing run header.
 #[test]
-fn an_lz4_chunk_and_a_gigabyte_record_are_named_for_what_they_are() {
+fn a_mislabelled_chunk_an_unknown_compression_and_a_gigabyte_record_are_named_for_what_they_are() {
     let bytes = recording();
     let first = chunk_offsets(&bytes)[0];
     // The chunk's compression string sits after opcode, length, two times, size and CRC.
     let at = first + 1 + 8 + 8 + 8 + 8 + 4;
     assert_eq!(&bytes[at..at + 8], b"\x04\0\0\0zstd");
     let length = u64::from_le_bytes(bytes[first + 1..first + 9].try_into().unwrap());
-    let mut lz4 = bytes[..first + 1].to_vec();
-    lz4.extend_from_slice(&(length - 1).to_le_bytes());
-    lz4.extend_from_slice(&bytes[first + 9..at]);
-    lz4.extend_from_slice(b"\x03\0\0\0lz4");
-    lz4.extend_from_slice(&bytes[at + 8..]);
+    let relabelled = |name: &[u8; 3]| {
+        let mut out = bytes[..first + 1].to_vec();
+        out.extend_from_slice(&(length - 1).to_le_bytes());
+        out.extend_from_slice(&bytes[first + 9..at]);
+        out.extend_from_slice(b"\x03\0\0\0");
+        out.extend_from_slice(name);
+        out.extend_from_slice(&bytes[at + 8..]);
+        out
+    };
+    let lz4 = relabelled(b"lz4");
     let err = verify(&lz4).unwrap_err().to_string();
     assert!(
+        err.contains(&format!("the chunk at byte {first} is corrupt: lz4: ")),
+        "{err}"
+    );
+    let bz2 = relabelled(b"bz2");
+    let err = verify(&bz2).unwrap_err().to_string();
+    assert!(
         err.contains(&format!(
-            "the chunk at byte {first} is corrupt: unsupported compression `lz4`"
+            "the chunk at byte {first} is corrupt: unsupported compression `bz2`"
         )),
         "{err}"
     );
@@ -391,7 +403,7 @@ fn an_lz4_chunk_and_a_gigabyte_record_are_named_for_what_they_are() {
         err.contains(&format!("the record at byte {first} claims 1073741824 bytes")),
         "{err}"
     );
-    for e in [&lz4, &huge] {
+    for e in [&lz4, &bz2, &huge] {
         let err = verify(e).unwrap_err().to_string();
         assert!(!err.contains("missing"), "{err}");
     }

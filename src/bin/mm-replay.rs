@@ -28,6 +28,10 @@ struct Args {
     /// Start at the latest state snapshot at or before this arm step.
     #[arg(long, default_value_t = 0)]
     from_step: u64,
+    /// Start at the latest state snapshot at or before this time, in seconds from the run's
+    /// start: a finished file is read through its chunk index from there.
+    #[arg(long)]
+    start: Option<f64>,
     /// Also replay the recorded inputs through this precompensator rule base (open loop).
     #[arg(long)]
     rules_arm: Option<PathBuf>,
@@ -43,6 +47,7 @@ fn run(args: &Args) -> mm::Result<ReplayReport> {
     let options = ReplayOptions {
         keep_going: args.keep_going,
         from_step: args.from_step,
+        start_s: args.start,
         progress: std::io::stderr().is_terminal(),
         resim: args.resim,
         compare_precompensator: args.rules_arm.as_deref().map(RuleBase::read).transpose()?,

@@ -12,7 +12,9 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 
 pub use integrity::{scan_assessed, Integrity};
-pub use walker::{records, scan, scan_tallied, ChunkDamage, Damage, DataEnd, OnMessage, Tally, Walk};
+pub use walker::{
+    records, records_in_chunks, scan, scan_tallied, ChunkDamage, Damage, DataEnd, OnMessage, Tally, Walk,
+};
 
 use crate::error::Result;
 use crate::format::header::{RunMetadata, RUN_METADATA_RECORDS};

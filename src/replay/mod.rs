@@ -28,6 +28,8 @@ pub struct ReplayOptions {
     pub keep_going: bool,
     /// Start verifying at the latest state snapshot at or before this arm step.
     pub from_step: u64,
+    /// `--start S`: the same, at the step S seconds into the run (the later of the two).
+    pub start_s: Option<f64>,
     /// Show progress on stderr (the binary sets this when stderr is a terminal).
     pub progress: bool,
     /// Also re-run plant and controllers closed loop from the initial state and check that
@@ -79,9 +81,16 @@ fn verify<R: Read + Seek>(
         r.expect_platform()?;
     }
     let loaded = load_embedded(open()?, path)?;
+    let options = &with_start(options, &loaded, path)?;
     let mut verifier = verifier::Verifier::new(&loaded, path, options);
-    let mut tally = crate::read::Tally::default();
     let mut source = open()?;
+    if verifier.start_step() > 0 && ends_with_magic && !options.resim {
+        if let Some(summary) = crate::read::window::summary_of(&mut source, path)? {
+            return verify_from_snapshot(&mut source, path, &loaded, &summary, verifier);
+        }
+        source.rewind().map_err(|e| crate::Error::io(path, e))?;
+    }
+    let mut tally = crate::read::Tally::default();
     let damage = crate::read::scan_tallied(
         &mut source,
         path,
@@ -98,6 +107,56 @@ fn verify<R: Read + Seek>(
         None
     };
     verifier.finish(damage, ends_with_magic, summary)
+}
+
+/// The options with `--start S` turned into its step (`--from-step`'s, if later).
+fn with_start(options: &ReplayOptions, loaded: &LoadedScenario, path: &Path) -> Result<ReplayOptions> {
+    let mut options = options.clone();
+    if let Some(start_s) = options.start_s {
+        let t = &loaded.scenario.timing;
+        let run_end_nanos = crate::sim::total_ticks(t) * t.arm_period_nanos;
+        let window = crate::read::window::Window {
+            start_s: Some(start_s),
+            end_s: None,
+        };
+        let span = window.resolve(run_end_nanos, path)?;
+        options.from_step = options.from_step.max(span.start_nanos / t.arm_period_nanos);
+    }
+    Ok(options)
+}
+
+/// A window from a state snapshot on, through the chunk index (issue 23): the first chunk
+/// (it holds the run header the verifier starts from), then only the chunks from the
+/// snapshot's time on. The chunks before are not read, so the verdict covers the window alone
+/// (`Verdict::WindowVerified`), and the summary is not held against a walk that skipped most
+/// of the file.
+fn verify_from_snapshot<R: Read + Seek>(
+    source: &mut R,
+    path: &Path,
+    loaded: &LoadedScenario,
+    summary: &crate::read::summary::FileSummary,
+    mut verifier: verifier::Verifier<'_>,
+) -> Result<ReplayReport> {
+    let t = &loaded.scenario.timing;
+    let from_nanos = t.epoch_nanos + verifier.start_step() * t.arm_period_nanos;
+    let first = summary.chunks.first().map(|c| c.offset);
+    let wanted = |c: &crate::read::summary::ChunkEntry| Some(c.offset) == first || c.end_time >= from_nanos;
+    let mut topics = std::collections::BTreeMap::new();
+    let damage = crate::read::records_in_chunks(source, path, summary, &wanted, &mut |record| {
+        match record {
+            mcap::records::Record::Channel(c) => {
+                topics.insert(c.id, c.topic);
+            }
+            mcap::records::Record::Message { header, data } => {
+                if let Some(topic) = topics.get(&header.channel_id) {
+                    return verifier.message(topic, header.log_time, &data);
+                }
+            }
+            _ => {}
+        }
+        Ok(crate::read::Walk::Continue(()))
+    })?;
+    verifier.finish(damage, true, None)
 }
 
 /// `--resim` with `--rules-*`: the recorded run and a run on the other rule bases, both closed

@@ -241,6 +241,11 @@ impl<'a> Verifier<'a> {
         }
     }
 
+    /// The snapshot step verification starts from.
+    pub(super) fn start_step(&self) -> u64 {
+        self.start_step
+    }
+
     /// Notes that the file's run reaches `end` (exclusive).
     fn reaches(&mut self, end: u64) {
         self.end_step = self.end_step.max(end.min(self.total_steps));
