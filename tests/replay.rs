@@ -326,9 +326,11 @@ fn a_window_is_read_through_the_chunk_index_so_damage_before_it_is_never_read() 
         .args(["--start", "3", "--json"])
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stdout));
+    // Exit 4: a window verified, never mistaken for the whole file (README, "Exit codes").
+    assert_eq!(o.status.code(), Some(4), "{}", String::from_utf8_lossy(&o.stdout));
     let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(r["started_at_step"], 3000);
+    assert_eq!(r["verdict"], "window_verified");
     let err = common::refused(
         &common::bin("mm-replay")
             .arg(&file)
