@@ -5,24 +5,24 @@
 //! files are read at once, a thread each, and compared as their rows arrive, so memory does
 //! not grow with the runs' length (ARCHITECTURE.md, "Diff").
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::sync::Arc;
+
+pub use crate::math::ulps;
 
 use crate::error::{Error, Result};
 use crate::export::flatten::{Cell, Column, Flat, Flattener};
 use crate::read::window;
 use crate::read::{Integrity, Walk};
 
-/// Channels left out: drawings of what the others hold, and log lines whose text carries
-/// the metrics (compared below, as numbers).
-const SKIPPED: [&str; 4] = [
-    crate::format::names::SCENE,
-    crate::format::names::TOOL_PATH,
-    crate::format::names::PLATFORM_PATH,
-    crate::format::names::LOG,
-];
+/// Channels left out: the drawings `mm-export` leaves out too, and the log lines, whose
+/// text carries the metrics (compared below, as numbers).
+const SKIPPED: [&str; 4] = {
+    let [scene, tool, platform] = crate::export::DRAWINGS;
+    [scene, tool, platform, crate::format::names::LOG]
+};
 
 /// A threshold on a metric (`--fail-on KEY=X`): the run fails when B's value exceeds A's by
 /// more than `max_increase`.
@@ -278,29 +278,24 @@ pub fn diff_files(a: &Path, b: &Path, fail_on: &[FailOn]) -> Result<DiffReport> 
 }
 
 /// The rows of one message: its column names (shared by every message of that shape) and
-/// cells, with the step of each row.
+/// its flattened cells.
 struct Rows {
     topic: Arc<str>,
     names: Arc<Vec<Column>>,
-    first_step: u64,
-    stepped: bool,
-    t_log_step: u64,
-    width: usize,
-    rows: usize,
-    cells: Vec<Cell>,
+    flat: Flat,
+    /// The message's log time from the run's start, which times rows without a step.
+    t_log: u64,
+    period_nanos: u64,
 }
 
 impl Rows {
-    fn len(&self) -> usize {
-        self.rows
+    fn step(&self, k: usize) -> u64 {
+        self.flat.row_time(k, self.t_log, self.period_nanos).0
     }
 
-    fn step(&self, k: usize) -> u64 {
-        if self.stepped {
-            self.first_step + k as u64
-        } else {
-            self.t_log_step
-        }
+    fn cells(&self, k: usize) -> &[Cell] {
+        let w = self.flat.width();
+        &self.flat.cells[k * w..(k + 1) * w]
     }
 }
 
@@ -328,59 +323,39 @@ fn produce(
     tx: mpsc::SyncSender<(usize, Event)>,
 ) -> Result<()> {
     let mut source = crate::read::open(path)?;
-    let mut schemas: BTreeMap<u16, (String, Vec<u8>)> = BTreeMap::new();
-    let mut pools: BTreeMap<Vec<u8>, prost_reflect::DescriptorPool> = BTreeMap::new();
+    let mut schemas = crate::export::flatten::Schemas::default();
     let mut channels: BTreeMap<u16, Channel> = BTreeMap::new();
-    let mut flat = Flat::default();
     let mut stopped: Option<String> = None;
-    let walk = window::records_in_span(&mut source, path, (0, u64::MAX), true, &mut |record| {
+    let walk = window::records_in_span(&mut source, path, None, (0, u64::MAX), true, &mut |record| {
         match record {
-            mcap::records::Record::Schema { header, data } if header.encoding == "protobuf" => {
-                schemas.insert(header.id, (header.name, data.into_owned()));
-            }
+            mcap::records::Record::Schema { header, data } => schemas.declare(header, &data),
             mcap::records::Record::Channel(c) if !SKIPPED.contains(&c.topic.as_str()) => {
-                let Some((name, data)) = schemas.get(&c.schema_id) else {
-                    return Ok(Walk::Continue(()));
-                };
-                let pool = match pools.get(data) {
-                    Some(p) => p.clone(),
-                    None => match prost_reflect::DescriptorPool::decode(data.as_slice()) {
-                        Ok(p) => p,
-                        Err(e) => {
-                            stopped = Some(format!("{}: schema {name} does not decode: {e}", c.topic));
-                            return Ok(Walk::Break(()));
-                        }
-                    },
-                };
-                pools.insert(data.clone(), pool.clone());
-                if let Some(d) = pool.get_message_by_name(name) {
-                    let topic: Arc<str> = c.topic.as_str().into();
-                    if tx.send((side, Event::Channel(topic.clone()))).is_err() {
+                let flattener = match schemas.flattener(&c) {
+                    Ok((_, f)) => f,
+                    Err(why) => {
+                        stopped = Some(why);
                         return Ok(Walk::Break(()));
                     }
-                    channels.insert(c.id, (topic, Flattener::new(d), BTreeMap::new()));
+                };
+                let topic: Arc<str> = c.topic.as_str().into();
+                if tx.send((side, Event::Channel(topic.clone()))).is_err() {
+                    return Ok(Walk::Break(()));
                 }
+                channels.insert(c.id, (topic, flattener, BTreeMap::new()));
             }
             mcap::records::Record::Message { header, data } => {
                 let Some((topic, flattener, shapes)) = channels.get_mut(&header.channel_id) else {
                     return Ok(Walk::Continue(()));
                 };
                 let t_log = header.log_time.saturating_sub(epoch);
-                let message =
-                    match prost_reflect::DynamicMessage::decode(flattener.descriptor().clone(), &data[..]) {
-                        Ok(m) => m,
-                        Err(e) => {
-                            stopped = Some(format!(
-                                "{topic}: the message logged at {} s does not decode: {e}",
-                                t_log as f64 / 1e9
-                            ));
-                            return Ok(Walk::Break(()));
-                        }
-                    };
-                if let Err(why) = flattener.flatten(&message, &mut flat) {
-                    stopped = Some(format!("{topic}: {why}"));
-                    return Ok(Walk::Break(()));
-                }
+                let mut flat = Flat::default();
+                let message = match flattener.decode(&data, t_log, &mut flat) {
+                    Ok(m) => m,
+                    Err(why) => {
+                        stopped = Some(format!("{topic}: {why}"));
+                        return Ok(Walk::Break(()));
+                    }
+                };
                 if flat.rows == 0 {
                     return Ok(Walk::Continue(()));
                 }
@@ -390,13 +365,10 @@ fn produce(
                     .clone();
                 let rows = Rows {
                     topic: topic.clone(),
-                    width: flat.cells.len() / flat.rows,
-                    rows: flat.rows,
                     names,
-                    first_step: flat.first_step.unwrap_or(t_log / period),
-                    stepped: flat.first_step.is_some(),
-                    t_log_step: t_log / period,
-                    cells: std::mem::take(&mut flat.cells),
+                    flat,
+                    t_log,
+                    period_nanos: period,
                 };
                 if tx.send((side, Event::Rows(rows))).is_err() {
                     return Ok(Walk::Break(()));
@@ -417,21 +389,63 @@ fn produce(
 /// One channel's comparison as it goes.
 #[derive(Default)]
 struct ChannelState {
+    topic: String,
+    /// Rows each side has sent that the other has not matched yet, with the next row's index.
     pending: [VecDeque<(Rows, usize)>; 2],
-    diff: Option<ChannelDiff>,
-    fields: BTreeMap<String, FieldState>,
-    order: Vec<String>,
-    only: [BTreeMap<String, ()>; 2],
     seen: [bool; 2],
+    steps_compared: u64,
+    steps_differing: u64,
+    steps_only: [u64; 2],
+    /// Every field compared, in the order first met.
+    fields: Vec<FieldState>,
+    by_name: BTreeMap<String, usize>,
+    /// The field of each cell, per column-name list seen (a handful per channel): a row's
+    /// cells are matched to their fields without a name lookup.
+    slots: Vec<(Arc<Vec<Column>>, Vec<usize>)>,
+    only: [BTreeSet<String>; 2],
 }
 
-#[derive(Default)]
 struct FieldState {
-    first: Option<FieldDiff>,
+    name: String,
+    first: Option<FirstDifference>,
     differing: u64,
     sum_sq: f64,
     count: u64,
     max_abs: Option<f64>,
+}
+
+struct FirstDifference {
+    step: u64,
+    a: String,
+    b: String,
+    ulps: Option<u64>,
+}
+
+impl FieldState {
+    /// Adds one step's pair of values; whether they differ.
+    fn add(&mut self, step: u64, x: &Cell, y: &Cell) -> bool {
+        if let Some(d) = number(x).zip(number(y)).map(|(p, q)| q - p) {
+            self.sum_sq += d * d;
+            self.count += 1;
+            self.max_abs = Some(crate::math::max(self.max_abs.unwrap_or(0.0), d.abs()));
+        }
+        if same_bits(x, y) {
+            return false;
+        }
+        self.differing += 1;
+        if self.first.is_none() {
+            self.first = Some(FirstDifference {
+                step,
+                a: text(x),
+                b: text(y),
+                ulps: match (x, y) {
+                    (Cell::F64(p), Cell::F64(q)) => Some(ulps(*p, *q)),
+                    _ => None,
+                },
+            });
+        }
+        true
+    }
 }
 
 fn number(c: &Cell) -> Option<f64> {
@@ -469,99 +483,76 @@ fn same_bits(a: &Cell, b: &Cell) -> bool {
     }
 }
 
-/// The distance of two doubles in units in the last place: their bit patterns as integers
-/// ordered like the numbers (negative ones mirrored), subtracted.
-pub fn ulps(a: f64, b: f64) -> u64 {
-    let ordered = |x: f64| {
-        let i = x.to_bits() as i64;
-        if i < 0 {
-            i64::MIN.wrapping_sub(i)
-        } else {
-            i
-        }
-    };
-    (i128::from(ordered(a)) - i128::from(ordered(b))).unsigned_abs() as u64
-}
-
-/// Row `k` of a message as (name, cell) pairs.
-fn row_cells((r, k): (&Rows, usize)) -> Vec<(&str, &Cell)> {
-    let cells = &r.cells[k * r.width..(k + 1) * r.width];
-    r.names.iter().map(|c| c.name.as_str()).zip(cells).collect()
-}
-
 impl ChannelState {
-    fn compare(&mut self, step: u64, a: (&Rows, usize), b: (&Rows, usize)) {
-        let d = self.diff.as_mut().expect("made with the state");
-        d.steps_compared += 1;
-        let (ra, rb) = (row_cells(a), row_cells(b));
-        let same_names = Arc::ptr_eq(&a.0.names, &b.0.names) || a.0.names == b.0.names;
-        let pairs: Vec<(&str, Option<&Cell>, Option<&Cell>)> = if same_names {
-            ra.iter()
-                .zip(&rb)
-                .map(|((n, x), (_, y))| (*n, Some(*x), Some(*y)))
-                .collect()
-        } else {
-            let mb: BTreeMap<&str, &Cell> = rb.iter().copied().collect();
-            let ma: BTreeMap<&str, &Cell> = ra.iter().copied().collect();
-            let mut out: Vec<_> = ra
-                .iter()
-                .map(|(n, x)| (*n, Some(*x), mb.get(n).copied()))
-                .collect();
-            out.extend(
-                rb.iter()
-                    .filter(|(n, _)| !ma.contains_key(n))
-                    .map(|(n, y)| (*n, None, Some(*y))),
-            );
-            out
-        };
+    fn new(topic: &str) -> ChannelState {
+        ChannelState {
+            topic: topic.to_string(),
+            ..Default::default()
+        }
+    }
+
+    /// The field named `name`, added when first met.
+    fn field(&mut self, name: &str) -> usize {
+        if let Some(&i) = self.by_name.get(name) {
+            return i;
+        }
+        self.fields.push(FieldState {
+            name: name.to_string(),
+            first: None,
+            differing: 0,
+            sum_sq: 0.0,
+            count: 0,
+            max_abs: None,
+        });
+        self.by_name.insert(name.to_string(), self.fields.len() - 1);
+        self.fields.len() - 1
+    }
+
+    /// The field of each of `names`' cells.
+    fn slots(&mut self, names: &Arc<Vec<Column>>) -> Vec<usize> {
+        if let Some((_, s)) = self.slots.iter().find(|(n, _)| Arc::ptr_eq(n, names)) {
+            return s.clone();
+        }
+        let s: Vec<usize> = names.iter().map(|c| self.field(&c.name)).collect();
+        self.slots.push((names.clone(), s.clone()));
+        s
+    }
+
+    fn compare(&mut self, step: u64, (a, ka): (&Rows, usize), (b, kb): (&Rows, usize)) {
+        self.steps_compared += 1;
+        let (ca, cb) = (a.cells(ka), b.cells(kb));
         let mut any = false;
-        for (name, x, y) in pairs {
-            let (x, y) = match (x, y) {
-                (Some(x), Some(y)) => (x, y),
-                (Some(_), None) => {
-                    self.only[0].insert(name.to_string(), ());
-                    continue;
-                }
-                (None, Some(_)) => {
-                    self.only[1].insert(name.to_string(), ());
-                    continue;
-                }
-                (None, None) => continue,
+        if Arc::ptr_eq(&a.names, &b.names) || a.names == b.names {
+            for (i, (x, y)) in self.slots(&a.names).into_iter().zip(ca.iter().zip(cb)) {
+                any |= self.fields[i].add(step, x, y);
+            }
+        } else {
+            // Two shapes: the cells are matched by name; a field one row lacks is that side's.
+            let by_name = |names: &[Column], cells: &[Cell]| -> BTreeMap<String, Cell> {
+                names
+                    .iter()
+                    .map(|c| c.name.clone())
+                    .zip(cells.iter().cloned())
+                    .collect()
             };
-            if !self.fields.contains_key(name) {
-                self.order.push(name.to_string());
+            let (ma, mb) = (by_name(&a.names, ca), by_name(&b.names, cb));
+            for (name, x) in &ma {
+                match mb.get(name) {
+                    Some(y) => {
+                        let i = self.field(name);
+                        any |= self.fields[i].add(step, x, y);
+                    }
+                    None => {
+                        self.only[0].insert(name.clone());
+                    }
+                }
             }
-            let f = self.fields.entry(name.to_string()).or_default();
-            let delta = number(x).zip(number(y)).map(|(p, q)| q - p);
-            if let Some(dv) = delta {
-                f.sum_sq += dv * dv;
-                f.count += 1;
-                let m = crate::math::max(f.max_abs.unwrap_or(0.0), dv.abs());
-                f.max_abs = Some(m);
-            }
-            if same_bits(x, y) {
-                continue;
-            }
-            any = true;
-            f.differing += 1;
-            if f.first.is_none() {
-                f.first = Some(FieldDiff {
-                    field: name.to_string(),
-                    steps_differing: 0,
-                    first_step: step,
-                    first_a: text(x),
-                    first_b: text(y),
-                    first_ulps: match (x, y) {
-                        (Cell::F64(p), Cell::F64(q)) => Some(ulps(*p, *q)),
-                        _ => None,
-                    },
-                    max_abs: None,
-                    rms: None,
-                });
+            for name in mb.keys().filter(|n| !ma.contains_key(*n)) {
+                self.only[1].insert(name.clone());
             }
         }
         if any {
-            d.steps_differing += 1;
+            self.steps_differing += 1;
         }
     }
 
@@ -569,58 +560,63 @@ impl ChannelState {
     /// alone. `done` says a side has ended, so its missing steps will not come.
     fn drain(&mut self, done: [bool; 2]) {
         loop {
-            let (fa, fb) = (self.pending[0].front(), self.pending[1].front());
-            let (sa, sb) = match (fa, fb) {
-                (Some((ra, ka)), Some((rb, kb))) => (Some(ra.step(*ka)), Some(rb.step(*kb))),
-                (Some((ra, ka)), None) if done[1] => (Some(ra.step(*ka)), None),
-                (None, Some((rb, kb))) if done[0] => (None, Some(rb.step(*kb))),
-                _ => return,
-            };
-            match (sa, sb) {
+            let step = |side: usize| self.pending[side].front().map(|(r, k)| r.step(*k));
+            let side = match (step(0), step(1)) {
                 (Some(x), Some(y)) if x == y => {
                     let a = self.pending[0].pop_front().expect("checked");
                     let b = self.pending[1].pop_front().expect("checked");
                     self.compare(x, (&a.0, a.1), (&b.0, b.1));
                     self.advance(0, a);
                     self.advance(1, b);
+                    continue;
                 }
-                (Some(x), y) if y.is_none_or(|y| x < y) => {
-                    self.diff.as_mut().expect("made").steps_only_in_a += 1;
-                    let a = self.pending[0].pop_front().expect("checked");
-                    self.advance(0, a);
-                }
-                _ => {
-                    self.diff.as_mut().expect("made").steps_only_in_b += 1;
-                    let b = self.pending[1].pop_front().expect("checked");
-                    self.advance(1, b);
-                }
-            }
+                (Some(x), Some(y)) => usize::from(y < x),
+                (Some(_), None) if done[1] => 0,
+                (None, Some(_)) if done[0] => 1,
+                _ => return,
+            };
+            self.steps_only[side] += 1;
+            let rows = self.pending[side].pop_front().expect("checked");
+            self.advance(side, rows);
         }
     }
 
     /// Puts a message's rows back at the front with the next row, unless it was its last.
     fn advance(&mut self, side: usize, (rows, k): (Rows, usize)) {
-        if k + 1 < rows.len() {
+        if k + 1 < rows.flat.rows {
             self.pending[side].push_front((rows, k + 1));
         }
     }
 
-    fn finish(mut self) -> ChannelDiff {
-        let mut d = self.diff.take().expect("made");
-        for name in &self.order {
-            let f = &self.fields[name];
-            if let Some(first) = &f.first {
-                d.fields.push(FieldDiff {
+    fn finish(self) -> ChannelDiff {
+        let fields = self
+            .fields
+            .into_iter()
+            .filter_map(|f| {
+                let first = f.first?;
+                Some(FieldDiff {
+                    field: f.name,
                     steps_differing: f.differing,
+                    first_step: first.step,
+                    first_a: first.a,
+                    first_b: first.b,
+                    first_ulps: first.ulps,
                     max_abs: f.max_abs,
                     rms: (f.count > 0).then(|| crate::math::sqrt(f.sum_sq / f.count as f64)),
-                    ..first.clone()
-                });
-            }
+                })
+            })
+            .collect();
+        let [only_a, only_b] = self.only;
+        ChannelDiff {
+            topic: self.topic,
+            steps_compared: self.steps_compared,
+            steps_differing: self.steps_differing,
+            steps_only_in_a: self.steps_only[0],
+            steps_only_in_b: self.steps_only[1],
+            fields,
+            fields_only_in_a: only_a.into_iter().collect(),
+            fields_only_in_b: only_b.into_iter().collect(),
         }
-        d.fields_only_in_a = self.only[0].keys().cloned().collect();
-        d.fields_only_in_b = self.only[1].keys().cloned().collect();
-        d
     }
 }
 
@@ -641,19 +637,9 @@ fn compare_rows(files: [(&Path, u64); 2], period: u64) -> Result<(Sides, Option<
         for (side, event) in rx {
             match event {
                 Event::Channel(topic) => {
-                    let s = states.entry(topic.clone()).or_insert_with(|| ChannelState {
-                        diff: Some(ChannelDiff {
-                            topic: topic.to_string(),
-                            steps_compared: 0,
-                            steps_differing: 0,
-                            steps_only_in_a: 0,
-                            steps_only_in_b: 0,
-                            fields: Vec::new(),
-                            fields_only_in_a: Vec::new(),
-                            fields_only_in_b: Vec::new(),
-                        }),
-                        ..Default::default()
-                    });
+                    let s = states
+                        .entry(topic.clone())
+                        .or_insert_with(|| ChannelState::new(&topic));
                     s.seen[side] = true;
                 }
                 Event::Rows(rows) => {

@@ -8,6 +8,8 @@
 //! The schema comes from the file, not from mm's generated code, so a file of an older
 //! format, or a Foxglove type, exports the same way (ARCHITECTURE.md, "Export").
 
+use std::collections::BTreeMap;
+
 use prost_reflect::{DynamicMessage, FieldDescriptor, Kind, MessageDescriptor, ReflectMessage, Value};
 
 /// One value of a table.
@@ -98,10 +100,6 @@ impl Flattener {
             block,
             step,
         }
-    }
-
-    pub fn descriptor(&self) -> &MessageDescriptor {
-        &self.descriptor
     }
 
     /// Flattens `message` into `flat` (cleared first).
@@ -375,5 +373,89 @@ fn cell(field: &FieldDescriptor, value: &Value) -> Cell {
         },
         // Messages, lists and maps are walked into before a cell is asked for.
         Value::Message(_) | Value::List(_) | Value::Map(_) => Cell::Str(String::new()),
+    }
+}
+
+/// The schemas a walk has met, and the flattener of a channel's messages from the schema the
+/// file declared for it: what every reader of arbitrary channels (`mm-export`, `mm-diff`)
+/// needs from the records before the messages. Descriptor pools are decoded once per schema
+/// set (mm's schemas all carry the same one).
+#[derive(Default)]
+pub(crate) struct Schemas {
+    /// Name, encoding and data by schema id.
+    declared: BTreeMap<u16, (String, String, Vec<u8>)>,
+    pools: BTreeMap<Vec<u8>, prost_reflect::DescriptorPool>,
+}
+
+impl Schemas {
+    /// Notes a schema record.
+    pub fn declare(&mut self, header: mcap::records::SchemaHeader, data: &[u8]) {
+        self.declared
+            .insert(header.id, (header.name, header.encoding, data.to_vec()));
+    }
+
+    /// The schema's name and a flattener for a channel's messages. The error is the file's
+    /// damage (an undeclared or undecodable schema, or one that is not protobuf).
+    pub fn flattener(&mut self, c: &mcap::records::Channel) -> Result<(String, Flattener), Malformed> {
+        let (name, encoding, data) = self.declared.get(&c.schema_id).ok_or_else(|| {
+            format!(
+                "channel {} names schema {}, which the file does not declare",
+                c.topic, c.schema_id
+            )
+        })?;
+        if encoding != "protobuf" || c.message_encoding != "protobuf" {
+            return Err(format!(
+                "channel {} is `{}` with a `{encoding}` schema; only protobuf is read",
+                c.topic, c.message_encoding
+            ));
+        }
+        let pool = match self.pools.get(data) {
+            Some(pool) => pool.clone(),
+            None => {
+                let pool = prost_reflect::DescriptorPool::decode(data.as_slice())
+                    .map_err(|e| format!("schema {name} of {} does not decode: {e}", c.topic))?;
+                self.pools.insert(data.clone(), pool.clone());
+                pool
+            }
+        };
+        let descriptor = pool
+            .get_message_by_name(name)
+            .ok_or_else(|| format!("schema {name} of {} does not define {name}", c.topic))?;
+        Ok((name.clone(), Flattener::new(descriptor)))
+    }
+}
+
+impl Flattener {
+    /// Decodes one message and flattens it into `flat`; the message is kept for
+    /// [`Flattener::names`]. `t_log` (simulated nanoseconds) names the message in the error.
+    pub fn decode(&self, data: &[u8], t_log: u64, flat: &mut Flat) -> Result<DynamicMessage, Malformed> {
+        let message = DynamicMessage::decode(self.descriptor.clone(), data).map_err(|e| {
+            format!(
+                "the message logged at {} s does not decode as {}: {e}",
+                t_log as f64 / 1e9,
+                self.descriptor.full_name()
+            )
+        })?;
+        self.flatten(&message, flat)?;
+        Ok(message)
+    }
+}
+
+impl Flat {
+    /// Row `k`'s step and simulated time (ns): a row that carries its step is timed by it,
+    /// any other by its message's log time `t_log`, with step = time / arm period.
+    pub fn row_time(&self, k: usize, t_log: u64, period_nanos: u64) -> (u64, u64) {
+        match self.first_step {
+            Some(first) => {
+                let step = first + k as u64;
+                (step, step * period_nanos)
+            }
+            None => (t_log / period_nanos, t_log),
+        }
+    }
+
+    /// Cells per row.
+    pub fn width(&self) -> usize {
+        self.cells.len().checked_div(self.rows).unwrap_or(0)
     }
 }

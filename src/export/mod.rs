@@ -143,20 +143,11 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
     };
     let span = options.window.resolve(run_end_nanos, path)?;
     let summary_chunks = summary.as_ref().map(|s| s.chunks.len());
-    let channels = match &summary {
-        Some(s) => s
-            .channels
-            .values()
-            .map(|c| {
-                (
-                    c.topic.clone(),
-                    s.schemas.get(&c.schema_id).map(|s| s.name.clone()),
-                )
-            })
-            .collect(),
-        None => channels_at_start(path)?,
+    let topics = match &summary {
+        Some(s) => s.channels.values().map(|c| c.topic.clone()).collect(),
+        None => topics_at_start(path)?,
     };
-    let selected = select_topics(path, &channels, options.topics.as_deref())?;
+    let selected = select_topics(path, &topics, options.topics.as_deref())?;
     let staging = Staging::new(&options.out_dir, options.force)?;
 
     let mut kv = vec![
@@ -184,8 +175,7 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
         period,
         span,
         selected,
-        schemas: BTreeMap::new(),
-        pools: BTreeMap::new(),
+        schemas: flatten::Schemas::default(),
         tables: BTreeMap::new(),
         topics_by_id: BTreeMap::new(),
         flat: Flat::default(),
@@ -195,9 +185,14 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
     // hold its steps.
     let block_nanos = u64::from(loaded.scenario.recording.arm_steps_per_message) * period;
     let log_times = (epoch + span.start_nanos, epoch + span.end_nanos + block_nanos);
-    let walk = window::records_in_span(&mut source, path, log_times, span.whole, &mut |record| {
-        state.record(record)
-    })?;
+    let walk = window::records_in_span(
+        &mut source,
+        path,
+        summary.as_ref(),
+        log_times,
+        span.whole,
+        &mut |record| state.record(record),
+    )?;
     let integrity = match state.stopped.take() {
         Some(why) => Integrity::Damaged(vec![why]),
         None => walk.integrity,
@@ -243,22 +238,17 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
     Ok(report)
 }
 
-/// The topics (and schema names) a file without a summary declares: its channel records come
-/// before its first message.
-fn channels_at_start(path: &Path) -> Result<Vec<(String, Option<String>)>> {
-    let mut schemas = BTreeMap::new();
-    let mut channels = Vec::new();
+/// The topics a file without a summary declares: its channel records come before its first
+/// message.
+fn topics_at_start(path: &Path) -> Result<Vec<String>> {
+    let mut topics = Vec::new();
     crate::read::records(
         &mut crate::read::open(path)?,
         path,
         &mut |record| {
             Ok(match record {
-                mcap::records::Record::Schema { header, .. } => {
-                    schemas.insert(header.id, header.name);
-                    Walk::Continue(())
-                }
                 mcap::records::Record::Channel(c) => {
-                    channels.push((c.topic, schemas.get(&c.schema_id).cloned()));
+                    topics.push(c.topic);
                     Walk::Continue(())
                 }
                 mcap::records::Record::Message { .. } => Walk::Break(()),
@@ -267,17 +257,13 @@ fn channels_at_start(path: &Path) -> Result<Vec<(String, Option<String>)>> {
         },
         true,
     )?;
-    Ok(channels)
+    Ok(topics)
 }
 
 /// The topics to export: those named (each must be a channel of the file), or every channel
 /// but the drawings.
-fn select_topics(
-    path: &Path,
-    channels: &[(String, Option<String>)],
-    asked: Option<&[String]>,
-) -> Result<Vec<String>> {
-    let known: Vec<&str> = channels.iter().map(|(t, _)| t.as_str()).collect();
+fn select_topics(path: &Path, topics: &[String], asked: Option<&[String]>) -> Result<Vec<String>> {
+    let known: Vec<&str> = topics.iter().map(String::as_str).collect();
     match asked {
         None => Ok(known
             .iter()
@@ -318,9 +304,7 @@ struct Walker {
     period: u64,
     span: window::Span,
     selected: Vec<String>,
-    schemas: BTreeMap<u16, (String, String, Vec<u8>)>,
-    /// Descriptors by schema data, decoded once: mm's schemas all carry the same file set.
-    pools: BTreeMap<Vec<u8>, prost_reflect::DescriptorPool>,
+    schemas: flatten::Schemas,
     tables: BTreeMap<String, TableEntry>,
     topics_by_id: BTreeMap<u16, String>,
     flat: Flat,
@@ -330,10 +314,7 @@ struct Walker {
 impl Walker {
     fn record(&mut self, record: mcap::records::Record<'_>) -> Result<Walk> {
         match record {
-            mcap::records::Record::Schema { header, data } => {
-                self.schemas
-                    .insert(header.id, (header.name, header.encoding, data.into_owned()));
-            }
+            mcap::records::Record::Schema { header, data } => self.schemas.declare(header, &data),
             mcap::records::Record::Channel(c) => {
                 if self.selected.contains(&c.topic) && !self.tables.contains_key(&c.topic) {
                     match self.table_for(&c) {
@@ -372,35 +353,15 @@ impl Walker {
 
     /// A channel's table, from the schema the file declared for it.
     fn table_for(&mut self, c: &mcap::records::Channel) -> std::result::Result<TableEntry, String> {
-        let (name, encoding, data) = self.schemas.get(&c.schema_id).ok_or_else(|| {
-            format!(
-                "channel {} names schema {}, which the file does not declare",
-                c.topic, c.schema_id
-            )
-        })?;
-        if encoding != "protobuf" || c.message_encoding != "protobuf" {
-            return Err(format!(
-                "channel {} is `{}` with a `{encoding}` schema; mm-export reads protobuf",
-                c.topic, c.message_encoding
-            ));
-        }
-        let pool = match self.pools.get(data) {
-            Some(pool) => pool.clone(),
-            None => prost_reflect::DescriptorPool::decode(data.as_slice())
-                .map_err(|e| format!("schema {name} of {} does not decode: {e}", c.topic))?,
-        };
-        let descriptor = pool
-            .get_message_by_name(name)
-            .ok_or_else(|| format!("schema {name} of {} does not define {name}", c.topic))?;
-        self.pools.insert(data.clone(), pool);
+        let (schema, flattener) = self.schemas.flattener(c)?;
         let mut kv = self.kv.clone();
         kv.push(("mm.topic".to_string(), c.topic.clone()));
-        kv.push(("mm.schema".to_string(), name.clone()));
+        kv.push(("mm.schema".to_string(), schema.clone()));
         let path = self.dir.join(table_file_name(&c.topic, self.format));
         Ok(TableEntry {
             table: Table::new(&c.topic, path, self.format, kv),
-            schema: name.clone(),
-            flattener: Flattener::new(descriptor),
+            schema,
+            flattener,
         })
     }
 }
@@ -423,31 +384,14 @@ impl Message {
         flat: &mut Flat,
     ) -> Result<std::result::Result<(), String>> {
         let t_log = self.log_time.saturating_sub(self.epoch);
-        let message = match prost_reflect::DynamicMessage::decode(entry.flattener.descriptor().clone(), data)
-        {
+        let message = match entry.flattener.decode(data, t_log, flat) {
             Ok(m) => m,
-            Err(e) => {
-                return Ok(Err(format!(
-                    "the message logged at {} s does not decode as {}: {e}",
-                    t_log as f64 / 1e9,
-                    entry.schema
-                )))
-            }
+            Err(why) => return Ok(Err(why)),
         };
-        if let Err(why) = entry.flattener.flatten(&message, flat) {
-            return Ok(Err(why));
-        }
-        if flat.rows == 0 {
-            return Ok(Ok(()));
-        }
-        let width = flat.cells.len() / flat.rows;
-        let first_step = flat.first_step.unwrap_or(t_log / self.period);
-        // Rows that carry their step are timed by it; the rest by their log time.
-        let stepped = flat.first_step.is_some();
+        let width = flat.width();
         let mut columns = None;
         for k in 0..flat.rows {
-            let step = first_step + k as u64;
-            let t = if stepped { step * self.period } else { t_log };
+            let (step, t) = flat.row_time(k, t_log, self.period);
             if !self.span.contains(t) {
                 continue;
             }

@@ -138,27 +138,33 @@ pub fn summary_of<R: Read + Seek>(source: &mut R, path: &Path) -> Result<Option<
 /// Hands `each` every record of the chunks holding log times `first..=last` (and the
 /// summary's schemas and channels first), through the chunk index of a finished file; a file
 /// without a readable summary, or a whole-run span, is walked from the start instead, with
-/// the whole-file checks of [`integrity::records_assessed`]. Records outside the span are
+/// the whole-file checks of [`integrity::records_assessed`]. `summary` is the file's when the
+/// caller has read it already (else it is read here). Records outside the span are
 /// handed over too: the caller filters by time, as only it knows what a message covers.
 pub fn records_in_span<R: Read + Seek>(
     source: &mut R,
     path: &Path,
+    summary: Option<&FileSummary>,
     log_times: (u64, u64),
     whole: bool,
     each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,
 ) -> Result<WindowWalk> {
     let ends = super::ends_with_magic(path);
-    let summary = if ends && !whole {
-        summary_of(source, path)?
-    } else {
-        None
+    let read;
+    let summary = match summary {
+        Some(s) => Some(s),
+        None if ends && !whole => {
+            read = summary_of(source, path)?;
+            read.as_ref()
+        }
+        None => None,
     };
     match summary {
-        Some(summary) if !summary.chunks.is_empty() => {
+        Some(summary) if !whole && !summary.chunks.is_empty() => {
             let (first, last) = log_times;
             let wanted = |c: &summary::ChunkEntry| c.end_time >= first && c.start_time <= last;
             let chunks_read = summary.chunks.iter().filter(|c| wanted(c)).count();
-            let damage = walker::records_in_chunks(source, path, &summary, &wanted, each)?;
+            let damage = walker::records_in_chunks(source, path, summary, &wanted, each)?;
             let integrity = match damage {
                 None => Integrity::Whole,
                 Some(d) => Integrity::Damaged(vec![format!("the file is damaged in the window: {d}")]),
