@@ -28,14 +28,37 @@ fn replay(c: &mut Criterion) {
     group.bench_function("bare_message_stream_and_decode", |b| {
         b.iter(|| black_box(bare_read(&bytes)))
     });
-    group.bench_function("verify", |b| {
-        b.iter(|| {
-            let r = mm::replay::verify_bytes(&bytes, Path::new("bench.mcap"), &Default::default()).unwrap();
-            assert!(!r.diverged());
-            black_box(r)
-        })
-    });
+    for threads in [1, 2] {
+        group.bench_function(format!("verify_{threads}_threads"), |b| {
+            b.iter(|| black_box(verify(&bytes, threads)))
+        });
+    }
     group.finish();
+    // Issue 23: two threads against one on a 200 s recording.
+    let mut long = loaded.clone();
+    long.scenario.timing.duration_s = 200.0;
+    let mut out = Cursor::new(Vec::new());
+    mm::record::record_to(&long, &mut out, None).ok().unwrap();
+    let bytes = out.into_inner();
+    let mut group = c.benchmark_group("replay_200s_recording");
+    group.sample_size(10);
+    for threads in [1, 2] {
+        group.bench_function(format!("verify_{threads}_threads"), |b| {
+            b.iter(|| black_box(verify(&bytes, threads)))
+        });
+    }
+    group.finish();
+}
+
+/// A verification of the recording in memory on `threads` threads.
+fn verify(bytes: &[u8], threads: usize) -> mm::replay::ReplayReport {
+    let options = mm::replay::ReplayOptions {
+        threads,
+        ..Default::default()
+    };
+    let r = mm::replay::verify_bytes(bytes, Path::new("bench.mcap"), &options).unwrap();
+    assert!(!r.diverged());
+    r
 }
 
 criterion_group!(benches, replay);

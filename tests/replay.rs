@@ -439,3 +439,106 @@ fn another_rule_base_is_compared_open_loop() {
     assert!(!c.differs());
     assert!(c.fields.values().all(|f| f.max_abs == 0.0));
 }
+
+/// Issue 23: the report is the same, byte for byte, on one, two and three threads: for a
+/// clean file, for one whose chunks do not line up with its snapshots (a rewrite), with a
+/// divergence that stops the walk, with every divergence summarised, and for a window.
+#[test]
+fn reports_are_the_same_on_any_number_of_threads() {
+    let mut s = short();
+    s.timing.duration_s = 4.0;
+    let original = record(s);
+    // A PID input of joint 1 at steps 600..620 changed: the integrator drifts from there, so
+    // outputs differ up to the snapshot at step 1000, which the recomputed state then fails;
+    // from the snapshot on the recorded state is taken again. And one torque at step 2404.
+    let tampered = rewrite(&original, |topic, k, data| match topic {
+        names::PID_INPUT if k == 30 => {
+            let mut m = mm::wire::PidInput::decode(data).unwrap();
+            m.error_rad[0] += 1e-6;
+            Some(m.encode_to_vec())
+        }
+        names::PID_OUTPUT if k == 120 => {
+            let mut m = mm::wire::PidOutput::decode(data).unwrap();
+            m.torque_nm[4 * 3 + 1] += 1e-9;
+            Some(m.encode_to_vec())
+        }
+        _ => Some(data.to_vec()),
+    });
+    let report = |bytes: &[u8], options: &ReplayOptions| {
+        let r = verify_bytes(bytes, Path::new("t.mcap"), options).unwrap();
+        (serde_json::to_string_pretty(&r).unwrap(), r.text(), r)
+    };
+    let keep_going = ReplayOptions {
+        keep_going: true,
+        ..Default::default()
+    };
+    let window = ReplayOptions {
+        start_s: Some(1.5),
+        end_s: Some(2.2),
+        ..Default::default()
+    };
+    for (name, bytes, options) in [
+        ("clean", &original, ReplayOptions::default()),
+        (
+            "rewritten",
+            &rewrite(&original, |_, _, d| Some(d.to_vec())),
+            ReplayOptions::default(),
+        ),
+        ("first divergence", &tampered, ReplayOptions::default()),
+        ("every divergence", &tampered, keep_going),
+        ("window", &original, window),
+    ] {
+        let one = report(
+            bytes,
+            &ReplayOptions {
+                threads: 1,
+                ..options.clone()
+            },
+        );
+        for threads in [2, 3] {
+            let many = report(
+                bytes,
+                &ReplayOptions {
+                    threads,
+                    ..options.clone()
+                },
+            );
+            assert_eq!(one.0, many.0, "{name}: JSON on {threads} threads");
+            assert_eq!(one.1, many.1, "{name}: text on {threads} threads");
+        }
+        let r = one.2;
+        match name {
+            "clean" | "rewritten" => {
+                assert_eq!(r.verdict, mm::replay::Verdict::Verified, "{name}: {}", r.text());
+                assert_eq!(r.snapshots_checked, 3, "{name}");
+            }
+            "first divergence" => {
+                let m = r.first_mismatch.as_ref().unwrap();
+                assert_eq!(
+                    (m.channel.as_str(), m.step),
+                    (names::PID_OUTPUT, 600),
+                    "{}",
+                    r.text()
+                );
+            }
+            "every divergence" => {
+                let by = &r.mismatches_by_field;
+                let snapshot = &by["/snapshot pid_integral_rad_s"];
+                assert_eq!((snapshot.count, snapshot.first_step), (1, 1000), "{}", r.text());
+                let torque = &by["/arm/pid/output torque_nm"];
+                assert_eq!((torque.first_step, torque.last_step), (600, 2404), "{}", r.text());
+                // Between the two, the state taken from the snapshot verifies again.
+                assert_eq!(r.verified_steps["pid"], 4000);
+            }
+            _ => {
+                assert_eq!(r.verdict, mm::replay::Verdict::WindowVerified);
+                assert_eq!(
+                    (r.started_at_step, r.verified_to_step),
+                    (1000, 3000),
+                    "{}",
+                    r.text()
+                );
+            }
+        }
+    }
+}

@@ -32,6 +32,14 @@ struct Args {
     /// start: a finished file is read through its chunk index from there.
     #[arg(long)]
     start: Option<f64>,
+    /// Stop at the first state snapshot at or after this time, in seconds from the run's
+    /// start (the window's verdict says so).
+    #[arg(long)]
+    end: Option<f64>,
+    /// Threads verifying the segments between snapshots at once (default: every core). The
+    /// report is the same for every count; --resim and --rules-* run on one thread.
+    #[arg(long, default_value_t = 0, hide_default_value = true)]
+    threads: usize,
     /// Also replay the recorded inputs through this precompensator rule base (open loop).
     #[arg(long)]
     rules_arm: Option<PathBuf>,
@@ -48,6 +56,8 @@ fn run(args: &Args) -> mm::Result<ReplayReport> {
         keep_going: args.keep_going,
         from_step: args.from_step,
         start_s: args.start,
+        end_s: args.end,
+        threads: args.threads,
         progress: std::io::stderr().is_terminal(),
         resim: args.resim,
         compare_precompensator: args.rules_arm.as_deref().map(RuleBase::read).transpose()?,

@@ -25,8 +25,14 @@ use crate::scenario::{LoadedScenario, RuleBase};
 /// a recording more than once (its metadata, then its messages, then its summary), which a
 /// FIFO or device cannot give, so those are refused by name rather than blocked on.
 pub fn open(path: &Path) -> Result<std::io::BufReader<std::fs::File>> {
+    open_buffered(path, 1 << 20)
+}
+
+/// [`open`] with a buffer of `capacity` bytes: a reader that seeks from chunk to chunk wants
+/// a small one, as every seek drops the buffer and the next read fills it again.
+pub(crate) fn open_buffered(path: &Path, capacity: usize) -> Result<std::io::BufReader<std::fs::File>> {
     let file = crate::input::open_regular(path)?;
-    Ok(std::io::BufReader::with_capacity(1 << 20, file))
+    Ok(std::io::BufReader::with_capacity(capacity, file))
 }
 
 /// Whether the file ends with the MCAP magic (a finished file does; one cut short does not).

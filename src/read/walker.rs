@@ -266,31 +266,43 @@ pub fn records_in_chunks<R: Read + std::io::Seek>(
     }
     let mut body = Vec::new();
     for chunk in summary.chunks.iter().filter(|c| wanted(c)) {
-        source
-            .seek(std::io::SeekFrom::Start(chunk.offset))
-            .map_err(|e| Error::io(path, e))?;
-        let op = match read_record(source, &mut body, chunk.offset).map_err(|e| Error::io(path, e))? {
-            Ok(op) => op,
-            Err(damage) => return Ok(Some(damage)),
-        };
-        let at = chunk.offset;
-        let not_a_chunk = || Damage::CorruptRecord {
-            offset: at,
-            reason: "the chunk index points at a record that is not a chunk".into(),
-        };
-        if op != mcap::records::op::CHUNK {
-            return Ok(Some(not_a_chunk()));
-        }
-        let Ok(mcap::records::Record::Chunk { header, data }) = parse_checked(op, &body) else {
-            return Ok(Some(not_a_chunk()));
-        };
-        match unpack_chunk(&header, &data, each)? {
+        match chunk_records(source, path, chunk, &mut body, each)? {
             Ok(flow) if flow.is_break() => return Ok(None),
             Ok(_) => {}
-            Err(reason) => return Ok(Some(Damage::CorruptChunk { offset: at, reason })),
+            Err(damage) => return Ok(Some(damage)),
         }
     }
     Ok(None)
+}
+
+/// The records of one chunk the summary's index points at (read into `body`), checked as
+/// [`records`] checks them; the chunk's damage is the inner error.
+pub(crate) fn chunk_records<R: Read + std::io::Seek>(
+    source: &mut R,
+    path: &Path,
+    chunk: &super::summary::ChunkEntry,
+    body: &mut Vec<u8>,
+    each: &mut dyn FnMut(mcap::records::Record<'_>) -> Result<Walk>,
+) -> Result<Result<Walk, Damage>> {
+    source
+        .seek(std::io::SeekFrom::Start(chunk.offset))
+        .map_err(|e| Error::io(path, e))?;
+    let op = match read_record(source, body, chunk.offset).map_err(|e| Error::io(path, e))? {
+        Ok(op) => op,
+        Err(damage) => return Ok(Err(damage)),
+    };
+    let at = chunk.offset;
+    let not_a_chunk = || Damage::CorruptRecord {
+        offset: at,
+        reason: "the chunk index points at a record that is not a chunk".into(),
+    };
+    if op != mcap::records::op::CHUNK {
+        return Ok(Err(not_a_chunk()));
+    }
+    let Ok(mcap::records::Record::Chunk { header, data }) = parse_checked(op, body) else {
+        return Ok(Err(not_a_chunk()));
+    };
+    Ok(unpack_chunk(&header, &data, each)?.map_err(|reason| Damage::CorruptChunk { offset: at, reason }))
 }
 
 /// A reader that hashes what passes through it (the data section CRC).
@@ -381,6 +393,106 @@ pub(crate) fn records_tallied(
         };
         if flow.is_break() {
             return Ok(None);
+        }
+    }
+}
+
+/// A piece of the data section for its CRC: bytes the skim hashed, or a chunk record (by
+/// its place in the summary's chunk index) that a worker hashes as it reads it.
+#[derive(Debug, Clone)]
+pub(crate) enum Piece {
+    /// Bytes hashed here.
+    Hashed(crc32fast::Hasher),
+    /// The k-th chunk of the index.
+    Chunk(usize),
+}
+
+/// The CRC a chunk record contributes to the data section's: its opcode, length and body.
+pub(crate) fn chunk_record_crc(body: &[u8]) -> crc32fast::Hasher {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&[mcap::records::op::CHUNK]);
+    h.update(&(body.len() as u64).to_le_bytes());
+    h.update(body);
+    h
+}
+
+/// [`records_tallied`] without unpacking or even reading the chunks: their bodies are
+/// skipped by seeking, so the walk costs what the file's other records cost. What a full walk
+/// notes in `tally` it notes too, but messages only outside chunks, and the data section's CRC
+/// as `pieces`, for [`Piece`]s of chunks hashed by whoever reads them; the data-end record's
+/// computed CRC is left for the caller to fill in from them.
+pub(crate) fn skim<R: Read + std::io::Seek>(
+    source: &mut R,
+    path: &Path,
+    tally: &mut Tally,
+    pieces: &mut Vec<Piece>,
+) -> Result<Option<Damage>> {
+    let io = |e| Error::io(path, e);
+    let file_bytes = source.seek(std::io::SeekFrom::End(0)).map_err(io)?;
+    source.seek(std::io::SeekFrom::Start(0)).map_err(io)?;
+    let mut hasher = crc32fast::Hasher::new();
+    let mut magic = [0u8; 8];
+    if source.read_exact(&mut magic).is_err() || magic != *mcap::MAGIC {
+        return Err(Error::invalid(
+            path,
+            "file",
+            "not an MCAP file (no MCAP magic at the start)",
+        ));
+    }
+    hasher.update(&magic);
+    let mut offset = 8u64;
+    let mut body = Vec::new();
+    loop {
+        let at = offset;
+        let mut head = [0u8; 9];
+        match read_fully(source, &mut head).map_err(io)? {
+            0 => return Ok(Some(Damage::NoDataEnd { offset: at })),
+            9 => {}
+            _ => return Ok(Some(Damage::CutInRecordHeader { offset: at })),
+        }
+        let length = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+        if length > MAX_CHUNK_BYTES {
+            return Ok(Some(Damage::RecordTooLong { offset: at, length }));
+        }
+        if head[0] == mcap::records::op::CHUNK {
+            if at + 9 + length > file_bytes {
+                return Ok(Some(Damage::CutInRecord { offset: at }));
+            }
+            tally.chunk_offsets.push(at);
+            pieces.push(Piece::Hashed(std::mem::take(&mut hasher)));
+            pieces.push(Piece::Chunk(tally.chunk_offsets.len() - 1));
+            offset += 9 + length;
+            source.seek(std::io::SeekFrom::Start(offset)).map_err(io)?;
+            continue;
+        }
+        body.clear();
+        let got = source.take(length).read_to_end(&mut body).map_err(io)?;
+        if got as u64 != length {
+            return Ok(Some(Damage::CutInRecord { offset: at }));
+        }
+        offset += 9 + length;
+        if head[0] == mcap::records::op::DATA_END {
+            pieces.push(Piece::Hashed(hasher));
+            tally.data_end = Some(DataEnd {
+                end_offset: offset,
+                stored_crc: body
+                    .get(..4)
+                    .map_or(0, |b| u32::from_le_bytes(b.try_into().expect("4 bytes"))),
+                computed_crc: 0,
+            });
+            return Ok(None);
+        }
+        hasher.update(&head);
+        hasher.update(&body);
+        if head[0] == mcap::records::op::FOOTER {
+            return Ok(None);
+        }
+        match parse_checked(head[0], &body) {
+            Ok(mcap::records::Record::Message { header, .. }) => {
+                *tally.messages.entry(header.channel_id).or_default() += 1;
+            }
+            Ok(_) => {}
+            Err(reason) => return Ok(Some(Damage::CorruptRecord { offset: at, reason })),
         }
     }
 }

@@ -5,6 +5,7 @@
 //! beside the recorded ones (`alternative`). The report is [`report::ReplayReport`].
 
 mod alternative;
+mod parallel;
 pub mod report;
 mod verifier;
 
@@ -21,6 +22,10 @@ pub use report::{
 use crate::error::Result;
 use crate::scenario::{LoadedScenario, RuleBase};
 
+/// The read buffer of a reader that seeks from chunk to chunk (`parallel`): chunks are read
+/// past it whole, and each seek refills no more than this.
+const SEEKING_BUFFER_BYTES: usize = 16 << 10;
+
 /// What to do beyond the bit-for-bit check.
 #[derive(Debug, Clone, Default)]
 pub struct ReplayOptions {
@@ -30,6 +35,8 @@ pub struct ReplayOptions {
     pub from_step: u64,
     /// `--start S`: the same, at the step S seconds into the run (the later of the two).
     pub start_s: Option<f64>,
+    /// `--end S`: stop at the first state snapshot at or after S seconds into the run.
+    pub end_s: Option<f64>,
     /// Show progress on stderr (the binary sets this when stderr is a terminal).
     pub progress: bool,
     /// Also re-run plant and controllers closed loop from the initial state and check that
@@ -40,6 +47,22 @@ pub struct ReplayOptions {
     pub compare_precompensator: Option<RuleBase>,
     /// The same for the platform controller's rule base.
     pub compare_platform: Option<RuleBase>,
+    /// Threads verifying segments between snapshots at once; 0 for every core. The report is
+    /// the same for every count. `resim` and the `compare_*` rule bases run on one thread
+    /// (the re-run is one closed loop from the start, and the comparisons sum in step order).
+    pub threads: usize,
+}
+
+impl ReplayOptions {
+    /// The worker threads this verification runs on (1: all on the calling thread).
+    fn worker_threads(&self) -> usize {
+        let one = self.resim || self.compare_precompensator.is_some() || self.compare_platform.is_some();
+        match self.threads {
+            _ if one => 1,
+            0 => crate::parallel::default_threads(),
+            n => n,
+        }
+    }
 }
 
 /// Verifies a recording file, streaming it chunk by chunk (memory does not grow with the
@@ -48,7 +71,7 @@ pub fn verify_file(path: &Path, options: &ReplayOptions) -> Result<ReplayReport>
     // Refused by name before anything opens it (opening a FIFO would block).
     drop(crate::read::open(path)?);
     verify(
-        &mut || crate::read::open(path),
+        &|capacity| crate::read::open_buffered(path, capacity),
         path,
         options,
         crate::read::ends_with_magic(path),
@@ -58,7 +81,7 @@ pub fn verify_file(path: &Path, options: &ReplayOptions) -> Result<ReplayReport>
 /// [`verify_file`] for a recording in memory.
 pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Result<ReplayReport> {
     verify(
-        &mut || Ok(std::io::Cursor::new(bytes)),
+        &|_| Ok(std::io::Cursor::new(bytes)),
         path,
         options,
         crate::read::bytes_end_with_magic(bytes),
@@ -67,12 +90,13 @@ pub fn verify_bytes(bytes: &[u8], path: &Path, options: &ReplayOptions) -> Resul
 
 /// Reads the file twice: once for its scenario and rule bases, once to verify; then holds
 /// what the walk saw against the file's summary (ARCHITECTURE.md, "Verdicts").
-fn verify<R: Read + Seek>(
-    open: &mut dyn FnMut() -> Result<R>,
+fn verify<R: Read + Seek + Send>(
+    open_buffered: &(dyn Fn(usize) -> Result<R> + Sync),
     path: &Path,
     options: &ReplayOptions,
     ends_with_magic: bool,
 ) -> Result<ReplayReport> {
+    let open = || open_buffered(1 << 20);
     // Another rule base is refused as `mm-record` refuses it, before anything is read.
     if let Some(r) = &options.compare_precompensator {
         r.expect_precompensator()?;
@@ -82,21 +106,42 @@ fn verify<R: Read + Seek>(
     }
     let loaded = load_embedded(open()?, path)?;
     let options = &with_start(options, &loaded, path)?;
-    let mut verifier = verifier::Verifier::new(&loaded, path, options);
+    let threads = options.worker_threads();
+    if threads > 1 && ends_with_magic {
+        if let Some(report) = parallel::verify(
+            &|| open_buffered(SEEKING_BUFFER_BYTES),
+            &loaded,
+            path,
+            options,
+            threads,
+        )? {
+            return Ok(report);
+        }
+    }
+    let first = verifier::Verifier::new(&loaded, path, options);
+    let (start_step, until_step) = (first.start_step(), first.until_step());
+    drop(first);
     let mut source = open()?;
-    if verifier.start_step() > 0 && ends_with_magic && !options.resim {
+    if start_step > 0 && ends_with_magic && !options.resim {
         if let Some(summary) = crate::read::window::summary_of(&mut source, path)? {
-            return verify_from_snapshot(&mut source, path, &loaded, &summary, verifier);
+            let (verifier, damage) = verify_walk(&loaded, path, options, &mut |on_message| {
+                from_snapshot(
+                    &mut source,
+                    path,
+                    &loaded,
+                    &summary,
+                    (start_step, until_step),
+                    on_message,
+                )
+            })?;
+            return verifier.finish(damage, true, None);
         }
         source.rewind().map_err(|e| crate::Error::io(path, e))?;
     }
     let mut tally = crate::read::Tally::default();
-    let damage = crate::read::scan_tallied(
-        &mut source,
-        path,
-        &mut |topic, log_time, data| verifier.message(topic, log_time, data),
-        &mut tally,
-    )?;
+    let (verifier, damage) = verify_walk(&loaded, path, options, &mut |on_message| {
+        crate::read::scan_tallied(&mut source, path, on_message, &mut tally)
+    })?;
     // A walk the verifier stopped at a mismatch saw only part of the file: nothing to hold
     // against the summary. A file without its end magic has no summary to read.
     let stopped = verifier.stopped_early();
@@ -109,15 +154,27 @@ fn verify<R: Read + Seek>(
     verifier.finish(damage, ends_with_magic, summary)
 }
 
+/// Runs `walk` with its messages verified by one verifier on this thread.
+fn verify_walk<'a>(
+    loaded: &'a LoadedScenario,
+    path: &'a Path,
+    options: &'a ReplayOptions,
+    walk: &mut dyn FnMut(&mut crate::read::OnMessage<'_>) -> Result<Option<crate::read::Damage>>,
+) -> Result<(verifier::Verifier<'a>, Option<crate::read::Damage>)> {
+    let mut verifier = verifier::Verifier::new(loaded, path, options);
+    let damage = walk(&mut |topic, log_time, data| verifier.message(topic, log_time, data))?;
+    Ok((verifier, damage))
+}
+
 /// The options with `--start S` turned into its step (`--from-step`'s, if later).
 fn with_start(options: &ReplayOptions, loaded: &LoadedScenario, path: &Path) -> Result<ReplayOptions> {
     let mut options = options.clone();
-    if let Some(start_s) = options.start_s {
+    if options.start_s.is_some() || options.end_s.is_some() {
         let t = &loaded.scenario.timing;
         let run_end_nanos = crate::sim::total_ticks(t) * t.arm_period_nanos;
         let window = crate::read::window::Window {
-            start_s: Some(start_s),
-            end_s: None,
+            start_s: options.start_s,
+            end_s: options.end_s,
         };
         let span = window.resolve(run_end_nanos, path)?;
         options.from_step = options.from_step.max(span.start_nanos / t.arm_period_nanos);
@@ -126,37 +183,42 @@ fn with_start(options: &ReplayOptions, loaded: &LoadedScenario, path: &Path) -> 
 }
 
 /// A window from a state snapshot on, through the chunk index (issue 23): the first chunk
-/// (it holds the run header the verifier starts from), then only the chunks from the
-/// snapshot's time on. The chunks before are not read, so the verdict covers the window alone
-/// (`Verdict::WindowVerified`), and the summary is not held against a walk that skipped most
-/// of the file.
-fn verify_from_snapshot<R: Read + Seek>(
+/// (it holds the run header the verifier starts from), then only the chunks of the window
+/// (from the start snapshot's time to the end snapshot's). The chunks outside are not read,
+/// so the verdict covers the window alone (`Verdict::WindowVerified`), and the summary is not
+/// held against a walk that skipped most of the file.
+fn from_snapshot<R: Read + Seek>(
     source: &mut R,
     path: &Path,
     loaded: &LoadedScenario,
     summary: &crate::read::summary::FileSummary,
-    mut verifier: verifier::Verifier<'_>,
-) -> Result<ReplayReport> {
+    (start_step, until_step): (u64, u64),
+    on_message: &mut crate::read::OnMessage<'_>,
+) -> Result<Option<crate::read::Damage>> {
     let t = &loaded.scenario.timing;
-    let from_nanos = t.epoch_nanos + verifier.start_step() * t.arm_period_nanos;
+    let from_nanos = t.epoch_nanos + start_step * t.arm_period_nanos;
+    let until_nanos = t
+        .epoch_nanos
+        .saturating_add(until_step.saturating_mul(t.arm_period_nanos));
     let first = summary.chunks.first().map(|c| c.offset);
-    let wanted = |c: &crate::read::summary::ChunkEntry| Some(c.offset) == first || c.end_time >= from_nanos;
+    let wanted = |c: &crate::read::summary::ChunkEntry| {
+        Some(c.offset) == first || (c.end_time >= from_nanos && c.start_time <= until_nanos)
+    };
     let mut topics = std::collections::BTreeMap::new();
-    let damage = crate::read::records_in_chunks(source, path, summary, &wanted, &mut |record| {
+    crate::read::records_in_chunks(source, path, summary, &wanted, &mut |record| {
         match record {
             mcap::records::Record::Channel(c) => {
                 topics.insert(c.id, c.topic);
             }
             mcap::records::Record::Message { header, data } => {
                 if let Some(topic) = topics.get(&header.channel_id) {
-                    return verifier.message(topic, header.log_time, &data);
+                    return on_message(topic, header.log_time, &data);
                 }
             }
             _ => {}
         }
         Ok(crate::read::Walk::Continue(()))
-    })?;
-    verifier.finish(damage, true, None)
+    })
 }
 
 /// `--resim` with `--rules-*`: the recorded run and a run on the other rule bases, both closed

@@ -152,6 +152,9 @@ pub struct ReplayReport {
     pub truncated: Option<String>,
     /// The snapshot verification started from.
     pub started_at_step: u64,
+    /// Later state snapshots the recomputed controller state was checked against bit for
+    /// bit (each ends a segment, ARCHITECTURE.md "Parallel verification").
+    pub snapshots_checked: u64,
     /// `--rules-arm` / `--rules-platform`: how the other rule bases differ.
     pub comparisons: BTreeMap<String, Comparison>,
     /// `--resim` with `--rules-*`: the recorded run's tracking and the new run's, closed loop.
@@ -230,6 +233,13 @@ impl fmt::Display for ReplayReport {
         }
         for (controller, steps) in &self.verified_steps {
             writeln!(f, "  {controller:<16} {steps:>8} steps verified")?;
+        }
+        if self.snapshots_checked > 0 {
+            writeln!(
+                f,
+                "  {:<16} {:>8} states equal the recorded snapshots",
+                "snapshots", self.snapshots_checked
+            )?;
         }
         // Damage before the end is among the problems; "cut short" is for a tail cut.
         if let Some(t) = self

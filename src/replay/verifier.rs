@@ -198,17 +198,43 @@ pub(super) struct Verifier<'a> {
     /// The step after the last one any controller input in the file covers: where the
     /// recorded run ends (before the scenario's end when it was interrupted).
     end_step: u64,
+    /// The snapshot the current segment started from.
+    segment_start: u64,
+    /// `--end`: the snapshot step the window ends at (the first at or after the end).
+    until_step: u64,
+    /// The walk reached `until_step`'s snapshot.
+    window_ended: bool,
+    /// A worker's job ends at this snapshot step (`u64::MAX`: at the file's end).
+    segment_until: u64,
+    /// The job reached `segment_until`'s snapshot: everything after it is the next job's.
+    segment_done: bool,
+    /// The snapshot this verifier started from, which the merge checks the previous job's
+    /// state against.
+    start_snapshot: Option<wire::Snapshot>,
 }
 
 impl<'a> Verifier<'a> {
     pub(super) fn new(loaded: &'a LoadedScenario, path: &'a Path, options: &'a ReplayOptions) -> Self {
         let s = &loaded.scenario;
-        // Snapshots are written every `snapshot_period_nanos`; the latest at or before
-        // --from-step is the one to start from.
         let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
         let total_steps = crate::sim::total_ticks(&s.timing);
         // The latest snapshot at or before --from-step, also when that step is past the run.
         let from_step = options.from_step.min(total_steps.saturating_sub(1));
+        Self::segment(loaded, path, options, from_step / snapshot_every * snapshot_every)
+    }
+
+    /// A verifier that starts at the snapshot of `start_step` (one segment of a parallel
+    /// verification, or the first).
+    pub(super) fn segment(
+        loaded: &'a LoadedScenario,
+        path: &'a Path,
+        options: &'a ReplayOptions,
+        start_step: u64,
+    ) -> Self {
+        let s = &loaded.scenario;
+        // Snapshots are written every `snapshot_period_nanos`.
+        let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
+        let total_steps = crate::sim::total_ticks(&s.timing);
         Verifier {
             loaded,
             path,
@@ -229,7 +255,7 @@ impl<'a> Verifier<'a> {
             last_time_nanos: 0,
             required_seen: [false; 4],
             snapshot_every,
-            start_step: from_step / snapshot_every * snapshot_every,
+            start_step,
             total_steps,
             alt_precompensator: None,
             alt_platform: None,
@@ -238,12 +264,33 @@ impl<'a> Verifier<'a> {
             steps_per_tick: (s.timing.coordinator_period_nanos / s.timing.arm_period_nanos).max(1),
             out_of_order: None,
             end_step: 0,
+            segment_start: start_step,
+            until_step: options.end_s.map_or(u64::MAX, |end_s| {
+                let step = (end_s * 1e9 / s.timing.arm_period_nanos as f64).ceil() as u64;
+                step.div_ceil(snapshot_every) * snapshot_every
+            }),
+            window_ended: false,
+            segment_until: u64::MAX,
+            segment_done: false,
+            start_snapshot: None,
         }
     }
 
     /// The snapshot step verification starts from.
     pub(super) fn start_step(&self) -> u64 {
         self.start_step
+    }
+
+    /// This verifier covers one segment, up to the snapshot at `step` (checked, then the
+    /// walk breaks).
+    pub(super) fn ending_at(mut self, step: u64) -> Self {
+        self.segment_until = step;
+        self
+    }
+
+    /// The snapshot step an `--end` window stops at (`u64::MAX` without one).
+    pub(super) fn until_step(&self) -> u64 {
+        self.until_step
     }
 
     /// Notes that the file's run reaches `end` (exclusive).
@@ -254,14 +301,15 @@ impl<'a> Verifier<'a> {
     /// Whether the walk was stopped before the file's end (a mismatch without
     /// `--keep-going`, or a gap): then it has not seen the whole file.
     pub(super) fn stopped_early(&self) -> bool {
-        self.out_of_order.is_some()
+        self.window_ended
+            || self.out_of_order.is_some()
             || (self.checker.report.first_mismatch.is_some() && !self.options.keep_going)
     }
 
     /// Checks that `controller`'s next record starts at `step`, the one after the last it
     /// verified, and notes where the one after this must start (`step + steps`).
     fn in_order(&mut self, controller: &'static str, topic: &str, step: u64, steps: u64) -> Walk {
-        let expected = *self.next_step.entry(controller).or_insert(self.start_step);
+        let expected = *self.next_step.entry(controller).or_insert(self.segment_start);
         if step != expected {
             self.out_of_order = Some(format!(
                 "{controller}: {topic} holds step {step} where step {expected} comes next (a gap or a reordering)"
@@ -272,21 +320,29 @@ impl<'a> Verifier<'a> {
         Walk::Continue(())
     }
 
+    /// The error for a message before the run header.
+    pub(super) fn before_header(path: &Path, topic: &str, log_time: u64) -> Error {
+        Error::invalid(
+            path,
+            topic,
+            format!(
+                "a message at {log_time} ns comes before the run header `{}`, which a recording \
+                 writes first: the file's records are reordered",
+                names::RUN
+            ),
+        )
+    }
+
     /// One recorded message, in file order.
     pub(super) fn message(&mut self, topic: &str, log_time: u64, data: &[u8]) -> Result<Walk> {
+        if self.segment_done {
+            return Ok(Walk::Break(()));
+        }
         self.last_time_nanos = log_time;
         // A recording writes its run header first; anything before it means the records were
         // moved, and naming that beats "the run header is missing" at the end.
         if !self.seen_header && topic != names::RUN {
-            return Err(Error::invalid(
-                self.path,
-                topic,
-                format!(
-                    "a message at {log_time} ns comes before the run header `{}`, which a recording \
-                     writes first: the file's records are reordered",
-                    names::RUN
-                ),
-            ));
+            return Err(Self::before_header(self.path, topic, log_time));
         }
         let m = Raw {
             path: self.path,
@@ -312,7 +368,7 @@ impl<'a> Verifier<'a> {
         match topic {
             names::RUN => self.run_header(m.decode("wire::RunHeader")?)?,
             names::PLANT if self.resim.is_some() => return self.plant(topic, m.decode("wire::PlantState")?),
-            names::SNAPSHOT => self.snapshot(m.decode("wire::Snapshot")?)?,
+            names::SNAPSHOT => return self.snapshot(m.decode("wire::Snapshot")?),
             names::PRECOMPENSATOR_INPUT => {
                 let input: wire::PrecompensatorInput = m.decode("wire::PrecompensatorInput")?;
                 self.reaches(input.first_step.saturating_add(u64::from(input.steps)));
@@ -413,13 +469,26 @@ impl<'a> Verifier<'a> {
     }
 
     /// Replay starts at the snapshot `start_step`; everything before it is skipped (no
-    /// controller exists yet to check it).
-    fn snapshot(&mut self, snap: wire::Snapshot) -> Result<()> {
-        if self.controllers.is_some() || snap.step != self.start_step {
-            return Ok(());
+    /// controller exists yet to check it). Each later snapshot ends a segment
+    /// ([`Verifier::segment_end`]).
+    fn snapshot(&mut self, snap: wire::Snapshot) -> Result<Walk> {
+        if self.controllers.is_some() {
+            if snap.step >= self.segment_until && self.segment_until < self.until_step {
+                // A worker's job ends here; the merge checks this snapshot (`absorb`).
+                self.segment_done = true;
+                return Ok(Walk::Break(()));
+            }
+            if snap.step > self.segment_start {
+                return self.segment_end(&snap);
+            }
+            return Ok(Walk::Continue(()));
+        }
+        if snap.step != self.start_step {
+            return Ok(Walk::Continue(()));
         }
         let (loaded, options) = (self.loaded, self.options);
         self.controllers = Some(controllers_at(loaded, &snap, self.path)?);
+        self.start_snapshot = Some(snap.clone());
         self.checker.report.started_at_step = snap.step;
         let comparison = |rules: &crate::scenario::RuleBase| Comparison {
             rules: rules.origin.display().to_string(),
@@ -447,7 +516,135 @@ impl<'a> Verifier<'a> {
             let recorded_rules = loaded.platform_rules.engine.rule_count();
             self.alt_platform = Some(Alternative::new(ctl, comparison(rules), rules, recorded_rules));
         }
+        Ok(Walk::Continue(()))
+    }
+
+    /// The end of a segment (ARCHITECTURE.md, "Parallel verification"): every controller's
+    /// records reach the snapshot's step, and the state the recomputation arrived at equals
+    /// the recorded snapshot bit for bit. Then the next segment starts from the recorded
+    /// snapshot, exactly as a worker verifying that segment alone starts from it, so the
+    /// report is the same for any number of threads.
+    fn segment_end(&mut self, snap: &wire::Snapshot) -> Result<Walk> {
+        let step = snap.step;
+        if let Some((controller, next)) = self.next_step.iter().find(|(_, &next)| next != step) {
+            self.out_of_order = Some(format!(
+                "{controller}: its records stop at step {next}, where the snapshot at step {step} begins the next segment (a gap or a reordering)"
+            ));
+            return Ok(Walk::Break(()));
+        }
+        let recorded = convert::snapshot_from_wire(snap).map_err(|_| {
+            Error::invalid(
+                self.path,
+                names::SNAPSHOT,
+                format!("malformed snapshot at step {step}"),
+            )
+        })?;
+        let c = self
+            .controllers
+            .as_mut()
+            .expect("a segment ends only once started");
+        let unset = |e: Option<f64>| e.unwrap_or(f64::NAN);
+        // Only the state of a controller the segment stepped: one whose records are missing
+        // is reported as such (coverage, required channels), not as a state that differs.
+        let stepped = |controller: &str| self.next_step.contains_key(controller);
+        let mut fields = Vec::with_capacity(7);
+        for j in 0..JOINTS {
+            if stepped("pid") {
+                fields.push((
+                    Field::Joint("pid_integral_rad_s", j),
+                    recorded.pid_integral_rad_s[j],
+                    c.pids[j].state.integral_rad_s,
+                ));
+            }
+            if stepped("precompensator") {
+                fields.push((
+                    Field::Joint("precompensator_previous_error_rad", j),
+                    unset(recorded.precompensator_previous_error_rad[j]),
+                    unset(c.precompensators[j].state.previous_error_rad),
+                ));
+            }
+        }
+        if stepped("network") {
+            fields.push((
+                Field::Plain("network_learning_rate"),
+                recorded.network_learning_rate,
+                c.network.state.learning_rate,
+            ));
+        }
+        c.restore(&recorded);
+        self.next_step.clear();
+        self.pending = Pending::default();
+        self.segment_start = step;
+        if self
+            .checker
+            .check("snapshot", names::SNAPSHOT, step, &fields)
+            .is_break()
+        {
+            return Ok(Walk::Break(()));
+        }
+        self.checker.report.snapshots_checked += 1;
+        if step >= self.until_step {
+            self.window_ended = true;
+            return Ok(Walk::Break(()));
+        }
+        Ok(Walk::Continue(()))
+    }
+
+    /// Adds the findings of the segment that follows this one (verified on its own, from its
+    /// own snapshot) as if this verifier had gone on into it: counts add up, the first
+    /// mismatch stays the earliest, each field's range widens.
+    pub(super) fn absorb(&mut self, later: Verifier<'a>) -> Result<()> {
+        // A verifier that never found its start snapshot checked nothing, and a one-thread
+        // walk would not have started at a later one.
+        if self.controllers.is_none() || self.stopped_early() {
+            return Ok(());
+        }
+        // The snapshot between the two: checked against this one's state, where a one-thread
+        // walk checks it.
+        if let Some(snap) = &later.start_snapshot {
+            if self.segment_end(snap)?.is_break() {
+                return Ok(());
+            }
+        }
+        self.controllers = later.controllers;
+        self.next_step = later.next_step;
+        self.pending = later.pending;
+        let (report, next) = (&mut self.checker.report, later.checker.report);
+        report.mismatch_count += next.mismatch_count;
+        report.snapshots_checked += next.snapshots_checked;
+        for (key, f) in next.mismatches_by_field {
+            let e = report.mismatches_by_field.entry(key).or_insert(FieldSummary {
+                count: 0,
+                max_abs_difference: 0.0,
+                first_step: f.first_step,
+                last_step: f.last_step,
+            });
+            e.count += f.count;
+            e.max_abs_difference = e.max_abs_difference.at_least(f.max_abs_difference);
+            e.last_step = f.last_step;
+        }
+        if report.first_mismatch.is_none() {
+            report.first_mismatch = next.first_mismatch;
+        }
+        for (controller, n) in later.verified {
+            *self.verified.entry(controller).or_default() += n;
+        }
+        for (seen, later) in self.required_seen.iter_mut().zip(later.required_seen) {
+            *seen |= later;
+        }
+        self.end_step = self.end_step.max(later.end_step);
+        self.last_time_nanos = later.last_time_nanos;
+        self.out_of_order = self.out_of_order.take().or(later.out_of_order);
+        self.segment_start = later.segment_start;
+        self.window_ended = later.window_ended;
+        self.segment_until = later.segment_until;
+        self.segment_done = later.segment_done;
         Ok(())
+    }
+
+    /// Whether this verifier found its start snapshot.
+    pub(super) fn started(&self) -> bool {
+        self.controllers.is_some()
     }
 
     /// Steps every joint of every step of a block and checks the fields `step` returns
@@ -757,7 +954,7 @@ impl<'a> Verifier<'a> {
             Verdict::Damaged
         } else if tail_cut {
             Verdict::CutShort
-        } else if start > 0 {
+        } else if start > 0 || self.window_ended {
             Verdict::WindowVerified
         } else {
             Verdict::Verified
