@@ -71,11 +71,16 @@ fn main() {
         "record_20s" => measured(&mut || {
             black_box(record(&loaded));
         }),
-        // Bit-exact verification of the default recording.
+        // Bit-exact verification of the default recording, on one thread (the parallel
+        // path's count would move with the threads' interleaving).
         "verify_20s" => {
             let bytes = record(&loaded);
+            let one_thread = mm::replay::ReplayOptions {
+                threads: 1,
+                ..Default::default()
+            };
             measured(&mut || {
-                let r = mm::replay::verify_bytes(&bytes, Path::new("budget.mcap"), &Default::default())
+                let r = mm::replay::verify_bytes(&bytes, Path::new("budget.mcap"), &one_thread)
                     .expect("verifies");
                 assert!(!r.diverged());
             });
