@@ -186,29 +186,46 @@ pub fn scan_tallied(
     on_message: &mut OnMessage<'_>,
     tally: &mut Tally,
 ) -> Result<Option<Damage>> {
-    let mut topics: BTreeMap<u16, String> = BTreeMap::new();
+    let mut by_topic = ByTopic::default();
     let damage = records_tallied(
         source,
         path,
-        &mut |record| {
-            match record {
-                mcap::records::Record::Channel(c) => {
-                    topics.insert(c.id, c.topic);
-                }
-                mcap::records::Record::Message { header, data } => {
-                    if let Some(topic) = topics.get(&header.channel_id) {
-                        return on_message(topic, header.log_time, &data);
-                    }
-                }
-                _ => {}
-            }
-            Ok(Walk::Continue(()))
-        },
+        &mut |record| by_topic.record(record, on_message),
         true,
         tally,
     )?;
-    tally.topics = topics;
+    tally.topics = by_topic.topics;
     Ok(damage)
+}
+
+/// Hands a walk's messages on by topic, named by the channel records seen so far.
+#[derive(Debug, Default)]
+pub(crate) struct ByTopic {
+    /// Topics by channel id.
+    pub(crate) topics: BTreeMap<u16, String>,
+}
+
+impl ByTopic {
+    /// Notes a channel, or calls `on_message(topic, log_time, data)` for a message of a known
+    /// channel.
+    pub(crate) fn record(
+        &mut self,
+        record: mcap::records::Record<'_>,
+        on_message: &mut OnMessage<'_>,
+    ) -> Result<Walk> {
+        match record {
+            mcap::records::Record::Channel(c) => {
+                self.topics.insert(c.id, c.topic);
+            }
+            mcap::records::Record::Message { header, data } => {
+                if let Some(topic) = self.topics.get(&header.channel_id) {
+                    return on_message(topic, header.log_time, &data);
+                }
+            }
+            _ => {}
+        }
+        Ok(Walk::Continue(()))
+    }
 }
 
 /// Walks the data section's records one at a time, unpacking chunks when `unpack_chunks`,
@@ -444,17 +461,11 @@ pub(crate) fn skim<R: Read + std::io::Seek>(
     let mut body = Vec::new();
     loop {
         let at = offset;
-        let mut head = [0u8; 9];
-        match read_fully(source, &mut head).map_err(io)? {
-            0 => return Ok(Some(Damage::NoDataEnd { offset: at })),
-            9 => {}
-            _ => return Ok(Some(Damage::CutInRecordHeader { offset: at })),
-        }
-        let length = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
-        if length > MAX_CHUNK_BYTES {
-            return Ok(Some(Damage::RecordTooLong { offset: at, length }));
-        }
-        if head[0] == mcap::records::op::CHUNK {
+        let (op, length) = match read_head(source, at).map_err(io)? {
+            Ok(head) => head,
+            Err(damage) => return Ok(Some(damage)),
+        };
+        if op == mcap::records::op::CHUNK {
             if at + 9 + length > file_bytes {
                 return Ok(Some(Damage::CutInRecord { offset: at }));
             }
@@ -471,7 +482,7 @@ pub(crate) fn skim<R: Read + std::io::Seek>(
             return Ok(Some(Damage::CutInRecord { offset: at }));
         }
         offset += 9 + length;
-        if head[0] == mcap::records::op::DATA_END {
+        if op == mcap::records::op::DATA_END {
             pieces.push(Piece::Hashed(hasher));
             tally.data_end = Some(DataEnd {
                 end_offset: offset,
@@ -482,12 +493,13 @@ pub(crate) fn skim<R: Read + std::io::Seek>(
             });
             return Ok(None);
         }
-        hasher.update(&head);
+        hasher.update(&[op]);
+        hasher.update(&length.to_le_bytes());
         hasher.update(&body);
-        if head[0] == mcap::records::op::FOOTER {
+        if op == mcap::records::op::FOOTER {
             return Ok(None);
         }
-        match parse_checked(head[0], &body) {
+        match parse_checked(op, &body) {
             Ok(mcap::records::Record::Message { header, .. }) => {
                 *tally.messages.entry(header.channel_id).or_default() += 1;
             }
@@ -500,6 +512,23 @@ pub(crate) fn skim<R: Read + std::io::Seek>(
 /// Reads one record's opcode and body into `body`. The outer error is IO; the inner one the
 /// file's damage at `at`.
 fn read_record(source: &mut impl Read, body: &mut Vec<u8>, at: u64) -> std::io::Result<Result<u8, Damage>> {
+    let (op, length) = match read_head(source, at)? {
+        Ok(head) => head,
+        Err(damage) => return Ok(Err(damage)),
+    };
+    // Grown as the bytes arrive, so a length the file does not back costs what the file
+    // holds, not what it claims.
+    body.clear();
+    let got = source.take(length).read_to_end(body)?;
+    if got as u64 != length {
+        return Ok(Err(Damage::CutInRecord { offset: at }));
+    }
+    Ok(Ok(op))
+}
+
+/// Reads one record's opcode and length, checked against the largest record accepted. The
+/// outer error is IO; the inner one the file's damage at `at`.
+fn read_head(source: &mut impl Read, at: u64) -> std::io::Result<Result<(u8, u64), Damage>> {
     let mut head = [0u8; 9];
     match read_fully(source, &mut head)? {
         0 => return Ok(Err(Damage::NoDataEnd { offset: at })),
@@ -510,14 +539,7 @@ fn read_record(source: &mut impl Read, body: &mut Vec<u8>, at: u64) -> std::io::
     if length > MAX_CHUNK_BYTES {
         return Ok(Err(Damage::RecordTooLong { offset: at, length }));
     }
-    // Grown as the bytes arrive, so a length the file does not back costs what the file
-    // holds, not what it claims.
-    body.clear();
-    let got = source.take(length).read_to_end(body)?;
-    if got as u64 != length {
-        return Ok(Err(Damage::CutInRecord { offset: at }));
-    }
-    Ok(Ok(head[0]))
+    Ok(Ok((head[0], length)))
 }
 
 /// Decompresses one chunk, checks it, and hands its records to `each`.

@@ -118,9 +118,7 @@ fn verify<R: Read + Seek + Send>(
             return Ok(report);
         }
     }
-    let first = verifier::Verifier::new(&loaded, path, options);
-    let (start_step, until_step) = (first.start_step(), first.until_step());
-    drop(first);
+    let (start_step, until_step) = verifier::window_steps(&loaded.scenario, options);
     let mut source = open()?;
     if start_step > 0 && ends_with_magic && !options.resim {
         if let Some(summary) = crate::read::window::summary_of(&mut source, path)? {
@@ -204,20 +202,9 @@ fn from_snapshot<R: Read + Seek>(
     let wanted = |c: &crate::read::summary::ChunkEntry| {
         Some(c.offset) == first || (c.end_time >= from_nanos && c.start_time <= until_nanos)
     };
-    let mut topics = std::collections::BTreeMap::new();
+    let mut by_topic = crate::read::walker::ByTopic::default();
     crate::read::records_in_chunks(source, path, summary, &wanted, &mut |record| {
-        match record {
-            mcap::records::Record::Channel(c) => {
-                topics.insert(c.id, c.topic);
-            }
-            mcap::records::Record::Message { header, data } => {
-                if let Some(topic) = topics.get(&header.channel_id) {
-                    return on_message(topic, header.log_time, &data);
-                }
-            }
-            _ => {}
-        }
-        Ok(crate::read::Walk::Continue(()))
+        by_topic.record(record, on_message)
     })
 }
 

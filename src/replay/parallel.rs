@@ -54,9 +54,9 @@ struct Done<'a> {
     again: bool,
 }
 
-/// A worker's view of the file.
+/// A worker's view of the file, opened at its first job.
 struct Reader<R> {
-    source: Result<R>,
+    source: Option<R>,
     body: Vec<u8>,
 }
 
@@ -82,9 +82,7 @@ pub(super) fn verify<R: Read + Seek + Send>(
     options: &ReplayOptions,
     threads: usize,
 ) -> Result<Option<ReplayReport>> {
-    let first = Verifier::new(loaded, path, options);
-    let (start_step, until_step) = (first.start_step(), first.until_step());
-    drop(first);
+    let (start_step, until_step) = super::verifier::window_steps(&loaded.scenario, options);
     let mut source = open()?;
     let Some(summary) = crate::read::window::summary_of(&mut source, path)? else {
         return Ok(None);
@@ -120,7 +118,7 @@ pub(super) fn verify<R: Read + Seek + Send>(
                 // One reader and one record buffer per worker, kept from job to job: a fresh
                 // buffer per chunk costs its pages again each time.
                 let mut reader = Reader {
-                    source: (shared.open)(),
+                    source: None,
                     body: Vec::new(),
                 };
                 while !stop.load(Ordering::Relaxed) {
@@ -177,7 +175,7 @@ fn plan(
 ) -> Option<Vec<Job>> {
     let s = &loaded.scenario;
     let period = s.timing.arm_period_nanos;
-    let snapshot_every = (s.recording.snapshot_period_nanos / period).max(1);
+    let snapshot_every = super::verifier::snapshot_every(s);
     let chunk_every = (s.recording.chunk_period_nanos / period).max(1);
     let job_every = snapshot_every * chunk_every.div_ceil(snapshot_every);
     let stop = crate::sim::total_ticks(&s.timing).min(until_step);
@@ -304,14 +302,9 @@ fn feed<R: Read + Seek>(
     };
     let (t, header) = &shared.header;
     let mut feeding = verifier.message(names::RUN, *t, header)?.is_continue();
-    let source = match reader.source.as_mut() {
-        Ok(source) => source,
-        Err(e) => {
-            return Err(crate::Error::io(
-                shared.path,
-                std::io::Error::other(e.to_string()),
-            ))
-        }
+    let source = match &mut reader.source {
+        Some(source) => source,
+        None => reader.source.insert((shared.open)()?),
     };
     let body = &mut reader.body;
     for (k, counts) in chunks {
@@ -384,7 +377,7 @@ impl<'a> Merge<'a> {
             }
             // A later job that found no start snapshot: the one-thread walk goes on through
             // it, with no segment end there.
-            let unstarted = index_started(&done, self.next - 1);
+            let unstarted = unstarted(&done, self.next - 1);
             for (id, n) in std::mem::take(&mut done.counts) {
                 *self.counts.entry(id).or_default() += n;
             }
@@ -405,7 +398,7 @@ impl<'a> Merge<'a> {
 }
 
 /// Whether job `index` (not the first) never found the snapshot it starts from.
-fn index_started(done: &Done<'_>, index: usize) -> bool {
+fn unstarted(done: &Done<'_>, index: usize) -> bool {
     index > 0 && done.verifier.as_ref().is_ok_and(|v| !v.started())
 }
 

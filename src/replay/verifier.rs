@@ -167,6 +167,25 @@ fn controllers_at(loaded: &LoadedScenario, snapshot: &wire::Snapshot, path: &Pat
     Ok(c)
 }
 
+/// Arm steps between state snapshots (written every `snapshot_period_nanos`).
+pub(super) fn snapshot_every(s: &crate::scenario::Scenario) -> u64 {
+    (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1)
+}
+
+/// The steps a verification covers: the snapshot it starts from (the latest at or before
+/// `from_step`, also when that step is past the run) and the snapshot an `--end` window stops
+/// at (the first at or after the end; `u64::MAX` without one).
+pub(super) fn window_steps(s: &crate::scenario::Scenario, options: &ReplayOptions) -> (u64, u64) {
+    let every = snapshot_every(s);
+    let total_steps = crate::sim::total_ticks(&s.timing);
+    let from_step = options.from_step.min(total_steps.saturating_sub(1));
+    let until_step = options.end_s.map_or(u64::MAX, |end_s| {
+        let step = (end_s * 1e9 / s.timing.arm_period_nanos as f64).ceil() as u64;
+        step.div_ceil(every) * every
+    });
+    (from_step / every * every, until_step)
+}
+
 /// Replay of one file: fed by [`Verifier::message`], closed by [`Verifier::finish`].
 pub(super) struct Verifier<'a> {
     loaded: &'a LoadedScenario,
@@ -215,12 +234,7 @@ pub(super) struct Verifier<'a> {
 
 impl<'a> Verifier<'a> {
     pub(super) fn new(loaded: &'a LoadedScenario, path: &'a Path, options: &'a ReplayOptions) -> Self {
-        let s = &loaded.scenario;
-        let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
-        let total_steps = crate::sim::total_ticks(&s.timing);
-        // The latest snapshot at or before --from-step, also when that step is past the run.
-        let from_step = options.from_step.min(total_steps.saturating_sub(1));
-        Self::segment(loaded, path, options, from_step / snapshot_every * snapshot_every)
+        Self::segment(loaded, path, options, window_steps(&loaded.scenario, options).0)
     }
 
     /// A verifier that starts at the snapshot of `start_step` (one segment of a parallel
@@ -232,8 +246,7 @@ impl<'a> Verifier<'a> {
         start_step: u64,
     ) -> Self {
         let s = &loaded.scenario;
-        // Snapshots are written every `snapshot_period_nanos`.
-        let snapshot_every = (s.recording.snapshot_period_nanos / s.timing.arm_period_nanos).max(1);
+        let snapshot_every = snapshot_every(s);
         let total_steps = crate::sim::total_ticks(&s.timing);
         Verifier {
             loaded,
@@ -265,10 +278,7 @@ impl<'a> Verifier<'a> {
             out_of_order: None,
             end_step: 0,
             segment_start: start_step,
-            until_step: options.end_s.map_or(u64::MAX, |end_s| {
-                let step = (end_s * 1e9 / s.timing.arm_period_nanos as f64).ceil() as u64;
-                step.div_ceil(snapshot_every) * snapshot_every
-            }),
+            until_step: window_steps(s, options).1,
             window_ended: false,
             segment_until: u64::MAX,
             segment_done: false,
@@ -276,21 +286,11 @@ impl<'a> Verifier<'a> {
         }
     }
 
-    /// The snapshot step verification starts from.
-    pub(super) fn start_step(&self) -> u64 {
-        self.start_step
-    }
-
-    /// This verifier covers one segment, up to the snapshot at `step` (checked, then the
-    /// walk breaks).
+    /// This verifier covers one job, up to the snapshot at `step`: the walk breaks there, and
+    /// the merge checks that snapshot against this verifier's state (`absorb`).
     pub(super) fn ending_at(mut self, step: u64) -> Self {
         self.segment_until = step;
         self
-    }
-
-    /// The snapshot step an `--end` window stops at (`u64::MAX` without one).
-    pub(super) fn until_step(&self) -> u64 {
-        self.until_step
     }
 
     /// Notes that the file's run reaches `end` (exclusive).
