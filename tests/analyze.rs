@@ -451,3 +451,166 @@ fn metrics_of_a_run_without_its_recording_equal_the_recordings_bit_for_bit() {
 }
 
 mod common;
+
+/// `mm-analyze --start/--end` reads a window through the chunk index, and its metrics are
+/// those of the window's samples, derived here independently from the whole recording in
+/// memory: the error over plant samples n (tool n against desired n − 1) timed within the
+/// window, ∫τ²dt over them, the saturation and rule-firing counts of the window's steps and
+/// coordinator ticks. The same window read from a copy without a summary (the linear walk)
+/// gives the same numbers; a window over the whole run gives the whole run's metrics.
+#[test]
+fn a_window_reads_through_the_index_and_covers_only_its_samples() {
+    let dir = scratch("window");
+    let path = record_default(&dir);
+    let r = Recording::read(&path).unwrap();
+    let period_s = r.arm_period_s;
+    let whole = analysis::stream::metrics_of_file(&path).unwrap();
+    let select = |start: f64, end: f64| analysis::stream::Selection {
+        window: mm::read::window::Window {
+            start_s: Some(start),
+            end_s: Some(end),
+        },
+        topics: None,
+    };
+    let outputs = analysis::stream::Outputs::default();
+    // 5.0005 s rounds up to sample 5001; 6.2 s holds sample 6200.
+    let (start, end) = (5.0005, 6.2);
+    let (m, _) = analysis::stream::analyze_selected(&path, &outputs, &select(start, end)).unwrap();
+    let coverage = m.coverage.clone().expect("a window says what it covers");
+    assert_eq!(coverage.samples, [5001, 6200]);
+    assert!(coverage.indexed);
+    let all_chunks = coverage.chunks_in_file.unwrap();
+    assert!(
+        coverage.chunks_read * 4 < all_chunks,
+        "{} of {all_chunks} chunks read for 1.2 s of 20 s",
+        coverage.chunks_read
+    );
+
+    // The independent derivation, sample by sample.
+    let samples = 5001..=6200usize;
+    let errors: Vec<[f64; 3]> = samples
+        .clone()
+        .map(|n| {
+            let (t, d) = (r.tool_m[n], r.desired_tool_m[n - 1]);
+            [t[0] - d[0], t[1] - d[1], t[2] - d[2]]
+        })
+        .collect();
+    let norm = |e: &[f64; 3]| (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+    let max = errors.iter().map(norm).fold(0.0, f64::max);
+    let rms = (errors.iter().map(|e| norm(e).powi(2)).sum::<f64>() / errors.len() as f64).sqrt();
+    let e = m.ee_error_whole_run.as_ref().unwrap();
+    assert_eq!(e.samples, 1200);
+    assert!(close(e.max_m, max), "{} against {max}", e.max_m);
+    assert!((e.rms_m - rms).abs() <= 1e-12 * rms, "{} against {rms}", e.rms_m);
+    let last = errors.last().unwrap();
+    assert!(close(m.ee_final_error_m.unwrap(), norm(last)));
+    for j in 0..3 {
+        let effort: f64 = samples
+            .clone()
+            .map(|n| r.applied_torque_nm[n][j].powi(2) * period_s)
+            .sum();
+        let got = m.control_effort_nm2s.unwrap()[j];
+        assert!((got - effort).abs() <= 1e-9 * effort.abs().at_least(1e-12), "joint {j}: {got} against {effort}");
+    }
+    // Arm steps k timed k × dt in the window: 5001 to 6200, three joints each.
+    let firing = m.precompensator_rule_firing.as_ref().unwrap();
+    assert_eq!(firing.evaluations, 3 * 1200);
+    // Coordinator ticks by their time (their arm step × dt): those from 5.001 s to 6.2 s.
+    let ticks = r
+        .platform_input
+        .iter()
+        .filter(|i| (5001..=6200).contains(&i.step))
+        .count() as u64;
+    assert_eq!(m.platform_rule_firing.as_ref().unwrap().evaluations, ticks);
+    assert!(ticks > 50);
+
+    // The linear walk of a copy without its summary gives the same numbers.
+    let bytes = std::fs::read(&path).unwrap();
+    let unfinished = dir.join("no-summary.mcap");
+    // Cut inside the summary: every message is there, the index is not.
+    let data_end = bytes.len() - 200;
+    std::fs::write(&unfinished, &bytes[..data_end]).unwrap();
+    let (linear, _) = analysis::stream::analyze_selected(&unfinished, &outputs, &select(start, end)).unwrap();
+    assert!(!linear.coverage.as_ref().unwrap().indexed);
+    assert_eq!(linear.ee_error_whole_run, m.ee_error_whole_run);
+    assert_eq!(linear.control_effort_nm2s, m.control_effort_nm2s);
+    assert_eq!(linear.precompensator_rule_firing, m.precompensator_rule_firing);
+    assert_eq!(linear.platform_rule_firing, m.platform_rule_firing);
+
+    // A window over the whole run is the whole run, but says it was asked for.
+    let (all, _) = analysis::stream::analyze_selected(&path, &outputs, &select(0.0, whole.duration_s)).unwrap();
+    assert!(all.coverage.is_some());
+    assert_eq!(analysis::Metrics { coverage: None, ..all }, whole);
+}
+
+/// `--topics` reads only the topics named; the metrics that need another are missing and say
+/// that --topics left their channel out. `--plots`/`--csv` of a window draw and list only the
+/// window's samples, at their own times.
+#[test]
+fn topics_leave_metrics_out_by_name_and_csv_follows_the_window() {
+    let dir = scratch("window-topics");
+    let path = record_default(&dir);
+    let out = analyze(&[
+        path.to_str().unwrap(),
+        "--topics",
+        "/plant/state,/reference",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(json["ee_error_whole_run"]["max_m"].as_f64().unwrap() > 0.0);
+    assert!(json["joint_error_rms_rad"].is_null());
+    let missing = json["missing"].as_array().unwrap();
+    assert_eq!(missing.len(), 5, "{missing:?}");
+    for m in missing {
+        assert!(m["reason"].as_str().unwrap().ends_with("which --topics leaves out"), "{m}");
+    }
+    assert_eq!(json["coverage"]["topics"], serde_json::json!(["/plant/state", "/reference"]));
+
+    let csv_dir = dir.join("csv");
+    let out = analyze(&[
+        path.to_str().unwrap(),
+        "--start",
+        "2",
+        "--end",
+        "2.5",
+        "--csv",
+        csv_dir.to_str().unwrap(),
+        "--plots",
+        dir.join("plots").to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(csv_dir.join("time_series.csv")).unwrap();
+    let times: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(times.len(), 501);
+    assert!(close(times[0], 2.0) && close(times[500], 2.5), "{} … {}", times[0], times[500]);
+    // Every row has its desired position (the window starts after sample 0).
+    assert!(text.lines().skip(1).all(|l| !l.split(',').nth(1).unwrap().is_empty()));
+    assert!(dir.join("plots").read_dir().unwrap().count() >= 10);
+}
+
+/// A window outside the run, an end not after the start, an unknown topic: one line, exit 2.
+#[test]
+fn bad_windows_and_topics_are_one_line_and_exit_2() {
+    let dir = scratch("window-bad");
+    let path = record_default(&dir);
+    let file = path.to_str().unwrap();
+    for (args, words) in [
+        (vec!["--start", "30"], "past the run's end"),
+        (vec!["--start", "3", "--end", "2"], "is not after --start"),
+        (vec!["--start=-1"], "is not a time in the run"),
+        (vec!["--topics", "/nope"], "the file has no topic `/nope`"),
+    ] {
+        let mut all = vec![file];
+        all.extend(args.iter().copied());
+        let out = analyze(&all);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = common::refused(&out);
+        assert!(err.contains(words), "{args:?}: {err}");
+        assert!(err.contains(file), "{err}");
+    }
+}

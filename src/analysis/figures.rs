@@ -180,6 +180,8 @@ pub struct Figures {
     pub arm_period_s: f64,
     /// The arm's link lengths, for Figure 21's robot.
     pub link_lengths_m: [f64; 3],
+    /// The first sample's index (a window's first; sample n is kept as n − this).
+    pub first_sample: u64,
     /// Plant samples the source holds.
     pub samples: u64,
     /// Whether the source has desired positions (Figures 12–14 need them).
@@ -215,6 +217,7 @@ impl Figures {
         Figures {
             arm_period_s,
             link_lengths_m,
+            first_sample: extent.first_sample,
             samples: extent.samples,
             have_tracking: extent.samples > 0 && extent.desired_entries > 0,
             desired_m: series(),
@@ -233,6 +236,12 @@ impl Figures {
 
     /// Takes in the next sample.
     pub fn add(&mut self, s: &Sample) {
+        // Counted from the extent's first sample (a window's), so the bins and Figure 21's
+        // six robots spread over what is drawn.
+        let s = &Sample {
+            n: s.n - self.first_sample,
+            ..*s
+        };
         let n = s.n;
         for i in 0..3 {
             self.measured_m[i].add(n, s.tool_m[i]);
@@ -260,7 +269,7 @@ impl Figures {
 
     /// Time of sample `n`.
     pub fn time_s(&self, n: u64) -> f64 {
-        n as f64 * self.arm_period_s
+        (self.first_sample + n) as f64 * self.arm_period_s
     }
 }
 

@@ -265,6 +265,50 @@ pub struct Metrics {
     pub damaged: Vec<String>,
     /// Metrics that could not be computed, and why.
     pub missing: Vec<Missing>,
+    /// The part of the file the metrics cover, when `--start`/`--end`/`--topics` chose one:
+    /// absent for the whole file, so a window's metrics are never mistaken for the run's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub coverage: Option<Coverage>,
+}
+
+/// What a windowed or topic-selected analysis read (`mm-analyze --start/--end/--topics`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Coverage {
+    /// The window's first time, seconds from the run's start.
+    pub start_s: f64,
+    /// Its last time.
+    pub end_s: f64,
+    /// The plant samples (and arm steps) it holds: those timed `n` × the arm period within it.
+    pub samples: [u64; 2],
+    /// The topics read, when chosen (metrics that need others are listed as missing).
+    pub topics: Option<Vec<String>>,
+    /// Chunks read.
+    pub chunks_read: usize,
+    /// The file's chunk count, when its summary says.
+    pub chunks_in_file: Option<usize>,
+    /// Whether the chunks were found through the chunk index.
+    pub indexed: bool,
+}
+
+impl std::fmt::Display for Coverage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "  covers {} s to {} s only (plant samples {} to {})",
+            self.start_s, self.end_s, self.samples[0], self.samples[1]
+        )?;
+        if let Some(t) = &self.topics {
+            write!(f, ", topics {}", t.join(","))?;
+        }
+        match (self.indexed, self.chunks_in_file) {
+            (true, Some(all)) => writeln!(
+                f,
+                "; read {} of the file's {all} chunks, through its chunk index",
+                self.chunks_read
+            ),
+            _ => writeln!(f, "; read {} chunks from the start", self.chunks_read),
+        }
+    }
 }
 
 fn error_metrics(errors: impl Iterator<Item = [f64; 3]>) -> ErrorMetrics {
@@ -344,6 +388,9 @@ pub fn metrics(r: &Recording) -> Metrics {
 #[derive(Default)]
 struct Needs {
     missing: Vec<Missing>,
+    /// What was read, when not the whole file: a channel left out by `--topics`, or absent
+    /// from a window, is named as such.
+    coverage: Option<Coverage>,
 }
 
 impl Metrics {
@@ -405,6 +452,7 @@ impl Metrics {
                 _ => Vec::new(),
             },
             missing: Vec::new(),
+            coverage: None,
         }
     }
 }
@@ -420,12 +468,18 @@ impl Needs {
         if absent.is_empty() {
             return true;
         }
+        let topics = self.coverage.as_ref().and_then(|c| c.topics.as_ref());
+        let left_out = |c: &&str| topics.is_some_and(|t| !t.iter().any(|x| x == c));
+        let reason = if absent.iter().any(left_out) {
+            "which --topics leaves out"
+        } else if self.coverage.is_some() {
+            "which the file does not have in what was read"
+        } else {
+            "which the file does not have"
+        };
         self.missing.push(Missing {
             metric: metric.into(),
-            reason: format!(
-                "needs channel {}, which the file does not have",
-                absent.join(" and ")
-            ),
+            reason: format!("needs channel {}, {reason}", absent.join(" and ")),
         });
         false
     }
@@ -625,6 +679,9 @@ impl std::fmt::Display for Metrics {
             m.duration_s,
             m.arm_steps
         )?;
+        if let Some(c) = &m.coverage {
+            write!(f, "{c}")?;
+        }
         if let Some(t) = &m.truncated {
             writeln!(f, "  (file cut short: {t}; the metrics cover what is there)")?;
         }

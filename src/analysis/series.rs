@@ -5,7 +5,6 @@
 //! `tests/analyze.rs` checks that they do.
 
 use std::collections::VecDeque;
-use std::io::Read;
 use std::path::Path;
 
 use prost::Message;
@@ -14,7 +13,6 @@ use super::Recording;
 use crate::error::{Error, Result};
 use crate::format::{block, convert, names};
 use crate::model::{PlatformParams, PlatformState};
-use crate::read::Walk;
 use crate::wire;
 
 /// One plant sample with what the other channels say about it.
@@ -42,6 +40,8 @@ pub struct Sample {
 /// the count, and the streamed source needs to know how many desired entries to wait for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Extent {
+    /// The first plant sample's index: 0 for the whole run, later for a window's.
+    pub first_sample: u64,
     /// Plant samples (the initial state included).
     pub samples: u64,
     /// Desired tool positions (for samples 1, 2, …).
@@ -64,6 +64,7 @@ impl Recording {
     /// How many samples [`Recording::for_each_sample`] hands over.
     pub(crate) fn extent(&self) -> Extent {
         Extent {
+            first_sample: 0,
             samples: self.tool_m.len() as u64,
             desired_entries: self.desired_tool_m.len() as u64,
         }
@@ -90,24 +91,74 @@ impl Recording {
 }
 
 /// Plant samples waiting for their desired entry, and desired entries waiting for their
-/// sample. Channels are written step by step, so each queue holds at most about one message
-/// block: memory does not grow with the file.
-struct Joiner<'a> {
+/// sample, joined by the sample index their blocks give them (`first_step` + k). Channels
+/// are written step by step, so each queue holds at most about one message block: memory
+/// does not grow with the file. Samples outside the extent (a window's) are passed over.
+pub(crate) struct Joiner<'a> {
     params: &'a PlatformParams,
     arm_period_s: f64,
     extent: Extent,
-    next_n: u64,
     plant: VecDeque<Sample>,
     desired: VecDeque<[f64; 3]>,
 }
 
-impl Joiner<'_> {
+impl<'a> Joiner<'a> {
+    /// Ready for the samples of `extent`, which the pass before (the metrics') measured.
+    pub(crate) fn new(loaded: &'a crate::scenario::LoadedScenario, extent: Extent) -> Self {
+        Joiner {
+            params: &loaded.scenario.platform,
+            arm_period_s: loaded.scenario.timing.arm_period_nanos as f64 * 1e-9,
+            extent,
+            plant: VecDeque::new(),
+            desired: VecDeque::new(),
+        }
+    }
+
+    fn in_extent(&self, n: u64) -> bool {
+        let first = self.extent.first_sample;
+        n >= first && n - first < self.extent.samples
+    }
+
+    /// Takes in one message and hands over every sample that now has all it will get.
+    pub(crate) fn message(
+        &mut self,
+        path: &Path,
+        topic: &str,
+        data: &[u8],
+        each: &mut dyn FnMut(&Sample) -> Result<()>,
+    ) -> Result<()> {
+        let bad = |e: prost::DecodeError| Error::invalid(path, topic, format!("undecodable message: {e}"));
+        match topic {
+            names::PLANT => self.plant(&wire::PlantState::decode(data).map_err(bad)?),
+            names::REFERENCE => {
+                let m = wire::Reference::decode(data).map_err(bad)?;
+                // Entry k is plant sample first_step + k.
+                for (n, d) in (m.first_step..).zip(convert::reference_desired_m(&m)) {
+                    if self.in_extent(n) {
+                        self.desired.push_back(d);
+                    }
+                }
+            }
+            _ => return Ok(()),
+        }
+        self.drain(each)
+    }
+
+    /// Hands over what is left. Only a file that changed between the passes leaves samples
+    /// waiting: they go as they are rather than be lost.
+    pub(crate) fn finish(mut self, each: &mut dyn FnMut(&Sample) -> Result<()>) -> Result<()> {
+        self.extent.desired_entries = 0;
+        self.drain(each)
+    }
+
     fn plant(&mut self, m: &wire::PlantState) {
         let mut poses = convert::plant_platform_poses(m);
         for (k, tool) in convert::plant_tools_m(m).enumerate() {
-            let n = self.next_n;
-            self.next_n += 1;
+            let n = m.first_step + k as u64;
             let platform = poses.next();
+            if !self.in_extent(n) {
+                continue;
+            }
             self.plant.push_back(Sample {
                 n,
                 time_s: n as f64 * self.arm_period_s,
@@ -123,9 +174,11 @@ impl Joiner<'_> {
 
     /// Hands over every sample that has all it will get.
     fn drain(&mut self, each: &mut dyn FnMut(&Sample) -> Result<()>) -> Result<()> {
+        // The desired entries taken in are those of samples `from`, `from` + 1, … (sample 0,
+        // the initial state, has none).
+        let from = self.extent.first_sample.max(1);
         while let Some(front) = self.plant.front() {
-            // Sample n ≥ 1 has desired entry n − 1, if the reference reached that far.
-            let wants = front.n >= 1 && front.n - 1 < self.extent.desired_entries;
+            let wants = front.n >= from && front.n - from < self.extent.desired_entries;
             let mut sample = *front;
             if wants {
                 let Some(d) = self.desired.pop_front() else { break };
@@ -136,43 +189,4 @@ impl Joiner<'_> {
         }
         Ok(())
     }
-}
-
-/// Hands every plant sample of a file over in order, in one pass over its messages. `extent`
-/// is the file's own (from a pass before, e.g. the metrics'): with it, a sample waits only
-/// for a desired entry that will come.
-pub(crate) fn stream_samples<R: Read>(
-    reader: R,
-    path: &Path,
-    loaded: &crate::scenario::LoadedScenario,
-    extent: Extent,
-    each: &mut dyn FnMut(&Sample) -> Result<()>,
-) -> Result<()> {
-    let mut j = Joiner {
-        params: &loaded.scenario.platform,
-        arm_period_s: loaded.scenario.timing.arm_period_nanos as f64 * 1e-9,
-        extent,
-        next_n: 0,
-        plant: VecDeque::new(),
-        desired: VecDeque::new(),
-    };
-    let bad =
-        |topic: &str, e: prost::DecodeError| Error::invalid(path, topic, format!("undecodable message: {e}"));
-    let mut reader = reader;
-    crate::read::scan(&mut reader, path, &mut |topic, _t, data| {
-        match topic {
-            names::PLANT => j.plant(&wire::PlantState::decode(data).map_err(|e| bad(topic, e))?),
-            names::REFERENCE => {
-                let m = wire::Reference::decode(data).map_err(|e| bad(topic, e))?;
-                j.desired.extend(convert::reference_desired_m(&m));
-            }
-            _ => return Ok(Walk::Continue(())),
-        }
-        j.drain(each)?;
-        Ok(Walk::Continue(()))
-    })?;
-    // Only a file that changed between the passes leaves samples waiting: hand them over as
-    // they are rather than lose them.
-    j.extent.desired_entries = 0;
-    j.drain(each)
 }

@@ -21,12 +21,13 @@ use prost::Message;
 
 use super::csv::TimeSeriesCsv;
 use super::figures::Figures;
-use super::series::{stream_samples, Extent};
-use super::{no_firings, ErrorMetrics, Metrics, Needs, RuleFiring};
+use super::series::{Extent, Joiner, Sample};
+use super::{no_firings, Coverage, ErrorMetrics, Metrics, Needs, RuleFiring};
 use crate::control::{PlatformControlOutput, PlatformController, Precompensator};
 use crate::error::{Error, Result};
 use crate::format::names;
 use crate::format::{block, convert};
+use crate::read::window::{self, Window};
 use crate::read::{Integrity, Walk};
 use crate::scenario::LoadedScenario;
 use crate::wire;
@@ -51,6 +52,7 @@ pub fn metrics_of_bytes_of(bytes: &[u8], path: &Path, loaded: &LoadedScenario) -
         path,
         ends_with_magic,
         loaded,
+        &Selection::default(),
     )
     .map(|(m, _)| m)
 }
@@ -64,14 +66,46 @@ pub struct Outputs<'a> {
     pub csv: Option<&'a Path>,
 }
 
+/// The part of a file to analyse (`--start`/`--end`/`--topics`); the default is all of it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Selection {
+    /// The time window.
+    pub window: Window,
+    /// Only these topics (each must be one of the file's); the metrics that need others are
+    /// listed as missing.
+    pub topics: Option<Vec<String>>,
+}
+
+impl Selection {
+    /// Whether it is the whole file.
+    pub fn is_all(&self) -> bool {
+        self.window.is_whole() && self.topics.is_none()
+    }
+}
+
 /// The metrics of a file, and the figures and CSV `outputs` asks for, all streamed: the
 /// metrics' pass, then one more that feeds every sample to the CSV rows and to the figures'
 /// decimation ([`super::figures`]). Returns the metrics and the files written.
 pub fn analyze_file(path: &Path, outputs: &Outputs) -> Result<(Metrics, Vec<PathBuf>)> {
+    analyze_selected(path, outputs, &Selection::default())
+}
+
+/// [`analyze_file`] of the part of the file `selection` picks: a window is read through the
+/// chunk index when the file has one, and the metrics say what they cover
+/// ([`Metrics::coverage`]).
+pub fn analyze_selected(path: &Path, outputs: &Outputs, selection: &Selection) -> Result<(Metrics, Vec<PathBuf>)> {
     // Refused by name before anything opens it (opening a FIFO would block).
     drop(crate::read::open(path)?);
     let ends_with_magic = crate::read::ends_with_magic(path);
-    analyze(&mut || crate::read::open(path), path, ends_with_magic, outputs)
+    // A window seeks from chunk to chunk: a small buffer, refilled at each seek.
+    let capacity = if selection.window.is_whole() { 1 << 20 } else { 1 << 16 };
+    analyze(
+        &mut || crate::read::open_buffered(path, capacity),
+        path,
+        ends_with_magic,
+        outputs,
+        selection,
+    )
 }
 
 /// [`analyze_file`] for a file in memory.
@@ -82,6 +116,24 @@ pub fn analyze_bytes(bytes: &[u8], path: &Path, outputs: &Outputs) -> Result<(Me
         path,
         ends_with_magic,
         outputs,
+        &Selection::default(),
+    )
+}
+
+/// [`analyze_selected`] for a file in memory.
+pub fn analyze_bytes_selected(
+    bytes: &[u8],
+    path: &Path,
+    outputs: &Outputs,
+    selection: &Selection,
+) -> Result<(Metrics, Vec<PathBuf>)> {
+    let ends_with_magic = crate::read::bytes_end_with_magic(bytes);
+    analyze(
+        &mut || Ok(std::io::Cursor::new(bytes)),
+        path,
+        ends_with_magic,
+        outputs,
+        selection,
     )
 }
 
@@ -90,9 +142,10 @@ fn analyze<R: Read + Seek>(
     path: &Path,
     ends_with_magic: bool,
     outputs: &Outputs,
+    selection: &Selection,
 ) -> Result<(Metrics, Vec<PathBuf>)> {
     let loaded = crate::read::load_embedded(open()?, path)?;
-    let (metrics, extent) = stream(open, path, ends_with_magic, &loaded)?;
+    let (metrics, extent) = stream(open, path, ends_with_magic, &loaded, selection)?;
     if outputs.plots.is_none() && outputs.csv.is_none() {
         return Ok((metrics, Vec::new()));
     }
@@ -105,12 +158,21 @@ fn analyze<R: Read + Seek>(
         )
     });
     let mut csv = outputs.csv.map(TimeSeriesCsv::create).transpose()?;
-    stream_samples(open()?, path, &loaded, extent, &mut |sample| {
+    let mut joiner = Joiner::new(&loaded, extent);
+    let mut keep = Keep::ALL;
+    let mut each = |sample: &Sample| {
         if let Some(f) = &mut figures {
             f.add(sample);
         }
         csv.as_mut().map_or(Ok(()), |c| c.row(sample))
+    };
+    pass(open, path, ends_with_magic, &loaded, selection, &mut keep, &mut |keep, topic, _t, data| {
+        if keep.topic(topic) {
+            joiner.message(path, topic, data, &mut each)?;
+        }
+        Ok(())
     })?;
+    joiner.finish(&mut each)?;
     let mut written = Vec::new();
     if let (Some(f), Some(dir)) = (&figures, outputs.plots) {
         written.extend(super::plots::draw(f, &metrics, dir)?);
@@ -203,7 +265,6 @@ struct Totals {
     joint_desired_steps: u64,
     joint_sum_sq: [f64; 3],
     joint_max: [f64; 3],
-    torque_samples: u64,
     effort: [f64; 3],
     saturated_steps: u64,
     saturated: [u64; 3],
@@ -265,14 +326,13 @@ impl<'a> Sums<'a> {
         }
     }
 
-    /// A plant sample's applied torque (the initial state's first, which no step applied).
-    fn effort(&mut self, torque_nm: [f64; 3]) {
-        if self.t.torque_samples > 0 {
+    /// Plant sample `n`'s applied torque (sample 0's, the initial state's, no step applied).
+    fn effort(&mut self, n: u64, torque_nm: [f64; 3]) {
+        if n > 0 {
             for j in 0..3 {
                 self.t.effort[j] += torque_nm[j] * torque_nm[j] * self.arm_period_s;
             }
         }
-        self.t.torque_samples += 1;
     }
 
     /// A plant sample's platform pose (x_O, y_O, φ): the path its point B travels.
@@ -284,15 +344,15 @@ impl<'a> Sums<'a> {
         self.t.last_b = Some([x, y]);
     }
 
-    /// The next plant sample's tool position (from sample 1 on) with its desired one.
-    fn tracked(&mut self, tool: [f64; 3], desired: [f64; 3]) {
+    /// Plant sample `n`'s tool position (n ≥ 1, the state after step n − 1) with its
+    /// desired one.
+    fn tracked(&mut self, n: u64, tool: [f64; 3], desired: [f64; 3]) {
         let t = &mut self.t;
         t.paired += 1;
         let e = [tool[0] - desired[0], tool[1] - desired[1], tool[2] - desired[2]];
         t.last_error = e;
         t.whole.add(e);
-        // This pair is plant sample `paired` (the state after step paired − 1).
-        let t_s = t.paired as f64 * self.arm_period_s;
+        let t_s = n as f64 * self.arm_period_s;
         if t_s >= self.loaded.scenario.metrics.settle_s {
             t.after.add(e);
         }
@@ -323,12 +383,11 @@ impl<'a> Sums<'a> {
         }
     }
 
-    /// An arm step's saturation flags per joint.
-    fn pid_step(&mut self, saturated: [bool; 3]) {
+    /// Arm step `k`'s saturation flags per joint.
+    fn pid_step(&mut self, k: u64, saturated: [bool; 3]) {
         self.t.saturated_steps += 1;
         // Step k's torque makes plant sample k + 1, at (k + 1) dt.
-        let settled =
-            self.t.saturated_steps as f64 * self.arm_period_s >= self.loaded.scenario.metrics.settle_s;
+        let settled = (k + 1) as f64 * self.arm_period_s >= self.loaded.scenario.metrics.settle_s;
         for j in 0..3 {
             self.t.saturated[j] += u64::from(saturated[j]);
             self.t.saturated_after_settle[j] += u64::from(saturated[j] && settled);
@@ -354,10 +413,10 @@ impl<'a> Sums<'a> {
         self.platform_firing.add(buffer);
     }
 
-    fn metrics(self, path: &Path, integrity: &Integrity) -> Metrics {
+    fn metrics(self, path: &Path, integrity: &Integrity, coverage: Option<Coverage>) -> Metrics {
         let firings = (self.precompensator_firing, self.platform_firing);
         self.t
-            .metrics(self.loaded, path, self.arm_period_s, integrity, firings)
+            .metrics(self.loaded, path, self.arm_period_s, integrity, firings, coverage)
     }
 }
 
@@ -366,8 +425,44 @@ impl<'a> Sums<'a> {
 /// carry apart) matched through short queues, as the in-memory `zip` matches them.
 struct Pass<'a> {
     sums: Sums<'a>,
-    /// Tool samples from 1 on, against desired entries from 0 on.
-    tracking: Pairs<[f64; 3], [f64; 3]>,
+    /// Tool samples from 1 on (with their index), against desired entries.
+    tracking: Pairs<(u64, [f64; 3]), [f64; 3]>,
+}
+
+/// The part of a file an analysis takes in (`--start`/`--end`/`--topics`): plant sample n
+/// and arm step k by their time n (or k) × the arm period, a coordinator message by its log
+/// time, as `mm-export` times its rows.
+struct Keep {
+    /// First and last plant sample (and arm step) kept.
+    steps: (u64, u64),
+    /// Log times kept, for the messages without a step field of the arm's.
+    log_times: (u64, u64),
+    /// The topics read; `None` reads them all.
+    topics: Option<Vec<String>>,
+}
+
+impl Keep {
+    const ALL: Keep = Keep {
+        steps: (0, u64::MAX),
+        log_times: (0, u64::MAX),
+        topics: None,
+    };
+
+    fn log_time(&self, t: u64) -> bool {
+        (self.log_times.0..=self.log_times.1).contains(&t)
+    }
+
+    fn topic(&self, topic: &str) -> bool {
+        self.topics.as_ref().is_none_or(|t| t.iter().any(|x| x == topic))
+    }
+
+    /// The block's steps from `first_step` that are kept, with the block's values.
+    fn block<T, I: Iterator<Item = T>>(&self, first_step: u64, values: I) -> impl Iterator<Item = (u64, T)> {
+        let (first, last) = self.steps;
+        (first_step..)
+            .zip(values)
+            .filter(move |(n, _)| (first..=last).contains(n))
+    }
 }
 
 fn undecodable(path: &Path, topic: &str, e: prost::DecodeError) -> Error {
@@ -375,36 +470,46 @@ fn undecodable(path: &Path, topic: &str, e: prost::DecodeError) -> Error {
 }
 
 impl Pass<'_> {
-    fn message(&mut self, path: &Path, topic: &str, data: &[u8]) -> Result<()> {
+    fn message(&mut self, keep: &Keep, path: &Path, topic: &str, log_time: u64, data: &[u8]) -> Result<()> {
+        if !keep.topic(topic) {
+            return Ok(());
+        }
         let bad = |e| undecodable(path, topic, e);
         let sums = &mut self.sums;
         match topic {
-            names::PLANT => self.plant(&wire::PlantState::decode(data).map_err(bad)?),
+            names::PLANT => self.plant(keep, &wire::PlantState::decode(data).map_err(bad)?),
             names::REFERENCE => {
                 let m = wire::Reference::decode(data).map_err(bad)?;
-                let desired: Vec<[f64; 3]> = convert::reference_desired_m(&m).collect();
+                // Entry k is plant sample first_step + k.
+                let desired: Vec<[f64; 3]> = keep
+                    .block(m.first_step, convert::reference_desired_m(&m))
+                    .map(|(_, d)| d)
+                    .collect();
                 sums.t.desired_entries += desired.len() as u64;
                 self.tracking
-                    .extend(Vec::new(), desired, |t, d| sums.tracked(t, d));
+                    .extend(Vec::new(), desired, |(n, t), d| sums.tracked(n, t, d));
             }
             names::PRECOMPENSATOR_INPUT => {
                 let m = wire::PrecompensatorInput::decode(data).map_err(bad)?;
-                for (d, q) in block::steps(&m.desired_rad).zip(block::steps(&m.measured_rad)) {
+                let steps = block::steps(&m.desired_rad).zip(block::steps(&m.measured_rad));
+                for (_, (d, q)) in keep.block(m.first_step, steps) {
                     sums.joint_error(d, q);
                 }
             }
             names::PRECOMPENSATOR_OUTPUT => {
                 let m = wire::PrecompensatorOutput::decode(data).map_err(bad)?;
-                for (e, de) in block::steps(&m.error_rad).zip(block::steps(&m.delta_error_rad)) {
+                let steps = block::steps(&m.error_rad).zip(block::steps(&m.delta_error_rad));
+                for (_, (e, de)) in keep.block(m.first_step, steps) {
                     sums.precompensator_step(e, de);
                 }
             }
             names::PID_OUTPUT => {
                 let m = wire::PidOutput::decode(data).map_err(bad)?;
-                for s in block::steps(&m.saturated) {
-                    sums.pid_step(s);
+                for (k, s) in keep.block(m.first_step, block::steps(&m.saturated)) {
+                    sums.pid_step(k, s);
                 }
             }
+            _ if !keep.log_time(log_time) => {}
             names::PLATFORM_INPUT => {
                 let m = wire::PlatformControlInput::decode(data).map_err(bad)?;
                 sums.platform_input((m.goal_x_m, m.goal_y_m));
@@ -418,20 +523,20 @@ impl Pass<'_> {
         Ok(())
     }
 
-    fn plant(&mut self, m: &wire::PlantState) {
-        let tools: Vec<[f64; 3]> = convert::plant_tools_m(m).collect();
-        // Tool sample 0 (the initial state) has no desired entry.
-        let skip = usize::from(self.sums.t.tool_samples == 0).min(tools.len());
+    fn plant(&mut self, keep: &Keep, m: &wire::PlantState) {
         let sums = &mut self.sums;
+        let tools: Vec<(u64, [f64; 3])> = keep.block(m.first_step, convert::plant_tools_m(m)).collect();
         sums.t.tool_samples += tools.len() as u64;
-        for tau in convert::plant_torques_nm(m) {
-            sums.effort(tau);
+        for (n, tau) in keep.block(m.first_step, convert::plant_torques_nm(m)) {
+            sums.effort(n, tau);
         }
-        for pose in convert::plant_platform_poses(m) {
+        for (_, pose) in keep.block(m.first_step, convert::plant_platform_poses(m)) {
             sums.platform_pose(pose);
         }
+        // Tool sample 0 (the initial state) has no desired entry.
+        let tracked = tools.into_iter().filter(|(n, _)| *n > 0);
         self.tracking
-            .extend(tools[skip..].to_vec(), Vec::new(), |t, d| sums.tracked(t, d));
+            .extend(tracked, Vec::new(), |(n, t), d| sums.tracked(n, t, d));
     }
 }
 
@@ -470,7 +575,7 @@ impl<'a> MetricsObserver<'a> {
 
     /// The metrics of what it saw, named `path` as a recording's would be.
     pub fn metrics(self, path: &Path) -> Metrics {
-        self.sums.metrics(path, &Integrity::Whole)
+        self.sums.metrics(path, &Integrity::Whole, None)
     }
 }
 
@@ -497,7 +602,8 @@ impl crate::sim::Observer for MetricsObserver<'_> {
             self.sums.joint_error(a.desired_rad, a.measured_rad);
             // The firings came with each joint (`precompensator_firing`), in this order.
             self.sums.t.precompensator_steps += 1;
-            self.sums.pid_step(a.saturated);
+            let k = self.sums.t.saturated_steps;
+            self.sums.pid_step(k, a.saturated);
         }
     }
 
@@ -513,14 +619,15 @@ impl crate::sim::Observer for MetricsObserver<'_> {
 
     fn plant(&mut self, s: &crate::sim::PlantSample) {
         let p = &s.platform;
+        let n = self.sums.t.tool_samples;
         self.sums.t.tool_samples += 1;
-        self.sums.effort(s.applied_torque_nm.into());
+        self.sums.effort(n, s.applied_torque_nm.into());
         self.sums.platform_pose([p.x_o_m, p.y_o_m, p.heading_rad]);
         // The initial state has no desired entry.
-        if self.sums.t.tool_samples > 1 {
+        if n > 0 {
             self.sums.t.desired_entries += 1;
             self.sums
-                .tracked(s.tool_world_m.into(), s.desired_tool_world_m.into());
+                .tracked(n, s.tool_world_m.into(), s.desired_tool_world_m.into());
         }
     }
 
@@ -543,38 +650,114 @@ pub fn metrics_of_run(
     (observer.metrics(path), summary)
 }
 
-/// Runs one pass over the messages and judges the file as the walk and its summary show it.
+/// How a pass read the file: what it could trust, and what part of it a selection covered.
+struct Walked {
+    integrity: Integrity,
+    coverage: Option<Coverage>,
+}
+
+impl Keep {
+    /// What `selection` keeps of `plan`'s run.
+    fn of(selection: &Selection, plan: &window::Plan, timing: &crate::scenario::Timing) -> Keep {
+        let (span, period) = (plan.span, timing.arm_period_nanos);
+        Keep {
+            steps: (span.start_nanos.div_ceil(period), span.end_nanos / period),
+            log_times: (
+                timing.epoch_nanos + span.start_nanos,
+                timing.epoch_nanos + span.end_nanos,
+            ),
+            topics: selection.topics.clone(),
+        }
+    }
+}
+
+/// Runs one pass over the messages `selection` wants and judges the file as the walk (and
+/// its summary) show it: the whole file is walked from the start and held against its
+/// summary; a window is read through the chunk index when the file has one
+/// ([`window::records_in_span`]). `keep` is set to what the selection keeps.
 fn pass<R: Read + Seek>(
     open: &mut dyn FnMut() -> Result<R>,
     path: &Path,
     ends_with_magic: bool,
-    each: &mut dyn FnMut(&str, &[u8]) -> Result<()>,
-) -> Result<Integrity> {
-    crate::read::scan_assessed(&mut open()?, path, ends_with_magic, &mut |topic, _t, data| {
-        each(topic, data)?;
-        Ok(Walk::Continue(()))
+    loaded: &LoadedScenario,
+    selection: &Selection,
+    keep: &mut Keep,
+    each: &mut dyn FnMut(&Keep, &str, u64, &[u8]) -> Result<()>,
+) -> Result<Walked> {
+    let mut source = open()?;
+    if selection.is_all() {
+        *keep = Keep::ALL;
+        let integrity = crate::read::scan_assessed(&mut source, path, ends_with_magic, &mut |topic, t, data| {
+            each(keep, topic, t, data)?;
+            Ok(Walk::Continue(()))
+        })?;
+        return Ok(Walked {
+            integrity,
+            coverage: None,
+        });
+    }
+    let timing = &loaded.scenario.timing;
+    let plan = window::Plan::new(
+        &mut source,
+        path,
+        ends_with_magic,
+        timing,
+        &selection.window,
+        selection.topics.as_deref(),
+    )?;
+    *keep = Keep::of(selection, &plan, timing);
+    let block_nanos = u64::from(loaded.scenario.recording.arm_steps_per_message) * timing.arm_period_nanos;
+    let mut by_topic = crate::read::walker::ByTopic::default();
+    let walk = window::records_in_span(
+        &mut source,
+        path,
+        plan.summary.as_ref(),
+        plan.log_times(timing.epoch_nanos, block_nanos),
+        plan.span.whole,
+        &mut |record| {
+            by_topic.record(record, &mut |topic, t, data| {
+                each(keep, topic, t, data)?;
+                Ok(Walk::Continue(()))
+            })
+        },
+    )?;
+    let span = plan.span;
+    Ok(Walked {
+        integrity: walk.integrity,
+        coverage: Some(Coverage {
+            start_s: span.start_nanos as f64 / 1e9,
+            end_s: span.end_nanos as f64 / 1e9,
+            samples: [keep.steps.0, keep.steps.1],
+            topics: selection.topics.clone(),
+            chunks_read: walk.chunks_read,
+            chunks_in_file: plan.summary.as_ref().map(|s| s.chunks.len()),
+            indexed: walk.indexed,
+        }),
     })
 }
 
-/// The metrics, and how many samples and desired entries the file holds.
+/// The metrics, and which samples and desired entries the pass took in.
 fn stream<R: Read + Seek>(
     open: &mut dyn FnMut() -> Result<R>,
     path: &Path,
     ends_with_magic: bool,
     loaded: &LoadedScenario,
+    selection: &Selection,
 ) -> Result<(Metrics, Extent)> {
     let mut p = Pass {
         sums: Sums::new(loaded),
         tracking: Pairs::default(),
     };
-    let integrity = pass(open, path, ends_with_magic, &mut |topic, data| {
-        p.message(path, topic, data)
+    let mut keep = Keep::ALL;
+    let walked = pass(open, path, ends_with_magic, loaded, selection, &mut keep, &mut |keep, topic, t, data| {
+        p.message(keep, path, topic, t, data)
     })?;
     let extent = Extent {
+        first_sample: keep.steps.0,
         samples: p.sums.t.tool_samples,
         desired_entries: p.sums.t.desired_entries,
     };
-    Ok((p.sums.metrics(path, &integrity), extent))
+    Ok((p.sums.metrics(path, &walked.integrity, walked.coverage), extent))
 }
 
 impl Totals {
@@ -586,8 +769,12 @@ impl Totals {
         arm_period_s: f64,
         integrity: &Integrity,
         (precompensator_firing, platform_firing): (RuleFiring, RuleFiring),
+        coverage: Option<Coverage>,
     ) -> Metrics {
-        let mut need = Needs::default();
+        let mut need = Needs {
+            missing: Vec::new(),
+            coverage: coverage.clone(),
+        };
         let have_plant = self.tool_samples > 0;
         let mut m = Metrics::empty(path, loaded, self.tool_samples, arm_period_s, integrity);
         let tracking = [
@@ -649,6 +836,7 @@ impl Totals {
             m.platform_rule_firing = Some(platform_firing);
         }
         m.missing = need.missing;
+        m.coverage = coverage;
         m
     }
 }

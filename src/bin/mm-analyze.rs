@@ -19,6 +19,15 @@ struct Args {
     /// Export the time series and rule firings into this directory, as CSV.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// First time to analyse, in seconds from the run's start (read through the chunk index).
+    #[arg(long)]
+    start: Option<f64>,
+    /// Last time to analyse, in seconds from the run's start.
+    #[arg(long)]
+    end: Option<f64>,
+    /// Only these topics, comma-separated; the metrics that need others are listed as missing.
+    #[arg(long, value_delimiter = ',')]
+    topics: Option<Vec<String>>,
 }
 
 /// Prints the metrics; the exit code says whether they cover the whole file.
@@ -27,7 +36,14 @@ fn run(args: Args) -> anyhow::Result<u8> {
         plots: args.plots.as_deref(),
         csv: args.csv.as_deref(),
     };
-    let (metrics, written) = analysis::stream::analyze_file(&args.file, &outputs)?;
+    let selection = analysis::stream::Selection {
+        window: mm::read::window::Window {
+            start_s: args.start,
+            end_s: args.end,
+        },
+        topics: args.topics,
+    };
+    let (metrics, written) = analysis::stream::analyze_selected(&args.file, &outputs, &selection)?;
     if args.json {
         mm::outln!("{}", serde_json::to_string_pretty(&metrics)?)?;
     } else {

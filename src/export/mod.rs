@@ -132,22 +132,25 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
     let timing = &loaded.scenario.timing;
     let (epoch, period) = (timing.epoch_nanos, timing.arm_period_nanos);
     let mut source = crate::read::open(path)?;
-    let summary = if crate::read::ends_with_magic(path) {
-        window::summary_of(&mut source, path)?
-    } else {
-        None
+    let plan = window::Plan::new(
+        &mut source,
+        path,
+        crate::read::ends_with_magic(path),
+        timing,
+        &options.window,
+        options.topics.as_deref(),
+    )?;
+    let span = plan.span;
+    let summary_chunks = plan.summary.as_ref().map(|s| s.chunks.len());
+    let selected = match &options.topics {
+        Some(asked) => asked.clone(),
+        None => plan
+            .topics
+            .iter()
+            .filter(|t| !DRAWINGS.contains(&t.as_str()))
+            .cloned()
+            .collect(),
     };
-    let run_end_nanos = match &summary {
-        Some(s) => s.message_time_range.1.saturating_sub(epoch),
-        None => crate::sim::total_ticks(timing) * period,
-    };
-    let span = options.window.resolve(run_end_nanos, path)?;
-    let summary_chunks = summary.as_ref().map(|s| s.chunks.len());
-    let topics = match &summary {
-        Some(s) => s.channels.values().map(|c| c.topic.clone()).collect(),
-        None => topics_at_start(path)?,
-    };
-    let selected = select_topics(path, &topics, options.topics.as_deref())?;
     let staging = Staging::new(&options.out_dir, options.force)?;
 
     let mut kv = vec![
@@ -181,14 +184,12 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
         flat: Flat::default(),
         stopped: None,
     };
-    // A block is logged at its last step: the chunks up to one block past the window's end
-    // hold its steps.
     let block_nanos = u64::from(loaded.scenario.recording.arm_steps_per_message) * period;
-    let log_times = (epoch + span.start_nanos, epoch + span.end_nanos + block_nanos);
+    let log_times = plan.log_times(epoch, block_nanos);
     let walk = window::records_in_span(
         &mut source,
         path,
-        summary.as_ref(),
+        plan.summary.as_ref(),
         log_times,
         span.whole,
         &mut |record| state.record(record),
@@ -236,55 +237,6 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
     table::write_file(&staging.path.join("export.json"), &manifest)?;
     staging.commit()?;
     Ok(report)
-}
-
-/// The topics a file without a summary declares: its channel records come before its first
-/// message.
-fn topics_at_start(path: &Path) -> Result<Vec<String>> {
-    let mut topics = Vec::new();
-    crate::read::records(
-        &mut crate::read::open(path)?,
-        path,
-        &mut |record| {
-            Ok(match record {
-                mcap::records::Record::Channel(c) => {
-                    topics.push(c.topic);
-                    Walk::Continue(())
-                }
-                mcap::records::Record::Message { .. } => Walk::Break(()),
-                _ => Walk::Continue(()),
-            })
-        },
-        true,
-    )?;
-    Ok(topics)
-}
-
-/// The topics to export: those named (each must be a channel of the file), or every channel
-/// but the drawings.
-fn select_topics(path: &Path, topics: &[String], asked: Option<&[String]>) -> Result<Vec<String>> {
-    let known: Vec<&str> = topics.iter().map(String::as_str).collect();
-    match asked {
-        None => Ok(known
-            .iter()
-            .filter(|t| !DRAWINGS.contains(t))
-            .map(|t| t.to_string())
-            .collect()),
-        Some(asked) => {
-            for t in asked {
-                if !known.contains(&t.as_str()) {
-                    let mut sorted = known.clone();
-                    sorted.sort_unstable();
-                    return Err(Error::invalid(
-                        path,
-                        "--topics",
-                        format!("the file has no topic `{t}`; it has {}", sorted.join(", ")),
-                    ));
-                }
-            }
-            Ok(asked.to_vec())
-        }
-    }
 }
 
 /// A table and the schema it was made from.

@@ -186,3 +186,106 @@ pub fn records_in_span<R: Read + Seek>(
         }
     }
 }
+
+/// What a windowed or topic-selected reader learns before it walks: the file's summary (a
+/// finished file's), the window resolved against the run, and the topics the file declares.
+/// `mm-export`, `mm-analyze` and `mm-diff` all start here, so a window outside the run or an
+/// unknown topic is refused in the same words by each.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// The summary, when the file has a readable one.
+    pub summary: Option<FileSummary>,
+    /// The window, resolved.
+    pub span: Span,
+    /// Every topic the file declares, in the order its summary (or its start) lists them.
+    pub topics: Vec<String>,
+}
+
+impl Plan {
+    /// Reads what `source` (the recording at `path`, whose scenario has `timing`) needs for
+    /// `window` and checks `asked` topics against the file's. The run ends at its last
+    /// message by the summary, else where the scenario says it would.
+    pub fn new<R: Read + Seek>(
+        source: &mut R,
+        path: &Path,
+        ends_with_magic: bool,
+        timing: &crate::scenario::Timing,
+        window: &Window,
+        asked: Option<&[String]>,
+    ) -> Result<Plan> {
+        let summary = if ends_with_magic {
+            summary_of(source, path)?
+        } else {
+            None
+        };
+        let run_end_nanos = match &summary {
+            Some(s) => s.message_time_range.1.saturating_sub(timing.epoch_nanos),
+            None => crate::sim::total_ticks(timing) * timing.arm_period_nanos,
+        };
+        let span = window.resolve(run_end_nanos, path)?;
+        let topics = match &summary {
+            Some(s) => s.channels.values().map(|c| c.topic.clone()).collect(),
+            None => {
+                source.rewind().map_err(|e| Error::io(path, e))?;
+                topics_at_start(source, path)?
+            }
+        };
+        if let Some(asked) = asked {
+            check_topics(path, &topics, asked)?;
+        }
+        source.rewind().map_err(|e| Error::io(path, e))?;
+        Ok(Plan {
+            summary,
+            span,
+            topics,
+        })
+    }
+
+    /// The log times whose chunks hold the window's steps: a block is logged at its last
+    /// step, so the chunks up to one block (`block_nanos`) past the window's end hold them.
+    pub fn log_times(&self, epoch_nanos: u64, block_nanos: u64) -> (u64, u64) {
+        (
+            epoch_nanos + self.span.start_nanos,
+            epoch_nanos + self.span.end_nanos + block_nanos,
+        )
+    }
+}
+
+/// The topics a file without a summary declares: its channel records come before its first
+/// message.
+fn topics_at_start<R: Read>(source: &mut R, path: &Path) -> Result<Vec<String>> {
+    let mut topics = Vec::new();
+    walker::records(
+        source,
+        path,
+        &mut |record| {
+            Ok(match record {
+                mcap::records::Record::Channel(c) => {
+                    topics.push(c.topic);
+                    Walk::Continue(())
+                }
+                mcap::records::Record::Message { .. } => Walk::Break(()),
+                _ => Walk::Continue(()),
+            })
+        },
+        true,
+    )?;
+    Ok(topics)
+}
+
+/// Each of `asked` must be one of the file's `topics`: an unknown one is an error that lists
+/// what the file has.
+fn check_topics(path: &Path, topics: &[String], asked: &[String]) -> Result<()> {
+    match asked.iter().find(|t| !topics.contains(t)) {
+        None => Ok(()),
+        Some(t) => {
+            let mut known: Vec<&str> = topics.iter().map(String::as_str).collect();
+            known.sort_unstable();
+            Err(Error::invalid(
+                path,
+                "--topics",
+                format!("the file has no topic `{t}`; it has {}", known.join(", ")),
+            ))
+        }
+    }
+}
