@@ -257,3 +257,76 @@ fn ulps_count_representable_doubles_between_two_values() {
     assert_eq!(mm::diff::ulps(-0.0, 0.0), 0);
     assert_eq!(mm::diff::ulps(-1.0, -next(1.0)), 1);
 }
+
+/// `--start/--end/--topics` compare only the window's steps of the topics named, read
+/// through each file's chunk index: checked against the whole runs' exported tables cut to
+/// the window here, and the metrics against `mm-analyze` of the same window.
+#[test]
+fn a_window_compares_only_its_steps_and_its_metrics() {
+    let (a, b) = runs();
+    let o = diff(
+        a,
+        b,
+        &["--start", "5", "--end", "6", "--topics", "/arm/pid/output", "--json"],
+    );
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = json(&o);
+    assert_eq!(r["window"], serde_json::json!({"start_s": 5.0, "end_s": 6.0}));
+    let channels = r["channels"].as_array().unwrap();
+    assert_eq!(channels.len(), 1, "{r:#}");
+    let pid = channel(&r, "/arm/pid/output");
+    assert_eq!(pid["steps_compared"], 1001);
+    let dir = common::fresh_scratch("diff", "window-tables");
+    for (run, name) in [(a, "a"), (b, "b")] {
+        let o = bin("mm-export")
+            .arg(run)
+            .args(["--to", "csv", "--topics", "/arm/pid/output", "--out"])
+            .arg(dir.join(name))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (header, rows_a) = table(&dir.join("a"), "arm.pid.output.csv");
+    let (_, rows_b) = table(&dir.join("b"), "arm.pid.output.csv");
+    // Column 1 is the step; the window holds steps 5000 to 6000 (1 ms each).
+    let in_window = |row: &&Vec<String>| (5000..=6000).contains(&row[1].parse::<u64>().unwrap());
+    let (wa, wb): (Vec<_>, Vec<_>) = (
+        rows_a.iter().filter(in_window).collect(),
+        rows_b.iter().filter(in_window).collect(),
+    );
+    assert_eq!(wa.len(), 1001);
+    for field in pid["fields"].as_array().unwrap() {
+        let name = field["field"].as_str().unwrap();
+        let col = header.iter().position(|h| h == name).unwrap();
+        let differing: Vec<u64> = wa
+            .iter()
+            .zip(&wb)
+            .filter(|(x, y)| x[col].parse::<f64>().unwrap().to_bits() != y[col].parse::<f64>().unwrap().to_bits())
+            .map(|(x, _)| x[1].parse().unwrap())
+            .collect();
+        assert_eq!(field["steps_differing"], differing.len() as u64, "{name}");
+        assert_eq!(field["first_step"], differing[0], "{name}");
+    }
+    // The metrics are the window's, as mm-analyze gives them.
+    let window_max = |f: &Path| {
+        let o = bin("mm-analyze")
+            .arg(f)
+            .args(["--start", "5", "--end", "6", "--json"])
+            .output()
+            .unwrap();
+        json(&o)["ee_error_whole_run"]["max_m"].as_f64().unwrap()
+    };
+    let metric = r["metrics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["key"] == "ee_error_whole_run.max_m")
+        .unwrap();
+    assert_eq!(metric["a"].as_f64().unwrap().to_bits(), window_max(a).to_bits());
+    assert_eq!(metric["b"].as_f64().unwrap().to_bits(), window_max(b).to_bits());
+    // Bad windows and topics are refused in one line.
+    let err = common::refused(&diff(a, b, &["--topics", "/nope"]));
+    assert!(err.contains("no topic `/nope`"), "{err}");
+    let err = common::refused(&diff(a, b, &["--start", "50"]));
+    assert!(err.contains("past the run's end"), "{err}");
+}

@@ -14,7 +14,7 @@ pub use crate::math::ulps;
 
 use crate::error::{Error, Result};
 use crate::export::flatten::{Cell, Column, Flat, Flattener};
-use crate::read::window;
+use crate::read::window::{self, Window};
 use crate::read::{Integrity, Walk};
 
 /// Channels left out: the drawings `mm-export` leaves out too, and the log lines, whose
@@ -116,6 +116,20 @@ pub struct MetricPair {
     pub b: Option<f64>,
 }
 
+/// What to compare.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DiffOptions {
+    /// Only the steps in this window (times from each run's start), read through the chunk
+    /// index; the metrics are the window's too.
+    pub window: Window,
+    /// Only these channels (default: every one but the drawings and the log).
+    pub topics: Option<Vec<String>>,
+    /// Metric thresholds; with any, the exit code follows them instead of the bits.
+    pub fail_on: Vec<FailOn>,
+    /// Write the two runs side by side into this MCAP file for a viewer (`--view`).
+    pub view: Option<PathBuf>,
+}
+
 /// What `mm-diff` found.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct DiffReport {
@@ -123,6 +137,12 @@ pub struct DiffReport {
     pub a: PathBuf,
     /// Run B's file.
     pub b: PathBuf,
+    /// The window compared (absent: the whole runs).
+    #[serde(skip_serializing_if = "Window::is_whole")]
+    pub window: Window,
+    /// The channels chosen with `--topics` (absent: all but the drawings and the log).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub topics: Option<Vec<String>>,
     /// Every channel both runs have, in topic order.
     pub channels: Vec<ChannelDiff>,
     /// Channels only A has.
@@ -182,7 +202,8 @@ fn lookup(value: &serde_json::Value, key: &str) -> Option<f64> {
 }
 
 /// Compares two recordings; see the module's documentation.
-pub fn diff_files(a: &Path, b: &Path, fail_on: &[FailOn]) -> Result<DiffReport> {
+pub fn diff_files(a: &Path, b: &Path, options: &DiffOptions) -> Result<DiffReport> {
+    let fail_on = &options.fail_on[..];
     let loaded_a = crate::read::load_embedded(crate::read::open(a)?, a)?;
     let loaded_b = crate::read::load_embedded(crate::read::open(b)?, b)?;
     let (ta, tb) = (&loaded_a.scenario.timing, &loaded_b.scenario.timing);
@@ -198,10 +219,17 @@ pub fn diff_files(a: &Path, b: &Path, fail_on: &[FailOn]) -> Result<DiffReport> 
             ),
         ));
     }
-    let metrics_a =
-        serde_json::to_value(crate::analysis::stream::metrics_of_file(a)?).expect("metrics serialise");
-    let metrics_b =
-        serde_json::to_value(crate::analysis::stream::metrics_of_file(b)?).expect("metrics serialise");
+    // The metrics of the window, of every channel: a metric's inputs are not the diffed topics.
+    let selection = crate::analysis::stream::Selection {
+        window: options.window,
+        topics: None,
+    };
+    let metrics_of = |path: &Path| -> Result<serde_json::Value> {
+        let outputs = crate::analysis::stream::Outputs::default();
+        let (m, _) = crate::analysis::stream::analyze_selected(path, &outputs, &selection)?;
+        Ok(serde_json::to_value(m).expect("metrics serialise"))
+    };
+    let (metrics_a, metrics_b) = (metrics_of(a)?, metrics_of(b)?);
     for f in fail_on {
         if lookup(&metrics_a, &f.key).is_none() && lookup(&metrics_b, &f.key).is_none() {
             return Err(Error::invalid(
@@ -211,7 +239,8 @@ pub fn diff_files(a: &Path, b: &Path, fail_on: &[FailOn]) -> Result<DiffReport> 
             ));
         }
     }
-    let (sides, partial) = compare_rows([(a, ta.epoch_nanos), (b, tb.epoch_nanos)], ta.arm_period_nanos)?;
+    let sides = [Side::plan(a, &loaded_a, options)?, Side::plan(b, &loaded_b, options)?];
+    let (sides, partial) = compare_rows(&sides, ta.arm_period_nanos)?;
     let mut metrics: Vec<MetricPair> = METRICS
         .iter()
         .map(|(key, _, _)| MetricPair {
@@ -265,6 +294,8 @@ pub fn diff_files(a: &Path, b: &Path, fail_on: &[FailOn]) -> Result<DiffReport> 
     Ok(DiffReport {
         a: a.to_path_buf(),
         b: b.to_path_buf(),
+        window: options.window,
+        topics: options.topics.clone(),
         channels,
         channels_only_in_a,
         channels_only_in_b,
@@ -286,6 +317,8 @@ struct Rows {
     /// The message's log time from the run's start, which times rows without a step.
     t_log: u64,
     period_nanos: u64,
+    /// One past the last row compared (the rows after it lie past the window).
+    end: usize,
 }
 
 impl Rows {
@@ -300,7 +333,8 @@ impl Rows {
 }
 
 enum Event {
-    Rows(Rows),
+    /// A message's rows, from the first in the window.
+    Rows(Rows, usize),
     Channel(Arc<str>),
     End(Integrity),
 }
@@ -314,22 +348,60 @@ struct Sides {
 /// A channel being read: its topic, how its messages flatten, and its column names by shape.
 type Channel = (Arc<str>, Flattener, BTreeMap<Vec<u32>, Arc<Vec<Column>>>);
 
-/// Walks one file and sends its rows; stops early if the receiver has gone.
-fn produce(
-    path: &Path,
+/// One run as the comparison reads it: its file, its clock, the window resolved against it
+/// and the chunks that hold it.
+struct Side<'a> {
+    path: &'a Path,
     epoch: u64,
-    period: u64,
-    side: usize,
-    tx: mpsc::SyncSender<(usize, Event)>,
-) -> Result<()> {
-    let mut source = crate::read::open(path)?;
+    plan: window::Plan,
+    log_times: (u64, u64),
+    topics: Option<&'a [String]>,
+}
+
+impl<'a> Side<'a> {
+    /// Resolves `options`' window against the run at `path` and checks its topics there.
+    fn plan(path: &'a Path, loaded: &crate::scenario::LoadedScenario, options: &'a DiffOptions) -> Result<Side<'a>> {
+        let timing = &loaded.scenario.timing;
+        let mut source = crate::read::open_buffered(path, 1 << 16)?;
+        let plan = window::Plan::new(
+            &mut source,
+            path,
+            crate::read::ends_with_magic(path),
+            timing,
+            &options.window,
+            options.topics.as_deref(),
+        )?;
+        let block_nanos = u64::from(loaded.scenario.recording.arm_steps_per_message) * timing.arm_period_nanos;
+        Ok(Side {
+            path,
+            epoch: timing.epoch_nanos,
+            log_times: plan.log_times(timing.epoch_nanos, block_nanos),
+            plan,
+            topics: options.topics.as_deref(),
+        })
+    }
+
+    fn wants(&self, topic: &str) -> bool {
+        match self.topics {
+            Some(t) => t.iter().any(|x| x == topic),
+            None => !SKIPPED.contains(&topic),
+        }
+    }
+}
+
+/// Walks one file and sends its rows; stops early if the receiver has gone.
+fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, Event)>) -> Result<()> {
+    let (path, epoch, span) = (s.path, s.epoch, s.plan.span);
+    let capacity = if span.whole { 1 << 20 } else { 1 << 16 };
+    let mut source = crate::read::open_buffered(path, capacity)?;
     let mut schemas = crate::export::flatten::Schemas::default();
     let mut channels: BTreeMap<u16, Channel> = BTreeMap::new();
     let mut stopped: Option<String> = None;
-    let walk = window::records_in_span(&mut source, path, None, (0, u64::MAX), true, &mut |record| {
+    let summary = s.plan.summary.as_ref();
+    let walk = window::records_in_span(&mut source, path, summary, s.log_times, span.whole, &mut |record| {
         match record {
             mcap::records::Record::Schema { header, data } => schemas.declare(header, &data),
-            mcap::records::Record::Channel(c) if !SKIPPED.contains(&c.topic.as_str()) => {
+            mcap::records::Record::Channel(c) if s.wants(&c.topic) => {
                 let flattener = match schemas.flattener(&c) {
                     Ok((_, f)) => f,
                     Err(why) => {
@@ -356,9 +428,12 @@ fn produce(
                         return Ok(Walk::Break(()));
                     }
                 };
-                if flat.rows == 0 {
+                // The rows timed within the window (a message's rows are in time order).
+                let kept = |k: &usize| span.contains(flat.row_time(*k, t_log, period).1);
+                let Some(first) = (0..flat.rows).find(kept) else {
                     return Ok(Walk::Continue(()));
-                }
+                };
+                let end = (first..flat.rows).take_while(kept).last().map_or(first, |k| k + 1);
                 let names = shapes
                     .entry(flat.shape.clone())
                     .or_insert_with(|| Arc::new(flattener.names(&message)))
@@ -369,8 +444,9 @@ fn produce(
                     flat,
                     t_log,
                     period_nanos: period,
+                    end,
                 };
-                if tx.send((side, Event::Rows(rows))).is_err() {
+                if tx.send((side, Event::Rows(rows, first))).is_err() {
                     return Ok(Walk::Break(()));
                 }
             }
@@ -583,7 +659,7 @@ impl ChannelState {
 
     /// Puts a message's rows back at the front with the next row, unless it was its last.
     fn advance(&mut self, side: usize, (rows, k): (Rows, usize)) {
-        if k + 1 < rows.flat.rows {
+        if k + 1 < rows.end {
             self.pending[side].push_front((rows, k + 1));
         }
     }
@@ -622,13 +698,13 @@ impl ChannelState {
 
 /// Reads both files on their own threads and compares their rows as they arrive. Returns
 /// the channels' differences and, when a file stops early, why and the exit code.
-fn compare_rows(files: [(&Path, u64); 2], period: u64) -> Result<(Sides, Option<(String, u8)>)> {
+fn compare_rows(files: &[Side<'_>; 2], period: u64) -> Result<(Sides, Option<(String, u8)>)> {
     std::thread::scope(|scope| {
         let (tx, rx) = mpsc::sync_channel::<(usize, Event)>(256);
         let mut handles = Vec::new();
-        for (side, (path, epoch)) in files.into_iter().enumerate() {
+        for (side, s) in files.iter().enumerate() {
             let tx = tx.clone();
-            handles.push(scope.spawn(move || produce(path, epoch, period, side, tx)));
+            handles.push(scope.spawn(move || produce(s, period, side, tx)));
         }
         drop(tx);
         let mut states: BTreeMap<Arc<str>, ChannelState> = BTreeMap::new();
@@ -642,9 +718,9 @@ fn compare_rows(files: [(&Path, u64); 2], period: u64) -> Result<(Sides, Option<
                         .or_insert_with(|| ChannelState::new(&topic));
                     s.seen[side] = true;
                 }
-                Event::Rows(rows) => {
+                Event::Rows(rows, first) => {
                     let s = states.get_mut(&rows.topic).expect("declared before its messages");
-                    s.pending[side].push_back((rows, 0));
+                    s.pending[side].push_back((rows, first));
                     s.drain(done);
                 }
                 Event::End(i) => {
@@ -673,7 +749,7 @@ fn compare_rows(files: [(&Path, u64); 2], period: u64) -> Result<(Sides, Option<
         }
         let mut partial = None;
         for (side, i) in integrity.into_iter().enumerate() {
-            let path = files[side].0.display();
+            let path = files[side].path.display();
             match i {
                 Some(Integrity::Whole) | None => {}
                 Some(Integrity::CutShort(why)) => {
@@ -691,6 +767,12 @@ fn compare_rows(files: [(&Path, u64); 2], period: u64) -> Result<(Sides, Option<
 impl std::fmt::Display for DiffReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(f, "A: {}\nB: {}", self.a.display(), self.b.display())?;
+        if !self.window.is_whole() {
+            writeln!(f, "compared {} only (metrics too)", self.window)?;
+        }
+        if let Some(t) = &self.topics {
+            writeln!(f, "compared the topics {} only", t.join(","))?;
+        }
         let differing = self.channels.iter().filter(|c| !c.identical()).count();
         writeln!(
             f,
