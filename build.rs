@@ -1,6 +1,7 @@
 //! Compiles `schemas/` with prost-build fed by protox (pure Rust: no `protoc` on the machine),
 //! and writes a FileDescriptorSet (imports included) per kind of recording, for the MCAP
-//! schema records: simulation recordings and evolution recordings embed only their own file.
+//! schema records: simulation recordings, evolution recordings and comparison views each embed only their own
+//! file.
 
 use prost::Message;
 
@@ -10,11 +11,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for (file, set) in [
         ("mm/v1/recording.proto", "mm_v1_descriptor_set.bin"),
         ("mm/v1/evolution.proto", "mm_v1_evolution_descriptor_set.bin"),
+        ("mm/v1/comparison.proto", "mm_v1_comparison_descriptor_set.bin"),
     ] {
         let fds = protox::compile([file], ["schemas"])?;
         std::fs::write(out_dir.join(set), fds.encode_to_vec())?;
     }
-    let all = protox::compile(["mm/v1/recording.proto", "mm/v1/evolution.proto"], ["schemas"])?;
+    let all = protox::compile(
+        [
+            "mm/v1/recording.proto",
+            "mm/v1/evolution.proto",
+            "mm/v1/comparison.proto",
+        ],
+        ["schemas"],
+    )?;
     prost_build::Config::new().compile_fds(all)?;
     Ok(())
 }

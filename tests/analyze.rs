@@ -510,7 +510,10 @@ fn a_window_reads_through_the_index_and_covers_only_its_samples() {
             .map(|n| r.applied_torque_nm[n][j].powi(2) * period_s)
             .sum();
         let got = m.control_effort_nm2s.unwrap()[j];
-        assert!((got - effort).abs() <= 1e-9 * effort.abs().at_least(1e-12), "joint {j}: {got} against {effort}");
+        assert!(
+            (got - effort).abs() <= 1e-9 * effort.abs().at_least(1e-12),
+            "joint {j}: {got} against {effort}"
+        );
     }
     // Arm steps k timed k × dt in the window: 5001 to 6200, three joints each.
     let firing = m.precompensator_rule_firing.as_ref().unwrap();
@@ -538,9 +541,16 @@ fn a_window_reads_through_the_index_and_covers_only_its_samples() {
     assert_eq!(linear.platform_rule_firing, m.platform_rule_firing);
 
     // A window over the whole run is the whole run, but says it was asked for.
-    let (all, _) = analysis::stream::analyze_selected(&path, &outputs, &select(0.0, whole.duration_s)).unwrap();
+    let (all, _) =
+        analysis::stream::analyze_selected(&path, &outputs, &select(0.0, whole.duration_s)).unwrap();
     assert!(all.coverage.is_some());
-    assert_eq!(analysis::Metrics { coverage: None, ..all }, whole);
+    assert_eq!(
+        analysis::Metrics {
+            coverage: None,
+            ..all
+        },
+        whole
+    );
 }
 
 /// `--topics` reads only the topics named; the metrics that need another are missing and say
@@ -563,9 +573,18 @@ fn topics_leave_metrics_out_by_name_and_csv_follows_the_window() {
     let missing = json["missing"].as_array().unwrap();
     assert_eq!(missing.len(), 5, "{missing:?}");
     for m in missing {
-        assert!(m["reason"].as_str().unwrap().ends_with("which --topics leaves out"), "{m}");
+        assert!(
+            m["reason"]
+                .as_str()
+                .unwrap()
+                .ends_with("which --topics leaves out"),
+            "{m}"
+        );
     }
-    assert_eq!(json["coverage"]["topics"], serde_json::json!(["/plant/state", "/reference"]));
+    assert_eq!(
+        json["coverage"]["topics"],
+        serde_json::json!(["/plant/state", "/reference"])
+    );
 
     let csv_dir = dir.join("csv");
     let out = analyze(&[
@@ -587,9 +606,17 @@ fn topics_leave_metrics_out_by_name_and_csv_follows_the_window() {
         .map(|l| l.split(',').next().unwrap().parse().unwrap())
         .collect();
     assert_eq!(times.len(), 501);
-    assert!(close(times[0], 2.0) && close(times[500], 2.5), "{} … {}", times[0], times[500]);
+    assert!(
+        close(times[0], 2.0) && close(times[500], 2.5),
+        "{} … {}",
+        times[0],
+        times[500]
+    );
     // Every row has its desired position (the window starts after sample 0).
-    assert!(text.lines().skip(1).all(|l| !l.split(',').nth(1).unwrap().is_empty()));
+    assert!(text
+        .lines()
+        .skip(1)
+        .all(|l| !l.split(',').nth(1).unwrap().is_empty()));
     assert!(dir.join("plots").read_dir().unwrap().count() >= 10);
 }
 

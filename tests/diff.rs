@@ -267,7 +267,15 @@ fn a_window_compares_only_its_steps_and_its_metrics() {
     let o = diff(
         a,
         b,
-        &["--start", "5", "--end", "6", "--topics", "/arm/pid/output", "--json"],
+        &[
+            "--start",
+            "5",
+            "--end",
+            "6",
+            "--topics",
+            "/arm/pid/output",
+            "--json",
+        ],
     );
     assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
     let r = json(&o);
@@ -301,7 +309,9 @@ fn a_window_compares_only_its_steps_and_its_metrics() {
         let differing: Vec<u64> = wa
             .iter()
             .zip(&wb)
-            .filter(|(x, y)| x[col].parse::<f64>().unwrap().to_bits() != y[col].parse::<f64>().unwrap().to_bits())
+            .filter(|(x, y)| {
+                x[col].parse::<f64>().unwrap().to_bits() != y[col].parse::<f64>().unwrap().to_bits()
+            })
             .map(|(x, _)| x[1].parse().unwrap())
             .collect();
         assert_eq!(field["steps_differing"], differing.len() as u64, "{name}");
@@ -329,4 +339,100 @@ fn a_window_compares_only_its_steps_and_its_metrics() {
     assert!(err.contains("no topic `/nope`"), "{err}");
     let err = common::refused(&diff(a, b, &["--start", "50"]));
     assert!(err.contains("past the run's end"), "{err}");
+}
+
+/// `--view` writes both runs into one file, A under /a and B under /b with their frames
+/// renamed below the shared world, and /diff channels whose values are derived here again
+/// from the two recordings read in memory. The messages are in log-time order (a viewer's
+/// streamed read then equals its indexed one) and an existing file is not replaced.
+#[test]
+fn the_view_holds_both_runs_and_their_differences() {
+    use prost::Message;
+    let (a, b) = runs();
+    let dir = common::fresh_scratch("diff", "view");
+    let view = dir.join("view.mcap");
+    let o = diff(a, b, &["--view", view.to_str().unwrap(), "--json"]);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = json(&o);
+    assert_eq!(report["view"]["samples_compared"], 20_001);
+    let bytes = std::fs::read(&view).unwrap();
+    let (ra, rb) = (
+        mm::analysis::Recording::read(a).unwrap(),
+        mm::analysis::Recording::read(b).unwrap(),
+    );
+    let source_a = std::fs::read(a).unwrap();
+    let plant_a: Vec<Vec<u8>> = mcap::MessageStream::new(&source_a)
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|m| m.channel.topic == "/plant/state")
+        .map(|m| m.data.into_owned())
+        .collect();
+    let mut copied_plant = Vec::new();
+    let (mut last_time, mut tool_diffs, mut error_rows) = (0u64, 0u64, 0u64);
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        assert!(m.log_time >= last_time, "{} before {last_time}", m.log_time);
+        last_time = m.log_time;
+        match m.channel.topic.as_str() {
+            "/a/plant/state" => copied_plant.push(m.data.into_owned()),
+            "/b/tf" => {
+                let tf = foxglove::messages::FrameTransforms::decode(&m.data[..]).unwrap();
+                for t in &tf.transforms {
+                    assert!(t.child_frame_id.starts_with("b/"), "{}", t.child_frame_id);
+                    assert!(t.parent_frame_id == "world" || t.parent_frame_id.starts_with("b/"));
+                }
+            }
+            "/diff/tool" => {
+                let d = mm::wire::ToolDifference::decode(&m.data[..]).unwrap();
+                let n = d.step as usize;
+                let expected: Vec<f64> = (0..3).map(|i| rb.tool_m[n][i] - ra.tool_m[n][i]).collect();
+                assert_eq!(
+                    [d.dx_m.to_bits(), d.dy_m.to_bits(), d.dz_m.to_bits()],
+                    [
+                        expected[0].to_bits(),
+                        expected[1].to_bits(),
+                        expected[2].to_bits()
+                    ],
+                    "step {n}"
+                );
+                let distance = expected.iter().map(|v| v * v).sum::<f64>().sqrt();
+                assert!((d.distance_m - distance).abs() <= 1e-15 * distance.max(1e-300));
+                // Timed at its sample, on A's clock.
+                assert_eq!(m.log_time, 1_704_067_200_000_000_000 + d.step * 1_000_000);
+                tool_diffs += 1;
+            }
+            "/diff/torque" => {
+                let d = mm::wire::TorqueDifference::decode(&m.data[..]).unwrap();
+                let n = d.step as usize;
+                let expected = rb.applied_torque_nm[n][1] - ra.applied_torque_nm[n][1];
+                assert_eq!(d.joint2_nm.to_bits(), expected.to_bits(), "step {n}");
+            }
+            "/diff/error" => {
+                let d = mm::wire::TrackingErrors::decode(&m.data[..]).unwrap();
+                let n = d.step as usize;
+                let error = |r: &mm::analysis::Recording| {
+                    (0..3)
+                        .map(|i| (r.tool_m[n][i] - r.desired_tool_m[n - 1][i]).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                };
+                assert!(
+                    (d.a_m - error(&ra)).abs() <= 1e-15 * error(&ra).max(1e-300),
+                    "step {n}"
+                );
+                assert!(
+                    (d.b_m - error(&rb)).abs() <= 1e-15 * error(&rb).max(1e-300),
+                    "step {n}"
+                );
+                error_rows += 1;
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(copied_plant, plant_a, "A's plant blocks are copied byte for byte");
+    assert_eq!(tool_diffs, 20_001);
+    // Every sample but the initial state has a desired position.
+    assert_eq!(error_rows, 20_000);
+    let err = common::refused(&diff(a, b, &["--view", view.to_str().unwrap()]));
+    assert!(err.contains("exists; pass --force"), "{err}");
 }

@@ -67,6 +67,31 @@ fn the_time_range_a_viewer_computes_is_the_runs_on_every_file_mm_writes() {
     // The run starts at the epoch (2024-01-01) and lasts 20 s.
     let (viewer, _, _) = ranges(&std::fs::read(&run).unwrap());
     assert_eq!(viewer, (1_704_067_200_000_000_000, 1_704_067_220_000_000_000));
+    // mm-diff's comparison view of this run and one with the evolved precompensator.
+    let evolved = dir.join("evolved.mcap");
+    let rules = common::fixtures().join("rulebases/precompensator-evolved.fcl");
+    let o = Command::new(env!("CARGO_BIN_EXE_mm-record"))
+        .arg("--out")
+        .arg(&evolved)
+        .arg("--force")
+        .arg("--rules-arm")
+        .arg(&rules)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let view = dir.join("view.mcap");
+    let o = Command::new(env!("CARGO_BIN_EXE_mm-diff"))
+        .arg(&run)
+        .arg(&evolved)
+        .arg("--view")
+        .arg(&view)
+        .arg("--force")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_viewer_range_is_the_messages(&view);
+    assert_eq!(ranges(&std::fs::read(&view).unwrap()).0, viewer);
+
     let evolution = common::record_small_ga(env!("CARGO_BIN_EXE_mm-evolve"), &dir.join("ga"));
     assert_viewer_range_is_the_messages(&evolution);
     // A sweep's run file, written with the MCAP writer on the worker's thread.
@@ -161,6 +186,36 @@ fn foxglove_s_readers_see_the_run_and_every_layout_path_plots() {
     assert!(field(&summary, "paths_checked") >= 20, "{summary}");
     // The 1 kHz plots (five panels, three joints each) resolve on each of the 20 000 steps.
     assert!(field(&summary, "values_checked") >= 15 * 20_000, "{summary}");
+
+    // mm-diff's comparison view of this run and one with the evolved precompensator, with
+    // the layout that overlays them: both runs' plots (A and B) and the /diff plots.
+    let evolved = dir.join("evolved.mcap");
+    let rules = common::fixtures().join("rulebases/precompensator-evolved.fcl");
+    let o = Command::new(env!("CARGO_BIN_EXE_mm-record"))
+        .arg("--out")
+        .arg(&evolved)
+        .arg("--force")
+        .arg("--rules-arm")
+        .arg(&rules)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let view = dir.join("view.mcap");
+    let o = Command::new(env!("CARGO_BIN_EXE_mm-diff"))
+        .arg(&run)
+        .arg(&evolved)
+        .arg("--view")
+        .arg(&view)
+        .arg("--force")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary = run_viewer_check(&tsx, &view, "foxglove-diff-layout.json");
+    assert_eq!(field(&summary, "range_start_ns"), 1_704_067_200_000_000_000);
+    assert_eq!(field(&summary, "range_end_ns"), 1_704_067_220_000_000_000);
+    assert!(field(&summary, "paths_checked") >= 60, "{summary}");
+    // Both runs' 1 kHz plots and the /diff plots, on every step.
+    assert!(field(&summary, "values_checked") >= 40 * 20_000, "{summary}");
 
     let evolution = common::record_small_ga(env!("CARGO_BIN_EXE_mm-evolve"), &dir.join("ga"));
     let summary = run_viewer_check(&tsx, &evolution, "foxglove-evolution-layout.json");

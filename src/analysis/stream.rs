@@ -93,12 +93,20 @@ pub fn analyze_file(path: &Path, outputs: &Outputs) -> Result<(Metrics, Vec<Path
 /// [`analyze_file`] of the part of the file `selection` picks: a window is read through the
 /// chunk index when the file has one, and the metrics say what they cover
 /// ([`Metrics::coverage`]).
-pub fn analyze_selected(path: &Path, outputs: &Outputs, selection: &Selection) -> Result<(Metrics, Vec<PathBuf>)> {
+pub fn analyze_selected(
+    path: &Path,
+    outputs: &Outputs,
+    selection: &Selection,
+) -> Result<(Metrics, Vec<PathBuf>)> {
     // Refused by name before anything opens it (opening a FIFO would block).
     drop(crate::read::open(path)?);
     let ends_with_magic = crate::read::ends_with_magic(path);
     // A window seeks from chunk to chunk: a small buffer, refilled at each seek.
-    let capacity = if selection.window.is_whole() { 1 << 20 } else { 1 << 16 };
+    let capacity = if selection.window.is_whole() {
+        1 << 20
+    } else {
+        1 << 16
+    };
     analyze(
         &mut || crate::read::open_buffered(path, capacity),
         path,
@@ -166,12 +174,20 @@ fn analyze<R: Read + Seek>(
         }
         csv.as_mut().map_or(Ok(()), |c| c.row(sample))
     };
-    pass(open, path, ends_with_magic, &loaded, selection, &mut keep, &mut |keep, topic, _t, data| {
-        if keep.topic(topic) {
-            joiner.message(path, topic, data, &mut each)?;
-        }
-        Ok(())
-    })?;
+    pass(
+        open,
+        path,
+        ends_with_magic,
+        &loaded,
+        selection,
+        &mut keep,
+        &mut |keep, topic, _t, data| {
+            if keep.topic(topic) {
+                joiner.message(path, topic, data, &mut each)?;
+            }
+            Ok(())
+        },
+    )?;
     joiner.finish(&mut each)?;
     let mut written = Vec::new();
     if let (Some(f), Some(dir)) = (&figures, outputs.plots) {
@@ -687,10 +703,11 @@ fn pass<R: Read + Seek>(
     let mut source = open()?;
     if selection.is_all() {
         *keep = Keep::ALL;
-        let integrity = crate::read::scan_assessed(&mut source, path, ends_with_magic, &mut |topic, t, data| {
-            each(keep, topic, t, data)?;
-            Ok(Walk::Continue(()))
-        })?;
+        let integrity =
+            crate::read::scan_assessed(&mut source, path, ends_with_magic, &mut |topic, t, data| {
+                each(keep, topic, t, data)?;
+                Ok(Walk::Continue(()))
+            })?;
         return Ok(Walked {
             integrity,
             coverage: None,
@@ -749,9 +766,15 @@ fn stream<R: Read + Seek>(
         tracking: Pairs::default(),
     };
     let mut keep = Keep::ALL;
-    let walked = pass(open, path, ends_with_magic, loaded, selection, &mut keep, &mut |keep, topic, t, data| {
-        p.message(keep, path, topic, t, data)
-    })?;
+    let walked = pass(
+        open,
+        path,
+        ends_with_magic,
+        loaded,
+        selection,
+        &mut keep,
+        &mut |keep, topic, t, data| p.message(keep, path, topic, t, data),
+    )?;
     let extent = Extent {
         first_sample: keep.steps.0,
         samples: p.sums.t.tool_samples,

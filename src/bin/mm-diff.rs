@@ -33,6 +33,13 @@ struct Args {
     /// Only these topics, comma-separated (default: every channel but the drawings and /log).
     #[arg(long, value_delimiter = ',')]
     topics: Option<Vec<String>>,
+    /// Also write both runs into this MCAP file for Foxglove: A under /a/…, B under /b/…,
+    /// their differences under /diff/… (open it with tools/foxglove-diff-layout.json).
+    #[arg(long)]
+    view: Option<PathBuf>,
+    /// Replace an existing --view file.
+    #[arg(long)]
+    force: bool,
 }
 
 /// Compares; the exit code is 0 identical (or within every --fail-on), 1 different, 3 cut short.
@@ -44,7 +51,8 @@ fn run(args: Args) -> anyhow::Result<u8> {
         },
         topics: args.topics,
         fail_on: args.fail_on,
-        view: None,
+        view: args.view,
+        force: args.force,
     };
     let report = mm::diff::diff_files(&args.a, &args.b, &options)?;
     mm::cli::print_report(&report, args.json)?;

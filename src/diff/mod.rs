@@ -10,7 +10,10 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::sync::Arc;
 
+mod view;
+
 pub use crate::math::ulps;
+pub use view::ViewReport;
 
 use crate::error::{Error, Result};
 use crate::export::flatten::{Cell, Column, Flat, Flattener};
@@ -128,6 +131,8 @@ pub struct DiffOptions {
     pub fail_on: Vec<FailOn>,
     /// Write the two runs side by side into this MCAP file for a viewer (`--view`).
     pub view: Option<PathBuf>,
+    /// Replace an existing `view` file.
+    pub force: bool,
 }
 
 /// What `mm-diff` found.
@@ -143,6 +148,9 @@ pub struct DiffReport {
     /// The channels chosen with `--topics` (absent: all but the drawings and the log).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub topics: Option<Vec<String>>,
+    /// The comparison view written (`--view`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub view: Option<ViewReport>,
     /// Every channel both runs have, in topic order.
     pub channels: Vec<ChannelDiff>,
     /// Channels only A has.
@@ -239,7 +247,14 @@ pub fn diff_files(a: &Path, b: &Path, options: &DiffOptions) -> Result<DiffRepor
             ));
         }
     }
-    let sides = [Side::plan(a, &loaded_a, options)?, Side::plan(b, &loaded_b, options)?];
+    let sides = [
+        Side::plan(a, &loaded_a, options)?,
+        Side::plan(b, &loaded_b, options)?,
+    ];
+    let view = match &options.view {
+        Some(out) => Some(view::write(&sides, [&loaded_a, &loaded_b], out, options.force)?),
+        None => None,
+    };
     let (sides, partial) = compare_rows(&sides, ta.arm_period_nanos)?;
     let mut metrics: Vec<MetricPair> = METRICS
         .iter()
@@ -296,6 +311,7 @@ pub fn diff_files(a: &Path, b: &Path, options: &DiffOptions) -> Result<DiffRepor
         b: b.to_path_buf(),
         window: options.window,
         topics: options.topics.clone(),
+        view,
         channels,
         channels_only_in_a,
         channels_only_in_b,
@@ -360,7 +376,11 @@ struct Side<'a> {
 
 impl<'a> Side<'a> {
     /// Resolves `options`' window against the run at `path` and checks its topics there.
-    fn plan(path: &'a Path, loaded: &crate::scenario::LoadedScenario, options: &'a DiffOptions) -> Result<Side<'a>> {
+    fn plan(
+        path: &'a Path,
+        loaded: &crate::scenario::LoadedScenario,
+        options: &'a DiffOptions,
+    ) -> Result<Side<'a>> {
         let timing = &loaded.scenario.timing;
         let mut source = crate::read::open_buffered(path, 1 << 16)?;
         let plan = window::Plan::new(
@@ -371,7 +391,8 @@ impl<'a> Side<'a> {
             &options.window,
             options.topics.as_deref(),
         )?;
-        let block_nanos = u64::from(loaded.scenario.recording.arm_steps_per_message) * timing.arm_period_nanos;
+        let block_nanos =
+            u64::from(loaded.scenario.recording.arm_steps_per_message) * timing.arm_period_nanos;
         Ok(Side {
             path,
             epoch: timing.epoch_nanos,
@@ -398,62 +419,72 @@ fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, 
     let mut channels: BTreeMap<u16, Channel> = BTreeMap::new();
     let mut stopped: Option<String> = None;
     let summary = s.plan.summary.as_ref();
-    let walk = window::records_in_span(&mut source, path, summary, s.log_times, span.whole, &mut |record| {
-        match record {
-            mcap::records::Record::Schema { header, data } => schemas.declare(header, &data),
-            mcap::records::Record::Channel(c) if s.wants(&c.topic) => {
-                let flattener = match schemas.flattener(&c) {
-                    Ok((_, f)) => f,
-                    Err(why) => {
-                        stopped = Some(why);
+    let walk = window::records_in_span(
+        &mut source,
+        path,
+        summary,
+        s.log_times,
+        span.whole,
+        &mut |record| {
+            match record {
+                mcap::records::Record::Schema { header, data } => schemas.declare(header, &data),
+                mcap::records::Record::Channel(c) if s.wants(&c.topic) => {
+                    let flattener = match schemas.flattener(&c) {
+                        Ok((_, f)) => f,
+                        Err(why) => {
+                            stopped = Some(why);
+                            return Ok(Walk::Break(()));
+                        }
+                    };
+                    let topic: Arc<str> = c.topic.as_str().into();
+                    if tx.send((side, Event::Channel(topic.clone()))).is_err() {
                         return Ok(Walk::Break(()));
                     }
-                };
-                let topic: Arc<str> = c.topic.as_str().into();
-                if tx.send((side, Event::Channel(topic.clone()))).is_err() {
-                    return Ok(Walk::Break(()));
+                    channels.insert(c.id, (topic, flattener, BTreeMap::new()));
                 }
-                channels.insert(c.id, (topic, flattener, BTreeMap::new()));
-            }
-            mcap::records::Record::Message { header, data } => {
-                let Some((topic, flattener, shapes)) = channels.get_mut(&header.channel_id) else {
-                    return Ok(Walk::Continue(()));
-                };
-                let t_log = header.log_time.saturating_sub(epoch);
-                let mut flat = Flat::default();
-                let message = match flattener.decode(&data, t_log, &mut flat) {
-                    Ok(m) => m,
-                    Err(why) => {
-                        stopped = Some(format!("{topic}: {why}"));
+                mcap::records::Record::Message { header, data } => {
+                    let Some((topic, flattener, shapes)) = channels.get_mut(&header.channel_id) else {
+                        return Ok(Walk::Continue(()));
+                    };
+                    let t_log = header.log_time.saturating_sub(epoch);
+                    let mut flat = Flat::default();
+                    let message = match flattener.decode(&data, t_log, &mut flat) {
+                        Ok(m) => m,
+                        Err(why) => {
+                            stopped = Some(format!("{topic}: {why}"));
+                            return Ok(Walk::Break(()));
+                        }
+                    };
+                    // The rows timed within the window (a message's rows are in time order).
+                    let kept = |k: &usize| span.contains(flat.row_time(*k, t_log, period).1);
+                    let Some(first) = (0..flat.rows).find(kept) else {
+                        return Ok(Walk::Continue(()));
+                    };
+                    let end = (first..flat.rows)
+                        .take_while(kept)
+                        .last()
+                        .map_or(first, |k| k + 1);
+                    let names = shapes
+                        .entry(flat.shape.clone())
+                        .or_insert_with(|| Arc::new(flattener.names(&message)))
+                        .clone();
+                    let rows = Rows {
+                        topic: topic.clone(),
+                        names,
+                        flat,
+                        t_log,
+                        period_nanos: period,
+                        end,
+                    };
+                    if tx.send((side, Event::Rows(rows, first))).is_err() {
                         return Ok(Walk::Break(()));
                     }
-                };
-                // The rows timed within the window (a message's rows are in time order).
-                let kept = |k: &usize| span.contains(flat.row_time(*k, t_log, period).1);
-                let Some(first) = (0..flat.rows).find(kept) else {
-                    return Ok(Walk::Continue(()));
-                };
-                let end = (first..flat.rows).take_while(kept).last().map_or(first, |k| k + 1);
-                let names = shapes
-                    .entry(flat.shape.clone())
-                    .or_insert_with(|| Arc::new(flattener.names(&message)))
-                    .clone();
-                let rows = Rows {
-                    topic: topic.clone(),
-                    names,
-                    flat,
-                    t_log,
-                    period_nanos: period,
-                    end,
-                };
-                if tx.send((side, Event::Rows(rows, first))).is_err() {
-                    return Ok(Walk::Break(()));
                 }
+                _ => {}
             }
-            _ => {}
-        }
-        Ok(Walk::Continue(()))
-    })?;
+            Ok(Walk::Continue(()))
+        },
+    )?;
     let integrity = match stopped {
         Some(why) => Integrity::Damaged(vec![why]),
         None => walk.integrity,
@@ -772,6 +803,15 @@ impl std::fmt::Display for DiffReport {
         }
         if let Some(t) = &self.topics {
             writeln!(f, "compared the topics {} only", t.join(","))?;
+        }
+        if let Some(v) = &self.view {
+            writeln!(
+                f,
+                "wrote the comparison view {}: {} messages of the two runs (A under /a, B under /b), {} plant samples compared under /diff",
+                v.path.display(),
+                v.messages_copied,
+                v.samples_compared
+            )?;
         }
         let differing = self.channels.iter().filter(|c| !c.identical()).count();
         writeln!(

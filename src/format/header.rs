@@ -34,6 +34,10 @@ pub mod keys {
     pub(crate) const PROGRAM: &str = "program";
     /// `mm.build` of a run: [`super::FORMAT_VERSION`] when it was written.
     pub const FORMAT_VERSION: &str = "format_version";
+    /// `mm.comparison`: run A's file.
+    pub(crate) const RUN_A: &str = "a";
+    /// `mm.comparison`: run B's file.
+    pub(crate) const RUN_B: &str = "b";
     /// `mm.evolution`: `ga` or `ep`.
     pub(crate) const ALGORITHM: &str = "algorithm";
     /// `mm.evolution`: the seed.
@@ -163,6 +167,22 @@ impl Header {
                 media_type: "application/toml",
                 text: e.config_toml.to_string(),
             }],
+        }
+    }
+
+    /// A comparison view's (`mm-diff --view`): the two runs' files and the program, as the
+    /// metadata record `mm.comparison`.
+    pub(crate) fn of_comparison(a: &std::path::Path, b: &std::path::Path) -> Header {
+        Header {
+            metadata: vec![(
+                names::META_COMPARISON,
+                record(vec![
+                    (keys::RUN_A, a.display().to_string()),
+                    (keys::RUN_B, b.display().to_string()),
+                    (keys::PROGRAM, program_version()),
+                ]),
+            )],
+            attachments: Vec::new(),
         }
     }
 

@@ -34,6 +34,11 @@ pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/mm_v
 pub(crate) const EVOLUTION_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_evolution_descriptor_set.bin"));
 
+/// The FileDescriptorSet of `schemas/mm/v1/comparison.proto`, for the `/diff/…` channels of
+/// `mm-diff --view`.
+pub(crate) const COMPARISON_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/mm_v1_comparison_descriptor_set.bin"));
+
 /// The program identity stored in every file.
 pub fn program_version() -> String {
     format!("mm {}", env!("CARGO_PKG_VERSION"))
@@ -96,6 +101,14 @@ pub mod names {
     pub(crate) const ATTACH_SAMPLES: &str = "samples.csv";
     /// Evolution recordings: one `mm.v1.EvolutionGeneration` per generation.
     pub const GENERATION: &str = "/evolution/generation";
+    /// Comparison views: metadata record of the two runs' files and the program.
+    pub const META_COMPARISON: &str = "mm.comparison";
+    /// Comparison views: run B's tool less run A's.
+    pub const DIFF_TOOL: &str = "/diff/tool";
+    /// Comparison views: run B's joint torques less run A's.
+    pub const DIFF_TORQUE: &str = "/diff/torque";
+    /// Comparison views: each run's tool error against the task.
+    pub const DIFF_ERROR: &str = "/diff/error";
     /// Evolution recordings: metadata record of algorithm, seed, config, scenario, base rules.
     pub const META_EVOLUTION: &str = "mm.evolution";
     /// Evolution recordings: attachment of the config's TOML.

@@ -8,7 +8,7 @@
 mod foxglove;
 pub mod live;
 mod recorder;
-mod writer;
+pub(crate) mod writer;
 
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
