@@ -20,6 +20,9 @@ use crate::export::flatten::{Cell, Column, Flat, Flattener};
 use crate::read::window::{self, Window};
 use crate::read::{Integrity, Walk};
 
+/// Events per hand-over from a reader thread.
+const BATCH: usize = 128;
+
 /// Channels left out: the drawings `mm-export` leaves out too, and the log lines, whose
 /// text carries the metrics (compared below, as numbers).
 const SKIPPED: [&str; 4] = {
@@ -411,7 +414,14 @@ impl<'a> Side<'a> {
 }
 
 /// Walks one file and sends its rows; stops early if the receiver has gone.
-fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, Event)>) -> Result<()> {
+fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, Vec<Event>)>) -> Result<()> {
+    // Events go over in batches: one message at a time, the hand-over costs more than the
+    // comparison (a wake-up per message).
+    let mut batch = Vec::with_capacity(BATCH);
+    let send = |event: Event, batch: &mut Vec<Event>| -> bool {
+        batch.push(event);
+        batch.len() < BATCH || tx.send((side, std::mem::replace(batch, Vec::with_capacity(BATCH)))).is_ok()
+    };
     let (path, epoch, span) = (s.path, s.epoch, s.plan.span);
     let capacity = if span.whole { 1 << 20 } else { 1 << 16 };
     let mut source = crate::read::open_buffered(path, capacity)?;
@@ -437,7 +447,7 @@ fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, 
                         }
                     };
                     let topic: Arc<str> = c.topic.as_str().into();
-                    if tx.send((side, Event::Channel(topic.clone()))).is_err() {
+                    if !send(Event::Channel(topic.clone()), &mut batch) {
                         return Ok(Walk::Break(()));
                     }
                     channels.insert(c.id, (topic, flattener, BTreeMap::new()));
@@ -476,7 +486,7 @@ fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, 
                         period_nanos: period,
                         end,
                     };
-                    if tx.send((side, Event::Rows(rows, first))).is_err() {
+                    if !send(Event::Rows(rows, first), &mut batch) {
                         return Ok(Walk::Break(()));
                     }
                 }
@@ -489,7 +499,8 @@ fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, 
         Some(why) => Integrity::Damaged(vec![why]),
         None => walk.integrity,
     };
-    let _ = tx.send((side, Event::End(integrity)));
+    batch.push(Event::End(integrity));
+    let _ = tx.send((side, batch));
     Ok(())
 }
 
@@ -731,7 +742,7 @@ impl ChannelState {
 /// the channels' differences and, when a file stops early, why and the exit code.
 fn compare_rows(files: &[Side<'_>; 2], period: u64) -> Result<(Sides, Option<(String, u8)>)> {
     std::thread::scope(|scope| {
-        let (tx, rx) = mpsc::sync_channel::<(usize, Event)>(256);
+        let (tx, rx) = mpsc::sync_channel::<(usize, Vec<Event>)>(8);
         let mut handles = Vec::new();
         for (side, s) in files.iter().enumerate() {
             let tx = tx.clone();
@@ -741,7 +752,7 @@ fn compare_rows(files: &[Side<'_>; 2], period: u64) -> Result<(Sides, Option<(St
         let mut states: BTreeMap<Arc<str>, ChannelState> = BTreeMap::new();
         let mut done = [false, false];
         let mut integrity: [Option<Integrity>; 2] = [None, None];
-        for (side, event) in rx {
+        for (side, event) in rx.into_iter().flat_map(|(side, batch)| batch.into_iter().map(move |e| (side, e))) {
             match event {
                 Event::Channel(topic) => {
                     let s = states
