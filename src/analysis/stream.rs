@@ -666,6 +666,9 @@ pub fn metrics_of_run(
     (observer.metrics(path), summary)
 }
 
+/// A pass's consumer: what the selection keeps, and one message (topic, log time, bytes).
+type OnKept<'a> = dyn FnMut(&Keep, &str, u64, &[u8]) -> Result<()> + 'a;
+
 /// How a pass read the file: what it could trust, and what part of it a selection covered.
 struct Walked {
     integrity: Integrity,
@@ -698,7 +701,7 @@ fn pass<R: Read + Seek>(
     loaded: &LoadedScenario,
     selection: &Selection,
     keep: &mut Keep,
-    each: &mut dyn FnMut(&Keep, &str, u64, &[u8]) -> Result<()>,
+    each: &mut OnKept<'_>,
 ) -> Result<Walked> {
     let mut source = open()?;
     if selection.is_all() {

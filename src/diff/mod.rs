@@ -420,7 +420,10 @@ fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, 
     let mut batch = Vec::with_capacity(BATCH);
     let send = |event: Event, batch: &mut Vec<Event>| -> bool {
         batch.push(event);
-        batch.len() < BATCH || tx.send((side, std::mem::replace(batch, Vec::with_capacity(BATCH)))).is_ok()
+        batch.len() < BATCH
+            || tx
+                .send((side, std::mem::replace(batch, Vec::with_capacity(BATCH))))
+                .is_ok()
     };
     let (path, epoch, span) = (s.path, s.epoch, s.plan.span);
     let capacity = if span.whole { 1 << 20 } else { 1 << 16 };
@@ -752,7 +755,10 @@ fn compare_rows(files: &[Side<'_>; 2], period: u64) -> Result<(Sides, Option<(St
         let mut states: BTreeMap<Arc<str>, ChannelState> = BTreeMap::new();
         let mut done = [false, false];
         let mut integrity: [Option<Integrity>; 2] = [None, None];
-        for (side, event) in rx.into_iter().flat_map(|(side, batch)| batch.into_iter().map(move |e| (side, e))) {
+        for (side, event) in rx
+            .into_iter()
+            .flat_map(|(side, batch)| batch.into_iter().map(move |e| (side, e)))
+        {
             match event {
                 Event::Channel(topic) => {
                     let s = states
