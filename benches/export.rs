@@ -1,6 +1,8 @@
 //! `mm-export` of the default recording against a bare read of it (`mcap::MessageStream`
 //! plus a protobuf decode of every mm.v1 message): issue 23 asks for Parquet in at most
 //! twice the bare read's time. Also a one-second window, read through the chunk index.
+//! And `mm-diff` of the default recording against the same run with the evolved
+//! precompensator, against verifying one of them (issue 23 asks for at most twice that).
 
 use std::hint::black_box;
 use std::io::Cursor;
@@ -50,6 +52,44 @@ fn export(c: &mut Criterion) {
             b.iter(|| black_box(mm::export::export_file(&file, &o).unwrap()))
         });
     }
+    group.finish();
+
+    let rules = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/rulebases/precompensator-evolved.fcl");
+    let evolved = LoadedScenario::from_scenario(
+        loaded.scenario.clone(),
+        "<default>".into(),
+        None,
+        &mm::scenario::RuleOverrides {
+            precompensator: Some(rules),
+            platform: None,
+        },
+    )
+    .unwrap();
+    let mut out = Cursor::new(Vec::new());
+    mm::record::record_to(&evolved, &mut out, None).ok().unwrap();
+    let b = dir.join("evolved.mcap");
+    std::fs::write(&b, out.into_inner()).unwrap();
+    let mut group = c.benchmark_group("diff_default_recordings");
+    group.sample_size(20);
+    for threads in [1, 0] {
+        let options = mm::replay::ReplayOptions {
+            threads,
+            ..Default::default()
+        };
+        let name = if threads == 1 {
+            "verify_one_1_thread"
+        } else {
+            "verify_one_all_threads"
+        };
+        group.bench_function(name, |bench| {
+            bench.iter(|| black_box(mm::replay::verify_file(&file, &options).unwrap()))
+        });
+    }
+    let options = mm::diff::DiffOptions::default();
+    group.bench_function("diff_two", |bench| {
+        bench.iter(|| black_box(mm::diff::diff_files(&file, &b, &options).unwrap()))
+    });
     group.finish();
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -59,15 +59,8 @@ fn assert_viewer_range_is_the_messages(path: &Path) {
     assert_eq!(viewer, messages, "{}", path.display());
 }
 
-#[test]
-fn the_time_range_a_viewer_computes_is_the_runs_on_every_file_mm_writes() {
-    let dir = scratch("range");
-    let run = record(&dir, &[]);
-    assert_viewer_range_is_the_messages(&run);
-    // The run starts at the epoch (2024-01-01) and lasts 20 s.
-    let (viewer, _, _) = ranges(&std::fs::read(&run).unwrap());
-    assert_eq!(viewer, (1_704_067_200_000_000_000, 1_704_067_220_000_000_000));
-    // mm-diff's comparison view of this run and one with the evolved precompensator.
+/// `mm-diff --view` of `run` and the same run with the evolved precompensator, in `dir`.
+fn comparison_view(dir: &Path, run: &Path) -> PathBuf {
     let evolved = dir.join("evolved.mcap");
     let rules = common::fixtures().join("rulebases/precompensator-evolved.fcl");
     let o = Command::new(env!("CARGO_BIN_EXE_mm-record"))
@@ -81,7 +74,7 @@ fn the_time_range_a_viewer_computes_is_the_runs_on_every_file_mm_writes() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let view = dir.join("view.mcap");
     let o = Command::new(env!("CARGO_BIN_EXE_mm-diff"))
-        .arg(&run)
+        .arg(run)
         .arg(&evolved)
         .arg("--view")
         .arg(&view)
@@ -89,6 +82,19 @@ fn the_time_range_a_viewer_computes_is_the_runs_on_every_file_mm_writes() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    view
+}
+
+#[test]
+fn the_time_range_a_viewer_computes_is_the_runs_on_every_file_mm_writes() {
+    let dir = scratch("range");
+    let run = record(&dir, &[]);
+    assert_viewer_range_is_the_messages(&run);
+    // The run starts at the epoch (2024-01-01) and lasts 20 s.
+    let (viewer, _, _) = ranges(&std::fs::read(&run).unwrap());
+    assert_eq!(viewer, (1_704_067_200_000_000_000, 1_704_067_220_000_000_000));
+    // mm-diff's comparison view of this run and one with the evolved precompensator.
+    let view = comparison_view(&dir, &run);
     assert_viewer_range_is_the_messages(&view);
     assert_eq!(ranges(&std::fs::read(&view).unwrap()).0, viewer);
 
@@ -189,27 +195,7 @@ fn foxglove_s_readers_see_the_run_and_every_layout_path_plots() {
 
     // mm-diff's comparison view of this run and one with the evolved precompensator, with
     // the layout that overlays them: both runs' plots (A and B) and the /diff plots.
-    let evolved = dir.join("evolved.mcap");
-    let rules = common::fixtures().join("rulebases/precompensator-evolved.fcl");
-    let o = Command::new(env!("CARGO_BIN_EXE_mm-record"))
-        .arg("--out")
-        .arg(&evolved)
-        .arg("--force")
-        .arg("--rules-arm")
-        .arg(&rules)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let view = dir.join("view.mcap");
-    let o = Command::new(env!("CARGO_BIN_EXE_mm-diff"))
-        .arg(&run)
-        .arg(&evolved)
-        .arg("--view")
-        .arg(&view)
-        .arg("--force")
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stderr));
+    let view = comparison_view(&dir, &run);
     let summary = run_viewer_check(&tsx, &view, "foxglove-diff-layout.json");
     assert_eq!(field(&summary, "range_start_ns"), 1_704_067_200_000_000_000);
     assert_eq!(field(&summary, "range_end_ns"), 1_704_067_220_000_000_000);

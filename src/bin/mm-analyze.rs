@@ -19,12 +19,8 @@ struct Args {
     /// Export the time series and rule firings into this directory, as CSV.
     #[arg(long)]
     csv: Option<PathBuf>,
-    /// First time to analyse, in seconds from the run's start (read through the chunk index).
-    #[arg(long)]
-    start: Option<f64>,
-    /// Last time to analyse, in seconds from the run's start.
-    #[arg(long)]
-    end: Option<f64>,
+    #[command(flatten)]
+    window: mm::cli::WindowArgs,
     /// Only these topics, comma-separated; the metrics that need others are listed as missing.
     #[arg(long, value_delimiter = ',')]
     topics: Option<Vec<String>>,
@@ -37,10 +33,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
         csv: args.csv.as_deref(),
     };
     let selection = analysis::stream::Selection {
-        window: mm::read::window::Window {
-            start_s: args.start,
-            end_s: args.end,
-        },
+        window: args.window.window(),
         topics: args.topics,
     };
     let (metrics, written) = analysis::stream::analyze_selected(&args.file, &outputs, &selection)?;

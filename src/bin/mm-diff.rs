@@ -5,7 +5,6 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use mm::diff::{DiffOptions, FailOn};
-use mm::read::window::Window;
 
 #[derive(Parser)]
 #[command(
@@ -24,12 +23,8 @@ struct Args {
     /// ee_error_after_settle.max_m) exceeds A's by more than X. Repeatable.
     #[arg(long = "fail-on")]
     fail_on: Vec<FailOn>,
-    /// First time to compare, in seconds from each run's start (read through the chunk index).
-    #[arg(long)]
-    start: Option<f64>,
-    /// Last time to compare, in seconds from each run's start.
-    #[arg(long)]
-    end: Option<f64>,
+    #[command(flatten)]
+    window: mm::cli::WindowArgs,
     /// Only these topics, comma-separated (default: every channel but the drawings and /log).
     #[arg(long, value_delimiter = ',')]
     topics: Option<Vec<String>>,
@@ -45,10 +40,7 @@ struct Args {
 /// Compares; the exit code is 0 identical (or within every --fail-on), 1 different, 3 cut short.
 fn run(args: Args) -> anyhow::Result<u8> {
     let options = DiffOptions {
-        window: Window {
-            start_s: args.start,
-            end_s: args.end,
-        },
+        window: args.window.window(),
         topics: args.topics,
         fail_on: args.fail_on,
         view: args.view,

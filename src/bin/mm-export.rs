@@ -6,7 +6,6 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use mm::export::{ExportOptions, Format};
-use mm::read::window::Window;
 
 #[derive(Parser)]
 #[command(
@@ -24,12 +23,8 @@ struct Args {
     /// Only these topics, comma-separated (default: every channel but /scene and /paths/*).
     #[arg(long, value_delimiter = ',')]
     topics: Option<Vec<String>>,
-    /// First time to export, in seconds from the run's start.
-    #[arg(long)]
-    start: Option<f64>,
-    /// Last time to export, in seconds from the run's start.
-    #[arg(long)]
-    end: Option<f64>,
+    #[command(flatten)]
+    window: mm::cli::WindowArgs,
     /// Replace an existing output directory (one an earlier mm-export wrote).
     #[arg(long)]
     force: bool,
@@ -44,10 +39,7 @@ fn run(args: Args) -> anyhow::Result<u8> {
         format: args.format,
         out_dir: args.out,
         topics: args.topics,
-        window: Window {
-            start_s: args.start,
-            end_s: args.end,
-        },
+        window: args.window.window(),
         force: args.force,
     };
     let report = mm::export::export_file(&args.file, &options)?;

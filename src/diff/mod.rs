@@ -461,13 +461,10 @@ fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, 
                     };
                     let t_log = header.log_time.saturating_sub(epoch);
                     let mut flat = Flat::default();
-                    let message = match flattener.decode(&data, t_log, &mut flat) {
-                        Ok(m) => m,
-                        Err(why) => {
-                            stopped = Some(format!("{topic}: {why}"));
-                            return Ok(Walk::Break(()));
-                        }
-                    };
+                    if let Err(why) = flattener.decode(&data, t_log, &mut flat) {
+                        stopped = Some(format!("{topic}: {why}"));
+                        return Ok(Walk::Break(()));
+                    }
                     // The rows timed within the window (a message's rows are in time order).
                     let kept = |k: &usize| span.contains(flat.row_time(*k, t_log, period).1);
                     let Some(first) = (0..flat.rows).find(kept) else {
@@ -479,7 +476,7 @@ fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, 
                         .map_or(first, |k| k + 1);
                     let names = shapes
                         .entry(flat.shape.clone())
-                        .or_insert_with(|| Arc::new(flattener.names(&message)))
+                        .or_insert_with(|| Arc::new(flattener.names_of(&data)))
                         .clone();
                     let rows = Rows {
                         topic: topic.clone(),

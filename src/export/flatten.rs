@@ -76,11 +76,18 @@ pub(crate) struct Flattener {
     block: Option<(FieldDescriptor, FieldDescriptor)>,
     /// A top-level `step`, which becomes the table's `step` column.
     step: Option<FieldDescriptor>,
+    /// The wire plan, when every field is a number ([`super::scalar`]).
+    plan: Option<super::scalar::Plan>,
 }
 
 /// A message that cannot be flattened (a block array whose length is not a multiple of its
 /// step count): the file is malformed there.
 pub(crate) type Malformed = String;
+
+/// The damage of a block whose array `field` holds `values` that do not split across `rows`.
+pub(crate) fn uneven_block(first_step: u64, field: &str, values: usize, rows: usize) -> Malformed {
+    format!("block at step {first_step}: field `{field}` holds {values} values for {rows} steps")
+}
 
 impl Flattener {
     pub fn new(descriptor: MessageDescriptor) -> Flattener {
@@ -95,10 +102,12 @@ impl Flattener {
         } else {
             unsigned("step", Kind::Uint64)
         };
+        let plan = super::scalar::Plan::new(&descriptor, block.as_ref(), step.as_ref());
         Flattener {
             descriptor,
             block,
             step,
+            plan,
         }
     }
 
@@ -161,11 +170,7 @@ impl Flattener {
             let width = match value.as_list() {
                 Some(list) if is_scalar(field) => {
                     if rows == 0 || list.len() % rows != 0 {
-                        return Err(format!(
-                            "block at step {first_step}: field `{}` holds {} values for {rows} steps",
-                            field.name(),
-                            list.len()
-                        ));
+                        return Err(uneven_block(first_step, field.name(), list.len(), rows));
                     }
                     list.len() / rows
                 }
@@ -426,9 +431,42 @@ impl Schemas {
 }
 
 impl Flattener {
-    /// Decodes one message and flattens it into `flat`; the message is kept for
-    /// [`Flattener::names`]. `t_log` (simulated nanoseconds) names the message in the error.
-    pub fn decode(&self, data: &[u8], t_log: u64, flat: &mut Flat) -> Result<DynamicMessage, Malformed> {
+    /// Decodes one message and flattens it into `flat`: from the wire when the message is all
+    /// numbers ([`super::scalar`]), else (or when the wire holds what the plan does not
+    /// expect) through a `DynamicMessage`. `t_log` (simulated nanoseconds) names the message in
+    /// the error.
+    pub fn decode(&self, data: &[u8], t_log: u64, flat: &mut Flat) -> Result<(), Malformed> {
+        if let Some(plan) = &self.plan {
+            if let Ok(flattened) = plan.flatten(data, flat) {
+                return flattened;
+            }
+        }
+        self.decode_reflected(data, t_log, flat).map(drop)
+    }
+
+    /// Whether the messages are read from the wire ([`super::scalar`]).
+    #[cfg(test)]
+    pub fn has_plan(&self) -> bool {
+        self.plan.is_some()
+    }
+
+    /// The columns of a message [`Flattener::decode`] took: decoded again through
+    /// reflection, once per shape.
+    pub fn names_of(&self, data: &[u8]) -> Vec<Column> {
+        match DynamicMessage::decode(self.descriptor.clone(), data) {
+            Ok(message) => self.names(&message),
+            // `decode` accepted it, so the reflective decoder does too.
+            Err(_) => Vec::new(),
+        }
+    }
+
+    /// [`Flattener::decode`] through a `DynamicMessage`, which is returned.
+    pub fn decode_reflected(
+        &self,
+        data: &[u8],
+        t_log: u64,
+        flat: &mut Flat,
+    ) -> Result<DynamicMessage, Malformed> {
         let message = DynamicMessage::decode(self.descriptor.clone(), data).map_err(|e| {
             format!(
                 "the message logged at {} s does not decode as {}: {e}",

@@ -5,6 +5,7 @@
 //! (ARCHITECTURE.md, "Export").
 
 pub(crate) mod flatten;
+mod scalar;
 mod table;
 
 use std::collections::BTreeMap;
@@ -336,10 +337,9 @@ impl Message {
         flat: &mut Flat,
     ) -> Result<std::result::Result<(), String>> {
         let t_log = self.log_time.saturating_sub(self.epoch);
-        let message = match entry.flattener.decode(data, t_log, flat) {
-            Ok(m) => m,
-            Err(why) => return Ok(Err(why)),
-        };
+        if let Err(why) = entry.flattener.decode(data, t_log, flat) {
+            return Ok(Err(why));
+        }
         let width = flat.width();
         let mut columns = None;
         for k in 0..flat.rows {
@@ -354,7 +354,7 @@ impl Message {
                     let c = entry.table.columns_for(
                         &flat.shape,
                         &kinds,
-                        || entry.flattener.names(&message),
+                        || entry.flattener.names_of(data),
                         step,
                     )?;
                     columns.insert(c)
