@@ -166,25 +166,3 @@ pub fn stop_on_signal() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
 pub fn environment(name: &str) -> Option<String> {
     std::env::var_os(name).map(|v| v.to_string_lossy().into_owned())
 }
-
-/// `--start S` / `--end S`, as every windowed tool takes them (`mm-analyze`, `mm-export`,
-/// `mm-diff`; ARCHITECTURE.md, "Windows").
-#[derive(Debug, Clone, Copy, Default, clap::Args)]
-pub struct WindowArgs {
-    /// First time to read, in seconds from the run's start (through the chunk index).
-    #[arg(long)]
-    pub start: Option<f64>,
-    /// Last time to read, in seconds from the run's start.
-    #[arg(long)]
-    pub end: Option<f64>,
-}
-
-impl WindowArgs {
-    /// The window they name.
-    pub fn window(&self) -> crate::read::window::Window {
-        crate::read::window::Window {
-            start_s: self.start,
-            end_s: self.end,
-        }
-    }
-}

@@ -20,7 +20,7 @@ struct Args {
     #[arg(long)]
     csv: Option<PathBuf>,
     #[command(flatten)]
-    window: mm::cli::WindowArgs,
+    window: mm::read::window::WindowArgs,
     /// Only these topics, comma-separated; the metrics that need others are listed as missing.
     #[arg(long, value_delimiter = ',')]
     topics: Option<Vec<String>>,

@@ -24,7 +24,7 @@ struct Args {
     #[arg(long = "fail-on")]
     fail_on: Vec<FailOn>,
     #[command(flatten)]
-    window: mm::cli::WindowArgs,
+    window: mm::read::window::WindowArgs,
     /// Only these topics, comma-separated (default: every channel but the drawings and /log).
     #[arg(long, value_delimiter = ',')]
     topics: Option<Vec<String>>,

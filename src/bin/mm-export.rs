@@ -24,7 +24,7 @@ struct Args {
     #[arg(long, value_delimiter = ',')]
     topics: Option<Vec<String>>,
     #[command(flatten)]
-    window: mm::cli::WindowArgs,
+    window: mm::read::window::WindowArgs,
     /// Replace an existing output directory (one an earlier mm-export wrote).
     #[arg(long)]
     force: bool,

@@ -20,6 +20,28 @@ pub struct Window {
     pub end_s: Option<f64>,
 }
 
+/// `--start S` / `--end S`, as every windowed tool takes them (`mm-analyze`, `mm-export`,
+/// `mm-diff`; ARCHITECTURE.md, "Windows").
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct WindowArgs {
+    /// First time to read, in seconds from the run's start (through the chunk index).
+    #[arg(long)]
+    pub start: Option<f64>,
+    /// Last time to read, in seconds from the run's start.
+    #[arg(long)]
+    pub end: Option<f64>,
+}
+
+impl WindowArgs {
+    /// The window they name.
+    pub fn window(&self) -> Window {
+        Window {
+            start_s: self.start,
+            end_s: self.end,
+        }
+    }
+}
+
 /// A window resolved against a run: simulated nanoseconds from its start, both ends included.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Span {
