@@ -414,7 +414,13 @@ impl<'a> Side<'a> {
 }
 
 /// Walks one file and sends its rows; stops early if the receiver has gone.
-fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, Vec<Event>)>) -> Result<()> {
+fn produce(
+    s: &Side<'_>,
+    period: u64,
+    side: usize,
+    tx: mpsc::SyncSender<(usize, Vec<Event>)>,
+    recycled: mpsc::Receiver<Flat>,
+) -> Result<()> {
     // Events go over in batches: one message at a time, the hand-over costs more than the
     // comparison (a wake-up per message).
     let mut batch = Vec::with_capacity(BATCH);
@@ -460,7 +466,10 @@ fn produce(s: &Side<'_>, period: u64, side: usize, tx: mpsc::SyncSender<(usize, 
                         return Ok(Walk::Continue(()));
                     };
                     let t_log = header.log_time.saturating_sub(epoch);
-                    let mut flat = Flat::default();
+                    // A buffer the comparison is done with: freed on this thread, not that one
+                    // (a free on another thread than the allocation's contends for malloc's
+                    // lock).
+                    let mut flat = recycled.try_recv().unwrap_or_default();
                     if let Err(why) = flattener.decode(&data, t_log, &mut flat) {
                         stopped = Some(format!("{topic}: {why}"));
                         return Ok(Walk::Break(()));
@@ -676,7 +685,7 @@ impl ChannelState {
 
     /// Pairs the rows both sides have queued, by step; a step one side skips is that side's
     /// alone. `done` says a side has ended, so its missing steps will not come.
-    fn drain(&mut self, done: [bool; 2]) {
+    fn drain(&mut self, done: [bool; 2], recycle: &[mpsc::Sender<Flat>; 2]) {
         loop {
             let step = |side: usize| self.pending[side].front().map(|(r, k)| r.step(*k));
             let side = match (step(0), step(1)) {
@@ -684,8 +693,8 @@ impl ChannelState {
                     let a = self.pending[0].pop_front().expect("checked");
                     let b = self.pending[1].pop_front().expect("checked");
                     self.compare(x, (&a.0, a.1), (&b.0, b.1));
-                    self.advance(0, a);
-                    self.advance(1, b);
+                    self.advance(0, a, recycle);
+                    self.advance(1, b, recycle);
                     continue;
                 }
                 (Some(x), Some(y)) => usize::from(y < x),
@@ -695,14 +704,18 @@ impl ChannelState {
             };
             self.steps_only[side] += 1;
             let rows = self.pending[side].pop_front().expect("checked");
-            self.advance(side, rows);
+            self.advance(side, rows, recycle);
         }
     }
 
-    /// Puts a message's rows back at the front with the next row, unless it was its last.
-    fn advance(&mut self, side: usize, (rows, k): (Rows, usize)) {
+    /// Puts a message's rows back at the front with the next row, unless it was its last:
+    /// then its buffer goes back to its reader.
+    fn advance(&mut self, side: usize, (rows, k): (Rows, usize), recycle: &[mpsc::Sender<Flat>; 2]) {
         if k + 1 < rows.end {
             self.pending[side].push_front((rows, k + 1));
+        } else {
+            // A reader that has ended no longer takes buffers back.
+            let _ = recycle[side].send(rows.flat);
         }
     }
 
@@ -744,10 +757,14 @@ fn compare_rows(files: &[Side<'_>; 2], period: u64) -> Result<(Sides, Option<(St
     std::thread::scope(|scope| {
         let (tx, rx) = mpsc::sync_channel::<(usize, Vec<Event>)>(8);
         let mut handles = Vec::new();
+        let mut recycle = Vec::new();
         for (side, s) in files.iter().enumerate() {
             let tx = tx.clone();
-            handles.push(scope.spawn(move || produce(s, period, side, tx)));
+            let (back, recycled) = mpsc::channel();
+            recycle.push(back);
+            handles.push(scope.spawn(move || produce(s, period, side, tx, recycled)));
         }
+        let recycle: [mpsc::Sender<Flat>; 2] = recycle.try_into().expect("two sides");
         drop(tx);
         let mut states: BTreeMap<Arc<str>, ChannelState> = BTreeMap::new();
         let mut done = [false, false];
@@ -766,13 +783,13 @@ fn compare_rows(files: &[Side<'_>; 2], period: u64) -> Result<(Sides, Option<(St
                 Event::Rows(rows, first) => {
                     let s = states.get_mut(&rows.topic).expect("declared before its messages");
                     s.pending[side].push_back((rows, first));
-                    s.drain(done);
+                    s.drain(done, &recycle);
                 }
                 Event::End(i) => {
                     done[side] = true;
                     integrity[side] = Some(i);
                     for s in states.values_mut() {
-                        s.drain(done);
+                        s.drain(done, &recycle);
                     }
                 }
             }
