@@ -128,23 +128,6 @@ pub fn analyze_bytes(bytes: &[u8], path: &Path, outputs: &Outputs) -> Result<(Me
     )
 }
 
-/// [`analyze_selected`] for a file in memory.
-pub fn analyze_bytes_selected(
-    bytes: &[u8],
-    path: &Path,
-    outputs: &Outputs,
-    selection: &Selection,
-) -> Result<(Metrics, Vec<PathBuf>)> {
-    let ends_with_magic = crate::read::bytes_end_with_magic(bytes);
-    analyze(
-        &mut || Ok(std::io::Cursor::new(bytes)),
-        path,
-        ends_with_magic,
-        outputs,
-        selection,
-    )
-}
-
 fn analyze<R: Read + Seek>(
     open: &mut dyn FnMut() -> Result<R>,
     path: &Path,
@@ -721,18 +704,17 @@ fn pass<R: Read + Seek>(
         &mut source,
         path,
         ends_with_magic,
-        timing,
+        &loaded.scenario,
         &selection.window,
         selection.topics.as_deref(),
     )?;
     *keep = Keep::of(selection, &plan, timing);
-    let block_nanos = u64::from(loaded.scenario.recording.arm_steps_per_message) * timing.arm_period_nanos;
     let mut by_topic = crate::read::walker::ByTopic::default();
     let walk = window::records_in_span(
         &mut source,
         path,
         plan.summary.as_ref(),
-        plan.log_times(timing.epoch_nanos, block_nanos),
+        plan.log_times,
         plan.span.whole,
         &mut |record| {
             by_topic.record(record, &mut |topic, t, data| {

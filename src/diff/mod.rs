@@ -373,7 +373,6 @@ struct Side<'a> {
     path: &'a Path,
     epoch: u64,
     plan: window::Plan,
-    log_times: (u64, u64),
     topics: Option<&'a [String]>,
 }
 
@@ -390,16 +389,13 @@ impl<'a> Side<'a> {
             &mut source,
             path,
             crate::read::ends_with_magic(path),
-            timing,
+            &loaded.scenario,
             &options.window,
             options.topics.as_deref(),
         )?;
-        let block_nanos =
-            u64::from(loaded.scenario.recording.arm_steps_per_message) * timing.arm_period_nanos;
         Ok(Side {
             path,
             epoch: timing.epoch_nanos,
-            log_times: plan.log_times(timing.epoch_nanos, block_nanos),
             plan,
             topics: options.topics.as_deref(),
         })
@@ -442,7 +438,7 @@ fn produce(
         &mut source,
         path,
         summary,
-        s.log_times,
+        s.plan.log_times,
         span.whole,
         &mut |record| {
             match record {

@@ -149,7 +149,7 @@ fn read_side(
         &mut source,
         path,
         summary,
-        s.log_times,
+        s.plan.log_times,
         span.whole,
         &mut |record| {
             let event = match record {

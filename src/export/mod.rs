@@ -137,7 +137,7 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
         &mut source,
         path,
         crate::read::ends_with_magic(path),
-        timing,
+        &loaded.scenario,
         &options.window,
         options.topics.as_deref(),
     )?;
@@ -185,13 +185,11 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
         flat: Flat::default(),
         stopped: None,
     };
-    let block_nanos = u64::from(loaded.scenario.recording.arm_steps_per_message) * period;
-    let log_times = plan.log_times(epoch, block_nanos);
     let walk = window::records_in_span(
         &mut source,
         path,
         plan.summary.as_ref(),
-        log_times,
+        plan.log_times,
         span.whole,
         &mut |record| state.record(record),
     )?;

@@ -221,20 +221,24 @@ pub struct Plan {
     pub span: Span,
     /// Every topic the file declares, in the order its summary (or its start) lists them.
     pub topics: Vec<String>,
+    /// The log times whose chunks hold the window's steps: a block is logged at its last
+    /// step, so the chunks up to one block past the window's end hold them.
+    pub log_times: (u64, u64),
 }
 
 impl Plan {
-    /// Reads what `source` (the recording at `path`, whose scenario has `timing`) needs for
-    /// `window` and checks `asked` topics against the file's. The run ends at its last
-    /// message by the summary, else where the scenario says it would.
+    /// Reads what `source` (the recording at `path` of `scenario`) needs for `window` and
+    /// checks `asked` topics against the file's. The run ends at its last message by the
+    /// summary, else where the scenario says it would.
     pub fn new<R: Read + Seek>(
         source: &mut R,
         path: &Path,
         ends_with_magic: bool,
-        timing: &crate::scenario::Timing,
+        scenario: &crate::scenario::Scenario,
         window: &Window,
         asked: Option<&[String]>,
     ) -> Result<Plan> {
+        let timing = &scenario.timing;
         let summary = if ends_with_magic {
             summary_of(source, path)?
         } else {
@@ -256,20 +260,14 @@ impl Plan {
             check_topics(path, &topics, asked)?;
         }
         source.rewind().map_err(|e| Error::io(path, e))?;
+        let block_nanos = u64::from(scenario.recording.arm_steps_per_message) * timing.arm_period_nanos;
+        let epoch = timing.epoch_nanos;
         Ok(Plan {
             summary,
             span,
             topics,
+            log_times: (epoch + span.start_nanos, epoch + span.end_nanos + block_nanos),
         })
-    }
-
-    /// The log times whose chunks hold the window's steps: a block is logged at its last
-    /// step, so the chunks up to one block (`block_nanos`) past the window's end hold them.
-    pub fn log_times(&self, epoch_nanos: u64, block_nanos: u64) -> (u64, u64) {
-        (
-            epoch_nanos + self.span.start_nanos,
-            epoch_nanos + self.span.end_nanos + block_nanos,
-        )
     }
 }
 
