@@ -27,8 +27,7 @@ fn compare_with_fuzzylite(name: &str, text: &str, points: &[[f64; 2]]) {
     };
     let fb = fcl::parse(text, Path::new(name)).unwrap();
     let engine = Engine::new(&fb, Path::new(name)).unwrap();
-    let dir = std::env::temp_dir().join(format!("mm-fuzzylite-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("fuzzylite", name);
     let fll = dir.join("rules.fll");
     // The same FLL `mm-fuzzy export --to fll` writes, at a resolution where the sampled
     // centroid is within 1e-7 of the exact one.
@@ -147,8 +146,7 @@ fn export_and_evaluate(fuzzylite: &Path, rules: &Path, dialect: &str, extra: &[&
     let fb = fcl::parse(&text, rules).unwrap();
     let engine = Engine::new(&fb, rules).unwrap();
     let stem = rules.file_stem().unwrap().to_string_lossy().to_string();
-    let dir = std::env::temp_dir().join(format!("mm-fl-cli-{}-{stem}-{dialect}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("fl-cli", &format!("{stem}-{dialect}"));
     let ext = if dialect == "fll" { "fll" } else { "fcl" };
     let exported = dir.join(format!("rules.{ext}"));
     let out = Command::new(env!("CARGO_BIN_EXE_mm-fuzzy"))

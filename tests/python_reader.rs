@@ -12,8 +12,7 @@ fn python_mcap_decodes_every_message_and_agrees_with_the_statistics() {
     let Some(python) = common::python("Python reader check") else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("mm-python-reader-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("python", "reader");
     let file = dir.join("chapter.mcap");
     let status = Command::new(env!("CARGO_BIN_EXE_mm-record"))
         .arg("--out")
@@ -71,7 +70,7 @@ fn python_mcap_decodes_an_evolution_recording() {
     let Some(python) = common::python("Python reader check (evolution)") else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("mm-python-evolve-{}", std::process::id()));
+    let dir = common::scratch("python", "evolve");
     let file = common::record_small_ga(env!("CARGO_BIN_EXE_mm-evolve"), &dir);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/read_mcap.py");
     let out = Command::new(&python).arg(&script).arg(&file).output().unwrap();

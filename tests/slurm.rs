@@ -258,6 +258,8 @@ fn a_sweep_on_a_slurm_array_merges_to_the_unsharded_summary_and_survives_a_kille
         return;
     }
     let scratch = std::env::temp_dir().join(format!("mm-slurm-{}", std::process::id()));
+    // A pid is reused on a CI machine: start from an empty directory, not an earlier process's.
+    let _ = std::fs::remove_dir_all(&scratch);
     let cluster = Cluster::start(&scratch.join("cluster"));
     let sweep = "fixtures/sweeps/robustness.toml";
     let local = scratch.join("local");

@@ -241,8 +241,7 @@ fn a_tail_cut_verifies_what_is_there_and_exits_3() {
 
 #[test]
 fn the_binary_exits_0_1_and_3_by_verdict() {
-    let dir = std::env::temp_dir().join(format!("mm-verdicts-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("verdicts", "damaged");
     let bytes = recording();
     let second = chunk_offsets(&bytes)[1];
     let mut damaged = bytes.clone();
@@ -331,8 +330,7 @@ fn mm_analyze_judges_the_file_as_replay_does() {
 
 #[test]
 fn the_analyze_binary_exits_0_1_and_3_and_says_why() {
-    let dir = std::env::temp_dir().join(format!("mm-verdicts-analyze-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::scratch("verdicts", "analyze");
     let bytes = recording();
     let swapped = first_chunks_swapped(&bytes);
     let cut = bytes[..chunk_offsets(&bytes)[1] + 100].to_vec();

@@ -50,11 +50,19 @@ pub fn fixture_files(dir: &str, extension: &str) -> Vec<PathBuf> {
     files
 }
 
-/// A scratch directory for one test, `<temp>/mm-<suite>-<pid>-<test>`, created. Nobody
-/// removes it: the OS temp dir is cleared anyway.
+/// A scratch directory for one test, `<temp>/mm-<suite>-<pid>-<test>`, created. The first
+/// call in a process empties whatever is there: a pid is reused (a CI machine's `pid_max` is
+/// 32768, and a run starts thousands of processes), and a leftover from an earlier process of
+/// the same pid made `mm-record` refuse to overwrite its output. Later calls in the same
+/// process keep what the test wrote.
 #[allow(dead_code)]
 pub fn scratch(suite: &str, test: &str) -> PathBuf {
+    static SEEN: std::sync::Mutex<std::collections::BTreeSet<PathBuf>> =
+        std::sync::Mutex::new(std::collections::BTreeSet::new());
     let dir = std::env::temp_dir().join(format!("mm-{suite}-{}-{test}", std::process::id()));
+    if SEEN.lock().unwrap().insert(dir.clone()) {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
@@ -62,8 +70,8 @@ pub fn scratch(suite: &str, test: &str) -> PathBuf {
 /// [`scratch`], emptied first, for tests that list or count what they wrote there.
 #[allow(dead_code)]
 pub fn fresh_scratch(suite: &str, test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mm-{suite}-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = scratch(suite, test);
+    std::fs::remove_dir_all(&dir).unwrap();
     scratch(suite, test)
 }
 
