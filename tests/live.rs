@@ -1,6 +1,7 @@
-//! `mm-record --live`: a client speaking the Foxglove WebSocket protocol (offering its names
-//! as Lichtblick does, `foxglove.websocket.v1` and `foxglove.sdk.v1`) subscribes to `/tf` and `/arm/pid/output` and decodes what arrives; Ctrl-C ends the run and
-//! the file it leaves replays. A stalled client and bogus subscriptions do not stop the run; an
+//! `mm-record --live`: Lichtblick's client (`@foxglove/ws-protocol`'s `FoxgloveClient`, offering
+//! only `foxglove.websocket.v1`) and an SDK client (`foxglove.sdk.v1`) follow the same run and
+//! get what the file holds; a client subscribes to `/tf` and `/arm/pid/output` and decodes what
+//! arrives; Ctrl-C ends the run and the file it leaves replays. A stalled client and bogus subscriptions do not stop the run; an
 //! address that cannot be served is refused before anything is written.
 
 use std::collections::BTreeMap;
@@ -51,15 +52,25 @@ fn start(out: &Path, speed: &str, extra: &[&str]) -> (Child, String, Stdout) {
 }
 
 fn connect(url: &str) -> WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>> {
+    connect_offering(url, "foxglove.websocket.v1, foxglove.sdk.v1", "foxglove.sdk.v1")
+}
+
+/// A client offering `offer`; the server must answer `answer`.
+fn connect_offering(
+    url: &str,
+    offer: &str,
+    answer: &str,
+) -> WebSocket<tungstenite::stream::MaybeTlsStream<TcpStream>> {
     let mut request = url.into_client_request().unwrap();
-    // What Lichtblick's FoxgloveWebSocketPlayer offers: the protocol's first name and the
-    // name the `foxglove` crate's server answers to (the same wire format).
-    request.headers_mut().insert(
-        "Sec-WebSocket-Protocol",
-        "foxglove.websocket.v1, foxglove.sdk.v1".parse().unwrap(),
-    );
+    request
+        .headers_mut()
+        .insert("Sec-WebSocket-Protocol", offer.parse().unwrap());
     let (ws, response) = tungstenite::connect(request).unwrap();
-    assert_eq!(response.headers()["Sec-WebSocket-Protocol"], "foxglove.sdk.v1");
+    assert_eq!(
+        response.headers()["Sec-WebSocket-Protocol"],
+        answer,
+        "offered {offer}"
+    );
     ws
 }
 
@@ -202,6 +213,220 @@ fn a_live_client_gets_every_subscribed_message_and_ctrl_c_leaves_a_file_that_rep
     replays(&file);
 }
 
+/// Every message of `topic` in the file: (log time, bytes), in the file's order.
+fn in_file(bytes: &[u8], topic: &str) -> Vec<(u64, Vec<u8>)> {
+    mcap::MessageStream::new(bytes)
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|m| m.channel.topic == topic)
+        .map(|m| (m.log_time, m.data.to_vec()))
+        .collect()
+}
+
+/// The share of the file's messages of a topic, from the first one the client received to the
+/// end of the run, that it received; and that what it received is the file's, in its order.
+fn share_received(file: &[(u64, Vec<u8>)], received: &[(u64, Vec<u8>)], who: &str) -> f64 {
+    assert!(!received.is_empty(), "{who}: nothing arrived");
+    let from = file
+        .iter()
+        .position(|m| *m == received[0])
+        .unwrap_or_else(|| panic!("{who}: its first message is not in the file"));
+    // In order and from the file: each received message is found after the one before it.
+    let mut at = from;
+    for (k, m) in received.iter().enumerate() {
+        at += file[at..]
+            .iter()
+            .position(|f| f == m)
+            .unwrap_or_else(|| panic!("{who}: message {k} (log time {}) is not the file's next", m.0));
+        at += 1;
+    }
+    received.len() as f64 / (file.len() - from) as f64
+}
+
+#[test]
+fn lichtblicks_client_and_an_sdk_client_follow_a_real_time_run() {
+    let Some(tsx) = common::viewer_tsx() else { return };
+    let dir = scratch("lichtblick");
+    let file = dir.join("live.mcap");
+    // 4 s at real time: whichever client subscribes first starts the run (--wait), and the
+    // other, a Node process starting up, is there well before its end.
+    let scenario = dir.join("live.toml");
+    std::fs::write(&scenario, "name = \"live\"\n[timing]\nduration_s = 4.0\n").unwrap();
+    let wall = Instant::now();
+    let (child, url, stdout) = start(&file, "1", &["--wait", "--scenario", scenario.to_str().unwrap()]);
+    let topics = ["/tf", "/arm/pid/output", "/plant/state"];
+    let seen = dir.join("lichtblick.json");
+    let lichtblick = Command::new(&tsx)
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/viewer-check"))
+        .arg("live.ts")
+        .arg(&url)
+        .arg(topics.join(","))
+        .arg(&seen)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The SDK's own name, beside it on the same run.
+    let sdk = std::thread::spawn({
+        let url = url.clone();
+        move || {
+            let mut ws = connect_offering(&url, "foxglove.sdk.v1", "foxglove.sdk.v1");
+            let channels = advertised(&mut ws, &["/arm/pid/output"]);
+            subscribe(&mut ws, &[(1, channels["/arm/pid/output"])]);
+            let mut received = Vec::new();
+            // Until the server closes the connection at the end of the run.
+            while let Ok(message) = ws.read() {
+                if let Message::Binary(frame) = message {
+                    let log_time = u64::from_le_bytes(frame[5..13].try_into().unwrap());
+                    received.push((log_time, frame[13..].to_vec()));
+                }
+            }
+            received
+        }
+    });
+    let rest = finish(child, stdout);
+    let run_wall = wall.elapsed();
+    assert!(
+        rest.contains("live at 1x") && !rest.contains("interrupted"),
+        "{rest}"
+    );
+    let out = lichtblick.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "the ws-protocol client: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sdk_received = sdk.join().unwrap();
+    let bytes = std::fs::read(&file).unwrap();
+    let saw: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&seen).unwrap()).unwrap();
+
+    // The handshake and what the client was told.
+    assert_eq!(saw["subprotocol"], "foxglove.websocket.v1");
+    assert_eq!(saw["serverInfo"]["op"], "serverInfo");
+    assert_eq!(
+        saw["serverInfo"]["name"],
+        format!("mm {}", env!("CARGO_PKG_VERSION"))
+    );
+    let advertised: std::collections::BTreeSet<String> = saw["advertised"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["topic"].as_str().unwrap().to_string())
+        .collect();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let channels: std::collections::BTreeSet<String> =
+        summary.channels.values().map(|c| c.topic.clone()).collect();
+    assert_eq!(
+        advertised, channels,
+        "the advertised topics are the file's channels"
+    );
+
+    let epoch = 1_704_067_200_000_000_000u64;
+    for topic in topics {
+        let t = &saw["topics"][topic];
+        let messages = t["messages"].as_array().unwrap_or_else(|| panic!("{topic}: {t}"));
+        let received: Vec<(u64, Vec<u8>)> = messages
+            .iter()
+            .map(|m| {
+                let log_time: u64 = m["logTime"].as_str().unwrap().parse().unwrap();
+                let data = base64_decode(m["data"].as_str().unwrap());
+                (log_time, data)
+            })
+            .collect();
+        let file = in_file(&bytes, topic);
+        let share = share_received(&file, &received, &format!("ws-protocol {topic}"));
+        eprintln!(
+            "ws-protocol client {topic}: {} messages, {:.1} % of the file's since its first",
+            received.len(),
+            100.0 * share
+        );
+        assert!(share >= 0.95, "{topic}: {:.1} %", 100.0 * share);
+        // Log times advance with the run, on the recording's clock, to its last message.
+        assert!(
+            received.windows(2).all(|w| w[0].0 <= w[1].0),
+            "{topic}: log times go back"
+        );
+        assert!(received[0].0 >= epoch, "{topic}");
+        assert_eq!(
+            received.last(),
+            file.last(),
+            "{topic}: the client saw the run's end"
+        );
+
+        // What protobufjs decoded from the advertised schema is what prost decodes from the
+        // file's bytes.
+        for (m, (_, data)) in messages.iter().zip(&received).step_by(97) {
+            let decoded = &m["decoded"];
+            match topic {
+                "/arm/pid/output" => {
+                    let want = mm::wire::PidOutput::decode(&data[..]).unwrap();
+                    assert_eq!(decoded["first_step"], want.first_step.to_string());
+                    assert_eq!(floats(&decoded["torque_nm"]), want.torque_nm);
+                }
+                "/plant/state" => {
+                    let want = mm::wire::PlantState::decode(&data[..]).unwrap();
+                    assert_eq!(decoded["first_step"], want.first_step.to_string());
+                    assert_eq!(floats(&decoded["q_rad"]), want.q_rad);
+                    assert_eq!(floats(&decoded["heading_rad"]), want.heading_rad);
+                }
+                _ => {
+                    let want = foxglove::messages::FrameTransforms::decode(&data[..]).unwrap();
+                    let got = decoded["transforms"].as_array().unwrap();
+                    assert_eq!(got.len(), want.transforms.len());
+                    for (g, w) in got.iter().zip(&want.transforms) {
+                        assert_eq!(g["child_frame_id"], w.child_frame_id);
+                        let x = w.translation.as_ref().unwrap().x;
+                        assert_eq!(g["translation"]["x"].as_f64().unwrap(), x);
+                    }
+                }
+            }
+        }
+    }
+    // The pid output is one message per arm step, timed by its step.
+    let pid = &saw["topics"]["/arm/pid/output"]["messages"][0];
+    let step: u64 = pid["decoded"]["first_step"].as_str().unwrap().parse().unwrap();
+    let log_time: u64 = pid["logTime"].as_str().unwrap().parse().unwrap();
+    assert_eq!(log_time, epoch + step * 1_000_000);
+
+    let share = share_received(&in_file(&bytes, "/arm/pid/output"), &sdk_received, "sdk");
+    eprintln!(
+        "sdk client /arm/pid/output: {} messages, {:.1} %",
+        sdk_received.len(),
+        100.0 * share
+    );
+    assert!(share >= 0.95, "sdk client: {:.1} %", 100.0 * share);
+    // At real time, the 4 s run took at least about that long.
+    assert!(run_wall >= Duration::from_millis(3900), "{run_wall:?}");
+    replays(&file);
+}
+
+fn floats(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
+
+/// Standard base64 (what Node's `Buffer.toString("base64")` writes), decoded.
+fn base64_decode(text: &str) -> Vec<u8> {
+    let value = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {c}"),
+    } as u32;
+    let mut out = Vec::with_capacity(text.len() * 3 / 4);
+    for group in text.trim_end_matches('=').as_bytes().chunks(4) {
+        let bits = group.iter().fold(0u32, |acc, &c| (acc << 6) | value(c)) << (6 * (4 - group.len()));
+        out.extend_from_slice(&bits.to_be_bytes()[1..group.len()]);
+    }
+    out
+}
+
 #[test]
 fn a_stalled_client_and_bogus_subscriptions_do_not_stop_the_run() {
     let dir = scratch("stalled");
@@ -315,3 +540,36 @@ fn mm_evolve_live_streams_the_generations_the_file_records() {
 }
 
 mod common;
+
+#[test]
+fn the_server_answers_each_protocol_name_a_client_may_offer() {
+    let dir = scratch("names");
+    let file = dir.join("names.mcap");
+    let (child, url, stdout) = start(&file, "0", &["--wait"]);
+    // The published protocol's name alone (what @foxglove/ws-protocol offers), the SDK's names,
+    // and the preference when several are offered: the newest the client knows.
+    for (offer, answer) in [
+        ("foxglove.websocket.v1", "foxglove.websocket.v1"),
+        ("foxglove.sdk.v1", "foxglove.sdk.v1"),
+        ("foxglove.websocket.v1, foxglove.sdk.v1", "foxglove.sdk.v1"),
+        ("foxglove.websocket.v1, foxglove.sdk.v1.1", "foxglove.sdk.v1.1"),
+    ] {
+        let mut ws = connect_offering(&url, offer, answer);
+        let Message::Text(first) = ws.read().unwrap() else {
+            panic!("{offer}: not text first")
+        };
+        let first: serde_json::Value = serde_json::from_str(&first).unwrap();
+        assert_eq!(first["op"], "serverInfo", "{offer}");
+    }
+    // A name the server does not speak is refused at the handshake.
+    let mut request = url.as_str().into_client_request().unwrap();
+    request
+        .headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.websocket.v2".parse().unwrap());
+    match tungstenite::connect(request) {
+        Err(tungstenite::Error::Http(response)) => assert_eq!(response.status(), 400),
+        other => panic!("expected 400, got {:?}", other.map(|(_, r)| r.status())),
+    }
+    interrupt(&child);
+    finish(child, stdout);
+}

@@ -136,21 +136,6 @@ fn the_time_range_a_viewer_computes_is_the_runs_on_every_file_mm_writes() {
     assert!(goldens >= 8, "{goldens} golden files");
 }
 
-/// `tools/viewer-check`'s entry point, or None (skipped) when its packages are not installed,
-/// which `MM_REQUIRE_NODE=1` (set by `tools/test`, which installs them) turns into a failure.
-fn viewer_check() -> Option<PathBuf> {
-    let tsx = root().join("tools/viewer-check/node_modules/.bin/tsx");
-    if tsx.exists() {
-        return Some(tsx);
-    }
-    assert!(
-        std::env::var("MM_REQUIRE_NODE").as_deref() != Ok("1"),
-        "MM_REQUIRE_NODE=1 but tools/viewer-check has no node_modules: run `npm ci` there (tools/test does)"
-    );
-    eprintln!("viewer check skipped: tools/viewer-check/node_modules missing (tools/test installs it)");
-    None
-}
-
 fn run_viewer_check(tsx: &Path, file: &Path, layout: &str) -> String {
     let out = Command::new(tsx)
         .current_dir(root().join("tools/viewer-check"))
@@ -178,7 +163,7 @@ fn field(summary: &str, key: &str) -> u64 {
 
 #[test]
 fn foxglove_s_readers_see_the_run_and_every_layout_path_plots() {
-    let Some(tsx) = viewer_check() else { return };
+    let Some(tsx) = common::viewer_tsx() else { return };
     let dir = scratch("node");
     let run = record(&dir, &[]);
     let summary = run_viewer_check(&tsx, &run, "foxglove-layout.json");

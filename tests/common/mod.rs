@@ -75,6 +75,24 @@ pub fn fresh_scratch(suite: &str, test: &str) -> PathBuf {
     scratch(suite, test)
 }
 
+/// `tools/viewer-check`'s TypeScript runner (the viewers' own npm libraries: @mcap/core,
+/// protobufjs, @foxglove/ws-protocol), or None (skipped) when its packages are not installed,
+/// which `MM_REQUIRE_NODE=1` (set by `tools/test`, which installs them) turns into a failure.
+#[allow(dead_code)]
+pub fn viewer_tsx() -> Option<PathBuf> {
+    let tsx =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/viewer-check/node_modules/.bin/tsx");
+    if tsx.exists() {
+        return Some(tsx);
+    }
+    assert!(
+        std::env::var("MM_REQUIRE_NODE").as_deref() != Ok("1"),
+        "MM_REQUIRE_NODE=1 but tools/viewer-check has no node_modules: run `npm ci` there (tools/test does)"
+    );
+    eprintln!("skipped: tools/viewer-check/node_modules missing (tools/test installs it)");
+    None
+}
+
 /// The venv's Python that `tools/test` sets up (`MM_PYTHON`). Without it the caller skips,
 /// unless `MM_REQUIRE_PYTHON=1` (set by `tools/test` and so by CI), where that is a failure.
 #[allow(dead_code)] // each test file that includes this module uses what it needs
