@@ -38,6 +38,7 @@ fn export(c: &mut Criterion) {
     for (name, format, window) in [
         ("parquet", Format::Parquet, Window::WHOLE),
         ("csv", Format::Csv, Window::WHOLE),
+        ("ros2", Format::Ros2, Window::WHOLE),
         (
             "parquet_window_1s",
             Format::Parquet,

@@ -362,3 +362,102 @@ fn the_readme_recipe_plots_joint_1s_torque() {
     let png = std::fs::read(dir.join("torque.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
 }
+
+/// `tools/check_ros2.py` on a bag: rosbags' reading of it against the recording.
+fn check_ros2(python: &Path, recording: &Path, bag: &Path, window: &[&str]) -> Output {
+    std::process::Command::new(python)
+        .arg(script("check_ros2.py"))
+        .arg(recording)
+        .arg(bag)
+        .args(window)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn a_ros2_bag_holds_every_sample_as_rosbags_decodes_it() {
+    let Some(python) = common::python("ROS 2 export check") else {
+        return;
+    };
+    let dir = common::fresh_scratch("export", "ros2");
+    let bag = dir.join("run");
+    let report = exported(recording(), &bag, &["--to", "ros2"]);
+    let o = check_ros2(&python, recording(), &bag, &[]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}{text}", String::from_utf8_lossy(&o.stderr));
+    // Five topics, one message per plant sample on each of the pose and joint topics.
+    let topics: Vec<(&str, u64)> = report["tables"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| (t["topic"].as_str().unwrap(), t["rows"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(
+        topics,
+        [
+            ("/joint_states", 20_001),
+            ("/platform/pose", 20_001),
+            ("/tf", 1_001),
+            ("/tool/desired_pose", 20_000),
+            ("/tool/pose", 20_001),
+        ]
+    );
+    assert!(bag.join("run_0.mcap").is_file() && bag.join("metadata.yaml").is_file());
+    let values: u64 = text.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(values > 700_000, "{text}");
+
+    // A window: only its samples, read through the chunk index, and the checker agrees.
+    let windowed = dir.join("window");
+    let report = exported(
+        recording(),
+        &windowed,
+        &["--to", "ros2", "--start", "5", "--end", "6"],
+    );
+    assert!(report["chunks_read"].as_u64().unwrap() < 21, "{report:#}");
+    let o = check_ros2(&python, recording(), &windowed, &["5", "6"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    // The checker can fail: the whole bag is not the window's.
+    let o = check_ros2(&python, recording(), &bag, &["5", "6"]);
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stdout));
+
+    // --topics names the bag's topics; another is refused in one line.
+    let one = dir.join("one");
+    let report = exported(recording(), &one, &["--to", "ros2", "--topics", "/tf"]);
+    assert_eq!(report["tables"].as_array().unwrap().len(), 1);
+    let o = export(
+        recording(),
+        &dir.join("bad"),
+        &["--to", "ros2", "--topics", "/plant/state"],
+    );
+    let line = common::refused(&o);
+    assert!(
+        line.contains("--topics") && line.contains("/joint_states"),
+        "{line}"
+    );
+    // An existing directory without --force.
+    let line = common::refused(&export(recording(), &bag, &["--to", "ros2"]));
+    assert!(line.contains("--force"), "{line}");
+}
+
+#[test]
+fn a_cut_short_recording_gives_a_bag_up_to_the_cut_marked_partial() {
+    let dir = common::fresh_scratch("export", "ros2-cut");
+    let bytes = std::fs::read(recording()).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let o = export(&cut, &dir.join("bag"), &["--to", "ros2", "--json"]);
+    assert_eq!(o.status.code(), Some(3), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(
+        report["partial"].as_str().unwrap().contains("cut short"),
+        "{report:#}"
+    );
+    let rows = report["tables"][0]["rows"].as_u64().unwrap();
+    assert!(rows > 1_000 && rows < 20_001, "{report:#}");
+    let yaml = std::fs::read_to_string(dir.join("bag/metadata.yaml")).unwrap();
+    assert!(
+        yaml.contains("\"mm.partial\": \"the recording is cut short"),
+        "{yaml}"
+    );
+    assert!(yaml.contains(&format!("message_count: {rows}")), "{yaml}");
+}

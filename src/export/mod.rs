@@ -4,7 +4,9 @@
 //! exported up to where it stops, and every table and the manifest say so
 //! (ARCHITECTURE.md, "Export").
 
+mod cdr;
 pub(crate) mod flatten;
+pub mod ros2;
 mod scalar;
 mod table;
 
@@ -81,17 +83,28 @@ pub struct TableReport {
 
 impl std::fmt::Display for ExportReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (what, unit) = match self.format {
+            Format::Ros2 => ("a ROS 2 bag", "topics"),
+            Format::Parquet | Format::Csv => (self.format.extension(), "tables"),
+        };
         writeln!(
             f,
-            "exported {} of {} to {} as {}: {} tables",
+            "exported {} of {} to {} as {what}: {} {unit}",
             self.window,
             self.source.display(),
             self.out_dir.display(),
-            self.format.extension(),
             self.tables.len()
         )?;
         let width = self.tables.iter().map(|t| t.topic.len()).max().unwrap_or(0);
         for t in &self.tables {
+            if self.format == Format::Ros2 {
+                writeln!(
+                    f,
+                    "  {:width$}  {:>8} messages  {}  {}",
+                    t.topic, t.rows, t.schema, t.file
+                )?;
+                continue;
+            }
             writeln!(
                 f,
                 "  {:width$}  {:>8} rows  {:>3} columns  {}",
@@ -130,6 +143,14 @@ pub fn table_file_name(topic: &str, format: Format) -> String {
 pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport> {
     let metadata = crate::read::embedded_metadata(crate::read::open(path)?, path)?;
     let loaded = crate::read::load_from_metadata(metadata.clone(), path)?;
+    let kv = provenance(path, options, &metadata);
+    if options.format == Format::Ros2 {
+        let staging = Staging::new(&options.out_dir, options.force)?;
+        let report = ros2::export_bag(path, options, &loaded.scenario, &staging.path, kv)?;
+        write_manifest(&staging.path, &report)?;
+        staging.commit()?;
+        return Ok(report);
+    }
     let timing = &loaded.scenario.timing;
     let (epoch, period) = (timing.epoch_nanos, timing.arm_period_nanos);
     let mut source = crate::read::open(path)?;
@@ -153,24 +174,6 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
             .collect(),
     };
     let staging = Staging::new(&options.out_dir, options.force)?;
-
-    let mut kv = vec![
-        ("mm.source".to_string(), path.display().to_string()),
-        ("mm.window".to_string(), options.window.to_string()),
-        ("mm.scenario".to_string(), metadata.scenario_toml.clone()),
-        (
-            "mm.precompensator_fcl".to_string(),
-            metadata.precompensator_fcl.clone(),
-        ),
-        ("mm.platform_fcl".to_string(), metadata.platform_fcl.clone()),
-        (
-            "mm.format_version".to_string(),
-            metadata.format_version.to_string(),
-        ),
-    ];
-    if let Some(samples) = &metadata.samples_csv {
-        kv.push(("mm.samples_csv".to_string(), samples.clone()));
-    }
     let mut state = Walker {
         format: options.format,
         dir: staging.path.clone(),
@@ -232,10 +235,43 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
         partial,
         exit_code: integrity.exit_code(),
     };
-    let manifest = serde_json::to_string_pretty(&report).expect("a report serialises") + "\n";
-    table::write_file(&staging.path.join("export.json"), &manifest)?;
+    write_manifest(&staging.path, &report)?;
     staging.commit()?;
     Ok(report)
+}
+
+/// Where the export came from, for every table's key-value metadata and a bag's
+/// `custom_data`: the source, the window, and the run's scenario and rule bases.
+fn provenance(
+    path: &Path,
+    options: &ExportOptions,
+    metadata: &crate::format::header::RunMetadata,
+) -> Vec<(String, String)> {
+    let mut kv = vec![
+        ("mm.source".to_string(), path.display().to_string()),
+        ("mm.window".to_string(), options.window.to_string()),
+        ("mm.scenario".to_string(), metadata.scenario_toml.clone()),
+        (
+            "mm.precompensator_fcl".to_string(),
+            metadata.precompensator_fcl.clone(),
+        ),
+        ("mm.platform_fcl".to_string(), metadata.platform_fcl.clone()),
+        (
+            "mm.format_version".to_string(),
+            metadata.format_version.to_string(),
+        ),
+    ];
+    if let Some(samples) = &metadata.samples_csv {
+        kv.push(("mm.samples_csv".to_string(), samples.clone()));
+    }
+    kv
+}
+
+/// `export.json`: the report, which also marks an output directory as one `--force` may
+/// replace.
+fn write_manifest(dir: &Path, report: &ExportReport) -> Result<()> {
+    let manifest = serde_json::to_string_pretty(report).expect("a report serialises") + "\n";
+    table::write_file(&dir.join("export.json"), &manifest)
 }
 
 /// A table and the schema it was made from.

@@ -23,6 +23,9 @@ pub enum Format {
     /// CSV with a header row, one file per channel; floats written exactly (shortest
     /// round-trip form).
     Csv,
+    /// A rosbag2 directory (MCAP storage, CDR, `ros2msg` schemas, `metadata.yaml`) with ROS 2's
+    /// standard message types: `/joint_states`, `/tf`, the tool's and the platform's poses.
+    Ros2,
 }
 
 impl Format {
@@ -30,6 +33,7 @@ impl Format {
         match self {
             Format::Parquet => "parquet",
             Format::Csv => "csv",
+            Format::Ros2 => "mcap",
         }
     }
 }
@@ -390,6 +394,14 @@ impl Table {
                 w.write_record(self.columns.iter().map(|c| c.name.as_str()))
                     .map_err(|e| Error::io(&self.path, e.into()))?;
                 Sink::Csv(Box::new(w))
+            }
+            // A bag is written by `export::ros2`, never as tables.
+            Format::Ros2 => {
+                return Err(Error::invalid(
+                    &self.path,
+                    "--to",
+                    "ros2 writes a bag, not tables",
+                ))
             }
             Format::Parquet => {
                 use parquet::basic::{Compression, ZstdLevel};
