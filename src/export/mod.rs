@@ -196,15 +196,7 @@ pub fn export_file(path: &Path, options: &ExportOptions) -> Result<ExportReport>
         span.whole,
         &mut |record| state.record(record),
     )?;
-    let integrity = match state.stopped.take() {
-        Some(why) => Integrity::Damaged(vec![why]),
-        None => walk.integrity,
-    };
-    let partial = match &integrity {
-        Integrity::Whole => None,
-        Integrity::CutShort(why) => Some(format!("the recording is cut short: {why}")),
-        Integrity::Damaged(why) => Some(why.join("; ")),
-    };
+    let (integrity, partial) = verdict(state.stopped.take(), walk.integrity);
     let mut tables = Vec::new();
     for (topic, entry) in std::mem::take(&mut state.tables) {
         let file = entry
@@ -265,6 +257,21 @@ fn provenance(
         kv.push(("mm.samples_csv".to_string(), samples.clone()));
     }
     kv
+}
+
+/// What an export covered: the walk's integrity, or damage at the message the export stopped
+/// at (`stopped`), and the words every output carries when it is partial.
+fn verdict(stopped: Option<String>, walked: Integrity) -> (Integrity, Option<String>) {
+    let integrity = match stopped {
+        Some(why) => Integrity::Damaged(vec![why]),
+        None => walked,
+    };
+    let partial = match &integrity {
+        Integrity::Whole => None,
+        Integrity::CutShort(why) => Some(format!("the recording is cut short: {why}")),
+        Integrity::Damaged(why) => Some(why.join("; ")),
+    };
+    (integrity, partial)
 }
 
 /// `export.json`: the report, which also marks an output directory as one `--force` may

@@ -18,7 +18,7 @@ use super::{ExportReport, TableReport};
 use crate::error::{Error, Result};
 use crate::format::names;
 use crate::read::window::{self, Span};
-use crate::read::{Integrity, Walk};
+use crate::read::Walk;
 
 /// The ROS 2 topics a bag holds, with their types and the recording's topic each comes from.
 pub const TOPICS: [(&str, &str, &str); 5] = [
@@ -473,15 +473,7 @@ pub(super) fn export_bag(
         plan.span.whole,
         &mut |record| converter.record(record),
     )?;
-    let integrity = match converter.stopped.take() {
-        Some(why) => Integrity::Damaged(vec![why]),
-        None => walk.integrity,
-    };
-    let partial = match &integrity {
-        Integrity::Whole => None,
-        Integrity::CutShort(why) => Some(format!("the recording is cut short: {why}")),
-        Integrity::Damaged(why) => Some(why.join("; ")),
-    };
+    let (integrity, partial) = super::verdict(converter.stopped.take(), walk.integrity);
     let mut custom = custom;
     if let Some(why) = &partial {
         custom.push(("mm.partial".to_string(), why.clone()));
